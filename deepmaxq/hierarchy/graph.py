@@ -1,0 +1,404 @@
+"""MAXQ task graphs: tasks, primitives, parameterised subtasks, termination and abstraction.
+
+A hierarchy is written once per domain with :class:`Task`, :class:`Primitive` and
+:class:`Child`, then compiled by :class:`Hierarchy` into integer-indexed nodes that every
+learner, the exact solver and both value-store modes share.
+
+Notation (Dietterich 2000; the paper's Sec. 2): a composite subtask ``M_i`` has a
+termination predicate ``T_i`` (a state predicate, an event predicate, or both), children
+``A_i``, a pseudo-reward ``R~_i`` paid on reaching a terminal state, and a state
+abstraction. A *Q node* is a (parent, child) pair: the completion function
+``C(i, s, a)`` is stored per Q node over that Q node's abstracted state, so that
+Dietterich's safe abstractions (QNavigateForGet: 4 values, QPickup: 100, ...) can be
+written down exactly.
+
+Callables receive the state ``s`` (whatever the environment's agent observes). For a
+parameterised task (``params=`` given, e.g. ``Navigate(t)``) they receive ``(s, t)``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Callable, Hashable, Iterable, Sequence
+
+from deepmaxq.errors import HierarchyError
+
+State = Any
+Abstraction = Callable[..., Hashable]
+
+
+def _nothing(*_args) -> tuple:
+    """The empty abstraction: the value does not depend on the state at all."""
+    return ()
+
+
+@dataclass(frozen=True)
+class Primitive:
+    """A primitive action: executes ``action`` in the environment and ends at once.
+
+    ``abstraction`` maps a state to the variables that the expected one-step reward
+    ``V(a, s)`` depends on (default: the whole state).
+    """
+
+    name: str
+    action: Any
+    abstraction: Abstraction | None = None
+
+
+@dataclass(frozen=True)
+class Child:
+    """A Q node: one child of a task, as its parent sees it.
+
+    ``param`` binds a parameterised child: a constant from the child's ``params``, or a
+    callable ``param(s)`` resolved when the child is chosen (Dietterich's
+    ``Navigate(t)`` with ``t`` bound to the passenger's source).
+    ``abstraction`` overrides the parent's abstraction for this Q node only.
+    """
+
+    node: str
+    param: Any = None
+    abstraction: Abstraction | None = None
+    label: str | None = None
+
+
+@dataclass(frozen=True)
+class Task:
+    """A composite subtask ``M_i``.
+
+    terminal: state predicate ``T_i(s)``; the task cannot run in, and ends on, such states.
+    ends_on: event predicate ``ends_on(events)``, or a string / set of event names, or a
+        ``str.format`` pattern with ``{param}`` for parameterised tasks. The task ends when
+        the primitive just executed emitted a matching event (the paper's Sec. 1: DM1 ends on
+        "part 1 unloaded at machine 1's drop-off"). Events never make a task unavailable.
+    abstraction: the state variables the task's completion functions see (default: all).
+    pseudo_reward: ``R~_i(s')`` paid on reaching a terminal state; drives the task's own
+        policy through C~ but is never reported to the parent (C).
+    params: the parameter domain of a parameterised task (one node per value is compiled).
+    """
+
+    name: str
+    children: Sequence[str | Child]
+    terminal: Callable[..., bool] | None = None
+    ends_on: Callable[..., bool] | str | Iterable[str] | None = None
+    abstraction: Abstraction | None = None
+    pseudo_reward: Callable[..., float] | None = None
+    params: Sequence[Hashable] | None = None
+
+
+# --------------------------------------------------------------------------- compiled form
+
+
+@dataclass
+class Slot:
+    """A compiled Q node ``(parent, child)``: which node it runs and what its C sees."""
+
+    index: int  # position among the parent's children
+    label: str  # e.g. "Navigate(source)", "Pickup"
+    target: int | None  # node id when the child is fixed
+    resolve: Callable[[State], int] | None  # node id from the state when bound by a callable
+    key: Callable[[State], Hashable]  # abstraction of this Q node (param already bound)
+
+    def node(self, s: State) -> int:
+        return self.target if self.resolve is None else self.resolve(s)
+
+
+@dataclass
+class Node:
+    """A compiled MAX node: a primitive or a composite task bound to one parameter value."""
+
+    id: int
+    name: str  # "North", "Root", "Navigate(R)"
+    task: str  # the Task/Primitive name it comes from
+    param: Any
+    primitive: bool
+    action: Any = None  # primitives only
+    key: Callable[[State], Hashable] = _nothing  # V abstraction (primitives)
+    slots: list[Slot] = field(default_factory=list)
+    _terminal: Callable[[State], bool] | None = None
+    _ends_on: Callable[[frozenset], bool] | None = None
+    _pseudo: Callable[[State], float] | None = None
+
+    def terminal(self, s: State) -> bool:
+        """T_i(s) as a state predicate; primitives are never 'terminal' before running."""
+        return self._terminal is not None and bool(self._terminal(s))
+
+    def ends(self, s: State, events: frozenset) -> bool:
+        """Whether the task ends after a primitive that led to ``s`` and emitted ``events``."""
+        if self._terminal is not None and self._terminal(s):
+            return True
+        return self._ends_on is not None and bool(events) and bool(self._ends_on(events))
+
+    def pseudo_reward(self, s: State) -> float:
+        return 0.0 if self._pseudo is None else float(self._pseudo(s))
+
+    @property
+    def has_pseudo_reward(self) -> bool:
+        return self._pseudo is not None
+
+
+def _bind(fn: Callable | None, param: Any, parameterised: bool) -> Callable | None:
+    """Turn ``fn(s, param)`` into ``fn(s)`` for one parameter value."""
+    if fn is None or not parameterised:
+        return fn
+    return lambda s, _f=fn, _p=param: _f(s, _p)
+
+
+def _event_predicate(spec, param, parameterised: bool, task: str):
+    if spec is None:
+        return None
+    if callable(spec):
+        return _bind(spec, param, parameterised)
+    names = [spec] if isinstance(spec, str) else list(spec)
+    if not all(isinstance(n, str) for n in names):
+        raise HierarchyError(f"task {task!r}: ends_on must be a callable, an event name or a set of names")
+    wanted = frozenset(n.format(param=param) for n in names)
+    return lambda events, _w=wanted: not _w.isdisjoint(events)
+
+
+def _node_name(task: str, param: Any, parameterised: bool) -> str:
+    return f"{task}({param})" if parameterised else task
+
+
+class Hierarchy:
+    """A validated, compiled MAXQ task graph.
+
+    >>> h = Hierarchy("Root", [Task("Root", ["Go"], terminal=lambda s: s == 1), Primitive("Go", 0)])
+    >>> [n.name for n in h.nodes]
+    ['Root', 'Go']
+    """
+
+    def __init__(self, root: str, definitions: Sequence[Task | Primitive]):
+        self.definitions = self._index(definitions)
+        self._validate(root)
+        self.root_name = root
+        self.nodes: list[Node] = []
+        self._ids: dict[tuple[str, Any], int] = {}
+        self.root = self._compile(root, None)
+        self.by_name = {n.name: n for n in self.nodes}
+        self.depth = self._depths()
+
+    # ------------------------------------------------------------------ validation
+    @staticmethod
+    def _index(definitions) -> dict[str, Task | Primitive]:
+        out: dict[str, Task | Primitive] = {}
+        for d in definitions:
+            if not isinstance(d, (Task, Primitive)):
+                raise HierarchyError(f"{d!r} is neither a Task nor a Primitive")
+            if not isinstance(d.name, str) or not d.name:
+                raise HierarchyError(f"{d!r}: a node needs a non-empty string name")
+            if d.name in out:
+                raise HierarchyError(f"node {d.name!r} is defined twice")
+            out[d.name] = d
+        return out
+
+    def _validate(self, root: str) -> None:
+        defs = self.definitions
+        if root not in defs:
+            raise HierarchyError(f"root {root!r} is not defined")
+        if isinstance(defs[root], Primitive):
+            raise HierarchyError(f"root {root!r} is a primitive; the root must be a composite task")
+        if defs[root].params is not None:
+            raise HierarchyError(f"root {root!r} cannot be parameterised")
+        for d in defs.values():
+            if isinstance(d, Primitive):
+                if d.abstraction is not None and not callable(d.abstraction):
+                    raise HierarchyError(f"primitive {d.name!r}: abstraction is not a function")
+                continue
+            self._validate_task(d)
+        # Cycles: depth-first search over the child relation.
+        state: dict[str, int] = {}  # 1 = on the path, 2 = done
+
+        def visit(name: str, path: list[str]) -> None:
+            state[name] = 1
+            d = defs[name]
+            if isinstance(d, Task):
+                for c in d.children:
+                    c = c.node if isinstance(c, Child) else c
+                    if state.get(c) == 1:
+                        cycle = " -> ".join(path[path.index(c):] + [c]) if c in path else f"{name} -> {c}"
+                        raise HierarchyError(f"task {name!r}: cycle in the task graph: {cycle}")
+                    if c not in state:
+                        visit(c, path + [c])
+            state[name] = 2
+
+        visit(root, [root])
+
+    def _validate_task(self, t: Task) -> None:
+        defs = self.definitions
+        if isinstance(t.children, (str, bytes)) or not isinstance(t.children, Sequence):
+            raise HierarchyError(f"task {t.name!r}: children must be a list of names or Child")
+        if len(t.children) == 0:
+            raise HierarchyError(f"task {t.name!r} has no children")
+        for fname in ("terminal", "abstraction", "pseudo_reward"):
+            f = getattr(t, fname)
+            if f is not None and not callable(f):
+                raise HierarchyError(f"task {t.name!r}: {fname} is not a function")
+        if t.terminal is None and t.ends_on is None:
+            raise HierarchyError(f"task {t.name!r} has neither a terminal predicate nor ends_on events")
+        if t.params is not None and (isinstance(t.params, (str, bytes)) or len(t.params) == 0):
+            raise HierarchyError(f"task {t.name!r}: params must be a non-empty list of values")
+        seen = set()
+        for c in t.children:
+            child = c if isinstance(c, Child) else Child(c) if isinstance(c, str) else None
+            if child is None:
+                raise HierarchyError(f"task {t.name!r}: child {c!r} is neither a name nor a Child")
+            if child.node not in defs:
+                raise HierarchyError(f"task {t.name!r}: child {child.node!r} is not defined")
+            if child.abstraction is not None and not callable(child.abstraction):
+                raise HierarchyError(f"task {t.name!r}: abstraction of child {child.node!r} is not a function")
+            target = defs[child.node]
+            parameterised = isinstance(target, Task) and target.params is not None
+            if parameterised and child.param is None:
+                raise HierarchyError(
+                    f"task {t.name!r}: child {child.node!r} is parameterised; give Child(param=...)"
+                )
+            if not parameterised and child.param is not None:
+                raise HierarchyError(f"task {t.name!r}: child {child.node!r} takes no parameter")
+            if parameterised and not callable(child.param) and child.param not in target.params:
+                raise HierarchyError(
+                    f"task {t.name!r}: parameter {child.param!r} of {child.node!r} is not in {list(target.params)}"
+                )
+            label = _slot_label(child)
+            if label in seen:
+                raise HierarchyError(f"task {t.name!r}: child {label!r} listed twice")
+            seen.add(label)
+
+    # ------------------------------------------------------------------ compilation
+    def _compile(self, name: str, param: Any) -> int:
+        key = (name, param)
+        if key in self._ids:
+            return self._ids[key]
+        d = self.definitions[name]
+        nid = len(self.nodes)
+        self._ids[key] = nid
+        if isinstance(d, Primitive):
+            node = Node(nid, d.name, d.name, None, True, action=d.action, key=d.abstraction or (lambda s: s))
+            self.nodes.append(node)
+            return nid
+        par = d.params is not None
+        node = Node(
+            nid,
+            _node_name(name, param, par),
+            name,
+            param,
+            False,
+            _terminal=_bind(d.terminal, param, par),
+            _ends_on=_event_predicate(d.ends_on, param, par, name),
+            _pseudo=_bind(d.pseudo_reward, param, par),
+        )
+        self.nodes.append(node)
+        own_key = _bind(d.abstraction, param, par) or (lambda s: s)
+        for index, c in enumerate(d.children):
+            child = c if isinstance(c, Child) else Child(c)
+            target_def = self.definitions[child.node]
+            if isinstance(target_def, Task) and target_def.params is not None:
+                if callable(child.param):
+                    ids = {p: self._compile(child.node, p) for p in target_def.params}
+                    resolve = _resolver(ids, child.param, name, child.node)
+                    target = None
+                else:
+                    target, resolve = self._compile(child.node, child.param), None
+            else:
+                target, resolve = self._compile(child.node, None), None
+            qkey = _bind(child.abstraction, param, par) if child.abstraction else own_key
+            node.slots.append(Slot(index, _slot_label(child), target, resolve, qkey))
+        return nid
+
+    # ------------------------------------------------------------------ queries
+    @property
+    def primitives(self) -> list[Node]:
+        return [n for n in self.nodes if n.primitive]
+
+    @property
+    def composites(self) -> list[Node]:
+        return [n for n in self.nodes if not n.primitive]
+
+    def topological(self) -> list[Node]:
+        """Nodes ordered children first (the order the exact solver needs)."""
+        order: list[Node] = []
+        seen: set[int] = set()
+
+        def visit(nid: int) -> None:
+            if nid in seen:
+                return
+            seen.add(nid)
+            for slot in self.nodes[nid].slots:
+                for child in self.slot_nodes(slot):
+                    visit(child)
+            order.append(self.nodes[nid])
+
+        visit(self.root)
+        return order
+
+    def _depths(self) -> list[int]:
+        """Shallowest stack depth of each node (Root = 0): where its joint level is read."""
+        depth = [-1] * len(self.nodes)
+        depth[self.root] = 0
+        frontier = [self.root]
+        while frontier:
+            nxt = []
+            for nid in frontier:
+                for slot in self.nodes[nid].slots:
+                    for c in self.slot_nodes(slot):
+                        if depth[c] < 0:
+                            depth[c] = depth[nid] + 1
+                            nxt.append(c)
+            frontier = nxt
+        return depth
+
+    def slot_nodes(self, slot: Slot) -> list[int]:
+        """Every node a Q node can run (all parameter values when bound by the state)."""
+        if slot.resolve is None:
+            return [slot.target]
+        return list(slot.resolve.ids.values())  # type: ignore[attr-defined]
+
+    def primitive_actions(self) -> list:
+        return [n.action for n in self.primitives]
+
+    def __repr__(self) -> str:
+        return f"Hierarchy(root={self.root_name!r}, nodes={len(self.nodes)})"
+
+    def describe(self) -> str:
+        """The task graph as an indented text tree (shared subtasks shown once in full)."""
+        lines: list[str] = []
+        shown: set[int] = set()
+
+        def walk(nid: int, depth: int) -> None:
+            n = self.nodes[nid]
+            mark = "" if n.primitive else (" ..." if nid in shown else "")
+            lines.append("  " * depth + n.name + mark)
+            if n.primitive or nid in shown:
+                return
+            shown.add(nid)
+            for slot in n.slots:
+                targets = self.slot_nodes(slot)
+                if slot.resolve is not None:
+                    lines.append("  " * (depth + 1) + f"{slot.label} -> one of {[self.nodes[t].name for t in targets]}")
+                    continue
+                walk(targets[0], depth + 1)
+
+        walk(self.root, 0)
+        return "\n".join(lines)
+
+
+def _slot_label(child: Child) -> str:
+    if child.label:
+        return child.label
+    if child.param is None:
+        return child.node
+    p = getattr(child.param, "__name__", None) if callable(child.param) else child.param
+    return f"{child.node}({p})"
+
+
+def _resolver(ids: dict, bind: Callable, parent: str, child: str):
+    def resolve(s):
+        p = bind(s)
+        try:
+            return ids[p]
+        except KeyError:
+            raise HierarchyError(
+                f"task {parent!r}: parameter {p!r} chosen for {child!r} is not in {list(ids)}"
+            ) from None
+
+    resolve.ids = ids  # type: ignore[attr-defined]
+    return resolve

@@ -1,0 +1,90 @@
+"""Flat Q-learning over primitive actions: the baseline without a hierarchy.
+
+``Q(s,a) <- (1-alpha) Q(s,a) + alpha [r + g max_a' Q(s',a')]`` with ``g = gamma`` per step,
+or ``exp(-beta tau)`` in continuous time (SMDP Q-learning), and 0 after a terminal state.
+"""
+
+from __future__ import annotations
+
+import ast
+from typing import Any, Sequence
+
+import numpy as np
+
+from deepmaxq.learners.maxq import EpsilonSchedule
+
+
+class FlatQ:
+    """Tabular Q-learning with the same act/observe interface as :class:`MaxQQ`.
+
+    ``actions``: the primitive actions; ``Q`` is a dict from state to a list of values, so the
+    values stored are ``len(actions)`` per visited state.
+    """
+
+    def __init__(
+        self,
+        actions: Sequence[Any],
+        *,
+        alpha: float = 0.25,
+        gamma: float = 1.0,
+        epsilon: EpsilonSchedule | None = None,
+        rng: np.random.Generator | None = None,
+        init: float = 0.0,
+    ):
+        self.actions = list(actions)
+        self.alpha = float(alpha)
+        self.gamma = float(gamma)
+        self.epsilon = epsilon or EpsilonSchedule()
+        self.rng = rng if rng is not None else np.random.default_rng(0)
+        self.init = float(init)
+        self.Q: dict[Any, list[float]] = {}
+        self.training = True
+        self.decisions = 0
+        self._last = None
+
+    def reset(self) -> None:
+        self._last = None
+
+    def _row(self, s) -> list[float]:
+        row = self.Q.get(s)
+        if row is None:
+            row = self.Q[s] = [self.init] * len(self.actions)
+        return row
+
+    def act(self, obs, mask=None) -> Any:
+        """Epsilon-greedy (greedy when not training); ``mask`` marks the legal actions."""
+        row = self._row(obs)
+        legal = range(len(row)) if mask is None else [i for i in range(len(row)) if mask[i]]
+        if self.training:
+            eps = self.epsilon(self.decisions)
+            self.decisions += 1
+            if eps > 0.0 and self.rng.random() < eps:
+                i = legal[int(self.rng.integers(len(legal)))]
+                self._last = (obs, i)
+                return self.actions[i]
+        i = max(legal, key=row.__getitem__)
+        self._last = (obs, i)
+        return self.actions[i]
+
+    def observe(self, reward: float, obs, terminated: bool, truncated: bool = False, *, discount=None, events=()) -> None:
+        s, i = self._last
+        self._last = None
+        if not self.training:
+            return
+        g = self.gamma if discount is None else float(discount)
+        target = reward if terminated else reward + g * max(self._row(obs))
+        row = self._row(s)
+        row[i] = (1.0 - self.alpha) * row[i] + self.alpha * target
+
+    def value(self, state) -> float:
+        return max(self._row(state))
+
+    def num_values(self) -> int:
+        return len(self.Q) * len(self.actions)
+
+    def state_dict(self) -> dict:
+        return {"Q": [[repr(s), row] for s, row in self.Q.items()], "decisions": self.decisions}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.Q = {ast.literal_eval(s): list(row) for s, row in state["Q"]}
+        self.decisions = int(state["decisions"])

@@ -1,0 +1,374 @@
+"""MAXQ-Q (Dietterich 2000, Table 4), written as a step-driven stack machine.
+
+The recursive MAXQ-Q algorithm is unrolled into an explicit stack of frames so that the
+learner can be driven one primitive at a time (``act`` / ``observe``), which is what an
+asynchronous multi-agent simulator needs. The equations, in the paper's notation:
+
+* primitive a, reward r:            ``V(a,s) <- (1-alpha) V(a,s) + alpha r``
+* child a of task i ends in s' after discount ``g = gamma^N`` (or ``exp(-beta tau)``),
+  for every state s_k visited during that execution ("all-states updating"):
+  ``a* = argmax_a' [V(a',s') + C~(i,s',a')]``
+  ``C~(i,s_k,a) <- (1-alpha) C~ + alpha g_k [R~_i(s') + C~(i,s',a*) + V(a*,s')]``
+  ``C (i,s_k,a) <- (1-alpha) C  + alpha g_k [C(i,s',a*) + V(a*,s')]``
+  and, when s' is terminal for i: the bracket is ``R~_i(s')`` for C~ and ``0`` for C.
+* ``V(i,s) = V(j,s) + C(i,s,j)`` with ``j = argmax_j [V(j,s) + C~(i,s,j)]`` for composite i.
+
+Multi-agent learners reuse this machine: at the *joint levels* (stack depth < joint_levels)
+a Q node's key is extended with the subtasks the other agents run at that depth, which a
+coordinator supplies through ``context`` (the paper's Eq. 2: C^j(i, s, a^j, a^-j)).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Callable, Hashable, Sequence
+
+import numpy as np
+
+from deepmaxq.errors import HierarchyError
+from deepmaxq.hierarchy import Hierarchy
+from deepmaxq.values.tabular import TabularValues
+
+
+@dataclass
+class EpsilonSchedule:
+    """Epsilon-greedy inside every task: ``eps(t) = end + (start - end) * exp(-t / decay_steps)``.
+
+    ``t`` counts the decisions that task node has made, so each node cools at its own pace
+    (Dietterich cooled Boltzmann temperatures per node for the same reason).
+    """
+
+    start: float = 1.0
+    end: float = 0.0
+    decay_steps: float = 2000.0
+
+    def __call__(self, t: int) -> float:
+        return self.end + (self.start - self.end) * math.exp(-t / self.decay_steps)
+
+
+class Frame:
+    """One active composite task on the stack."""
+
+    __slots__ = ("node", "slot", "child", "child_start")
+
+    def __init__(self, node: int):
+        self.node = node
+        self.slot = -1  # Q node (child index) now executing
+        self.child = -1  # node id of that child
+        self.child_start = 0  # trajectory index where the child started
+
+
+class MaxQQ:
+    """Tabular MAXQ-Q for one agent over a compiled :class:`Hierarchy`.
+
+    Parameters
+    ----------
+    hierarchy: the task graph.
+    alpha: learning rate of every table.
+    gamma: discount per primitive step (an ``observe(discount=...)`` overrides it, e.g.
+        ``exp(-beta tau)`` in continuous time).
+    epsilon: exploration schedule, per task node.
+    rng: the run's ``numpy.random.Generator`` (all exploration draws come from it).
+    joint_levels: stack depths whose Q nodes are joint (0 = single agent / selfish).
+    context: ``context(depth) -> hashable`` — the other agents' subtasks at that depth.
+    cache_keys: memoise abstractions per observation (right for small discrete spaces).
+    """
+
+    def __init__(
+        self,
+        hierarchy: Hierarchy,
+        *,
+        alpha: float = 0.25,
+        gamma: float = 1.0,
+        epsilon: EpsilonSchedule | None = None,
+        rng: np.random.Generator | None = None,
+        init: float = 0.0,
+        joint_levels: int = 0,
+        context: Callable[[int], Hashable] | None = None,
+        cache_keys: bool = True,
+        values: TabularValues | None = None,
+    ):
+        self.h = hierarchy
+        self.nodes = hierarchy.nodes
+        self.alpha = float(alpha)
+        self.gamma = float(gamma)
+        self.epsilon = epsilon or EpsilonSchedule()
+        self.rng = rng if rng is not None else np.random.default_rng(0)
+        self.values = values if values is not None else TabularValues(hierarchy, init)
+        self.joint_levels = int(joint_levels)
+        self.context = context
+        self.cache_keys = cache_keys
+        self.training = True
+        self.decisions = [0] * len(self.nodes)  # per node, drives its epsilon
+        self.trace: list | None = None  # set to [] to record ("enter"/"exit"/"act", depth, name)
+        self._cache: list[dict] = [{} for _ in self.nodes]
+        self.reset()
+
+    # ================================================================= abstractions
+    def _info(self, nid: int, s) -> tuple:
+        """For composite node ``nid`` in state ``s``: ((slot, child, key), ...) of the
+        children that may start in ``s`` (a composite child whose T holds is excluded)."""
+        cache = self._cache[nid]
+        if self.cache_keys:
+            hit = cache.get(s)
+            if hit is not None:
+                return hit
+        nodes = self.nodes
+        out = []
+        for slot in nodes[nid].slots:
+            child = slot.target if slot.resolve is None else slot.resolve(s)
+            c = nodes[child]
+            if c.primitive or not c.terminal(s):
+                out.append((slot.index, child, slot.key(s)))
+        out = tuple(out)
+        if self.cache_keys:
+            cache[s] = out
+        return out
+
+    def _leaf_key(self, nid: int, s):
+        if self.cache_keys:
+            cache = self._cache[nid]
+            k = cache.get(s, cache)
+            if k is cache:
+                k = cache[s] = self.nodes[nid].key(s)
+            return k
+        return self.nodes[nid].key(s)
+
+    def _qkey(self, key, depth: int, ctx):
+        """The Q-node key; at joint depths it carries the others' subtasks ``ctx[depth]``."""
+        return (key, ctx[depth]) if depth < self.joint_levels else key
+
+    def _context(self) -> tuple:
+        if self.joint_levels == 0 or self.context is None:
+            return ()
+        return tuple(self.context(d) for d in range(self.joint_levels))
+
+    # ================================================================= values
+    def _evaluate(self, nid: int, s, depth: int, ctx) -> float:
+        """V(i, s): recursive evaluation of the MAXQ graph (Dietterich's EvaluateMaxNode)."""
+        node = self.nodes[nid]
+        if node.primitive:
+            return self.values.V[nid].get(self._leaf_key(nid, s), self.values.init)
+        j = self._greedy(nid, s, depth, ctx)
+        if j is None:
+            return 0.0
+        return j[3] + j[4]
+
+    def _greedy(self, nid: int, s, depth: int, ctx):
+        """argmax_j [V(j,s) + C~(i,s,j)] -> (slot, child, key, V(j,s), C(i,s,j)) or None."""
+        C, Ct, init = self.values.C[nid], self.values.Ct[nid], self.values.init
+        best = None
+        best_q = -math.inf
+        for slot, child, key in self._info(nid, s):
+            k = self._qkey(key, depth, ctx)
+            v = self._evaluate(child, s, depth + 1, ctx)
+            q = v + Ct[slot].get(k, init)
+            if q > best_q:
+                best_q = q
+                best = (slot, child, k, v, C[slot].get(k, init))
+        return best
+
+    def value(self, task: str, state, context: Hashable = None) -> float:
+        """V(task, state) under the current tables (the projected value function).
+
+        ``context``: the other agents' subtasks at the joint level(s) (multi-agent only),
+        one entry per joint depth.
+        """
+        node = self.h.by_name[task]
+        return self._evaluate(node.id, state, self.h.depth[node.id], self._ctx_arg(context))
+
+    def completion(self, task: str, state, child: str, context: Hashable = None) -> float:
+        """C(task, state, child): ``child`` is a Q-node label ("Navigate(source)") or the
+        name of the node it runs in ``state`` ("Navigate(R)")."""
+        node = self.h.by_name[task]
+        depth = self.h.depth[node.id]
+        for slot in node.slots:
+            if slot.label == child or self.nodes[slot.node(state)].name == child:
+                key = self._qkey(slot.key(state), depth, self._ctx_arg(context))
+                return self.values.completion(node.id, slot.index, key)
+        raise KeyError(f"{child!r} is not a child of {task!r}")
+
+    def _ctx_arg(self, context) -> tuple:
+        if self.joint_levels == 0:
+            return ()
+        if context is None:
+            raise ValueError("this learner has joint levels: give the others' subtasks as context")
+        return tuple(context)
+
+    def num_values(self) -> int:
+        return self.values.num_values()
+
+    # ================================================================= acting
+    def reset(self) -> None:
+        """Start of an episode: an empty stack and trajectory."""
+        self.stack: list[Frame] = []
+        self.traj_s: list = []  # states at which primitives were executed
+        self.traj_g: list[float] = []  # discount of each executed primitive
+        self.traj_c: list[tuple] = []  # the joint context at each of those states
+        self.offset = 0  # trajectory index of traj_*[0] (trimmed from the front)
+        self._last = None  # (primitive node, state, context) awaiting observe()
+
+    def current_subtask(self, depth: int) -> str | None:
+        """Name of the subtask this agent executes at stack depth ``depth`` (None if none)."""
+        if depth < len(self.stack) and self.stack[depth].child >= 0:
+            return self.nodes[self.stack[depth].child].task
+        return None
+
+    def _choose(self, frame: Frame, s, depth: int, ctx) -> tuple:
+        nid = frame.node
+        if self.training:
+            t = self.decisions[nid]
+            self.decisions[nid] = t + 1
+            eps = self.epsilon(t)
+            if eps > 0.0 and self.rng.random() < eps:
+                info = self._info(nid, s)
+                if not info:
+                    raise HierarchyError(f"task {self.nodes[nid].name!r} has no available child in state {s!r}")
+                slot, child, _ = info[int(self.rng.integers(len(info)))]
+                return slot, child
+        best = self._greedy(nid, s, depth, ctx)
+        if best is None:
+            raise HierarchyError(f"task {self.nodes[nid].name!r} has no available child in state {s!r}")
+        return best[0], best[1]
+
+    def act(self, obs, polled: bool = False) -> Any:
+        """The primitive action to execute in ``obs``: descend from the innermost active task.
+
+        ``polled=True`` (evaluation only) re-chooses greedily from the root at every step
+        (Dietterich's polled execution) instead of running subtasks to termination.
+        """
+        if self._last is not None:
+            raise RuntimeError("act() called twice without observe()")
+        if polled:
+            if self.training:
+                raise RuntimeError("polled execution is for evaluation (training=False)")
+            self.stack = []
+        if not self.stack:
+            self.stack.append(Frame(self.h.root))
+            if self.trace is not None:
+                self.trace.append(("enter", 0, self.nodes[self.h.root].name))
+        ctx = self._context()
+        t_now = self.offset + len(self.traj_s)
+        depth = len(self.stack) - 1
+        frame = self.stack[-1]
+        while True:
+            if frame.slot < 0:
+                frame.slot, frame.child = self._choose(frame, obs, depth, ctx)
+                frame.child_start = t_now
+            child = self.nodes[frame.child]
+            if self.trace is not None:
+                self.trace.append(("act" if child.primitive else "enter", depth + 1, child.name))
+            if child.primitive:
+                break
+            frame = Frame(child.id)
+            self.stack.append(frame)
+            depth += 1
+        self._last = (frame.child, obs, ctx)
+        return child.action
+
+    # ================================================================= learning
+    def observe(
+        self,
+        reward: float,
+        obs,
+        terminated: bool,
+        truncated: bool = False,
+        *,
+        discount: float | None = None,
+        events: frozenset = frozenset(),
+    ) -> None:
+        """The primitive chosen by ``act`` ended in ``obs`` with ``reward``: learn, pop ended tasks.
+
+        ``terminated``: the environment's episode ended (every task is done in ``obs``).
+        ``truncated``: a time limit cut the episode; what completed at this step is learned
+        from, the unfinished subtasks above are dropped without an update.
+        """
+        prim, s, ctx = self._last
+        self._last = None
+        g = self.gamma if discount is None else float(discount)
+        if self.training:
+            self._update_leaf(prim, s, reward)
+        self.traj_s.append(s)
+        self.traj_g.append(g)
+        self.traj_c.append(ctx)
+
+        stack = self.stack
+        nodes = self.nodes
+        # The highest task whose termination holds ends, and every task below it.
+        ended = [terminated or nodes[f.node].ends(obs, events) for f in stack]
+        ends = ended.index(True) if True in ended else len(stack)
+        ctx_end = self._context() if self.joint_levels else ()
+        # Frames from the innermost up to ends-1 see their child end now.
+        for d in range(len(stack) - 1, max(ends - 1, 0) - 1, -1):
+            frame = stack[d]
+            if self.training:
+                self._update(frame, d, obs, ended[d], ctx_end)
+            if d >= ends:
+                if self.trace is not None:
+                    self.trace.append(("exit", d, nodes[frame.node].name))
+                stack.pop()
+            else:
+                frame.slot = frame.child = -1
+        if terminated or truncated or not stack:
+            self.stack = []
+            self._clear_trajectory()
+        elif len(self.traj_s) > 4096:
+            self._trim()
+
+    def _update_leaf(self, prim: int, s, reward: float) -> None:
+        """V(a,s) <- (1-alpha) V(a,s) + alpha r."""
+        table = self.values.V[prim]
+        k = self._leaf_key(prim, s)
+        table[k] = (1.0 - self.alpha) * table.get(k, self.values.init) + self.alpha * reward
+
+    def _update(self, frame: Frame, depth: int, s1, done: bool, ctx_end) -> None:
+        """SMDP update of C and C~ at frame's Q node, for every state its child visited."""
+        nid, slot = frame.node, frame.slot
+        vals = self.values
+        if done:
+            tgt_c, tgt_ct = 0.0, self.nodes[nid].pseudo_reward(s1)
+        else:
+            best = self._greedy(nid, s1, depth, ctx_end)
+            if best is None:  # nothing can run in s1 under this task: no sample to learn from
+                return
+            slot1, _, k1, v1, c1 = best
+            tgt_c = v1 + c1
+            tgt_ct = v1 + vals.Ct[nid][slot1].get(k1, vals.init)
+        C = vals.C[nid][slot]
+        Ct = vals.Ct[nid][slot]
+        separate = Ct is not C
+        alpha, init = self.alpha, vals.init
+        key_of = self.nodes[nid].slots[slot].key
+        joint = depth < self.joint_levels
+        traj_s, traj_g, traj_c = self.traj_s, self.traj_g, self.traj_c
+        g = 1.0
+        for i in range(len(traj_s) - 1, frame.child_start - self.offset - 1, -1):
+            g *= traj_g[i]
+            key = key_of(traj_s[i])
+            if joint:
+                key = (key, traj_c[i][depth])
+            C[key] = (1.0 - alpha) * C.get(key, init) + alpha * g * tgt_c
+            if separate:
+                Ct[key] = (1.0 - alpha) * Ct.get(key, init) + alpha * g * tgt_ct
+
+    def _clear_trajectory(self) -> None:
+        self.offset += len(self.traj_s)
+        self.traj_s, self.traj_g, self.traj_c = [], [], []
+
+    def _trim(self) -> None:
+        """Drop trajectory entries no active frame still needs (long, continuing tasks)."""
+        starts = [f.child_start for f in self.stack if f.slot >= 0]
+        keep_from = min(starts) if starts else self.offset + len(self.traj_s)
+        cut = keep_from - self.offset
+        if cut > 0:
+            del self.traj_s[:cut], self.traj_g[:cut], self.traj_c[:cut]
+            self.offset = keep_from
+
+    # ================================================================= checkpoints
+    def state_dict(self) -> dict:
+        return {"values": self.values.state_dict(), "decisions": list(self.decisions)}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.values.load_state_dict(state["values"])
+        self.decisions = list(state["decisions"])

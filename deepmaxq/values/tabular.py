@@ -1,0 +1,86 @@
+"""Tabular value store: the completion tables C and C~ per Q node, and V per primitive.
+
+Tables are dicts from an abstracted-state key to a float, grown on first visit, so the
+number of values stored is exactly the number of abstract states a Q node has seen
+(Dietterich's count: 632 on Taxi with his safe abstractions).
+"""
+
+from __future__ import annotations
+
+import ast
+
+from typing import Hashable
+
+from deepmaxq.hierarchy import Hierarchy
+
+
+class TabularValues:
+    """``C[i][slot]``, ``Ct[i][slot]`` (C~) and ``V[a]`` as dicts over abstract keys.
+
+    ``init`` is the value of a key never updated (0 is optimistic for negative rewards).
+    C~ is kept separately only for tasks with a pseudo-reward; elsewhere ``Ct`` aliases ``C``
+    (they obey the same update, so storing both would only double the count).
+    """
+
+    def __init__(self, hierarchy: Hierarchy, init: float = 0.0):
+        self.h = hierarchy
+        self.init = float(init)
+        n = len(hierarchy.nodes)
+        self.C: list[list[dict]] = [[] for _ in range(n)]
+        self.Ct: list[list[dict]] = [[] for _ in range(n)]
+        self.V: list[dict] = [{} for _ in range(n)]
+        for node in hierarchy.composites:
+            self.C[node.id] = [{} for _ in node.slots]
+            self.Ct[node.id] = [{} for _ in node.slots] if node.has_pseudo_reward else self.C[node.id]
+
+    # ----------------------------------------------------------------- reading
+    def completion(self, node: int, slot: int, key: Hashable) -> float:
+        return self.C[node][slot].get(key, self.init)
+
+    def completion_tilde(self, node: int, slot: int, key: Hashable) -> float:
+        return self.Ct[node][slot].get(key, self.init)
+
+    def leaf(self, node: int, key: Hashable) -> float:
+        return self.V[node].get(key, self.init)
+
+    # ----------------------------------------------------------------- counting
+    def counts(self) -> dict[str, int]:
+        """Values stored per Q node (``"Parent/child"``) and per primitive (``"V(a)"``)."""
+        out: dict[str, int] = {}
+        for node in self.h.nodes:
+            if node.primitive:
+                out[f"V({node.name})"] = len(self.V[node.id])
+                continue
+            for slot in node.slots:
+                out[f"{node.name}/{slot.label}"] = len(self.C[node.id][slot.index])
+                if node.has_pseudo_reward:
+                    out[f"{node.name}/{slot.label}~"] = len(self.Ct[node.id][slot.index])
+        return out
+
+    def num_values(self) -> int:
+        return sum(self.counts().values())
+
+    # ----------------------------------------------------------------- checkpoints
+    def state_dict(self) -> dict:
+        """Keys as their ``repr`` (ints, strings, tuples), so a checkpoint holds only plain
+        lists and loads with ``torch.load(weights_only=True)``."""
+
+        def dump(table: dict) -> list:
+            return [[repr(k), v] for k, v in table.items()]
+
+        return {
+            "C": [[dump(t) for t in self.C[n.id]] for n in self.h.composites],
+            "Ct": [[dump(t) for t in self.Ct[n.id]] if n.has_pseudo_reward else [] for n in self.h.composites],
+            "V": [dump(self.V[n.id]) for n in self.h.primitives],
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        def load(rows: list) -> dict:
+            return {ast.literal_eval(k): v for k, v in rows}
+
+        for n, tables in zip(self.h.composites, state["C"]):
+            self.C[n.id] = [load(t) for t in tables]
+        for n, tables in zip(self.h.composites, state["Ct"]):
+            self.Ct[n.id] = [load(t) for t in tables] if n.has_pseudo_reward else self.C[n.id]
+        for n, rows in zip(self.h.primitives, state["V"]):
+            self.V[n.id] = load(rows)

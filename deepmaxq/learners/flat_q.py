@@ -45,6 +45,12 @@ class FlatQ:
     def reset(self) -> None:
         self._last = None
 
+    def episode_state(self):
+        return self._last
+
+    def set_episode_state(self, state) -> None:
+        self._last = state
+
     def _row(self, s) -> list[float]:
         row = self.Q.get(s)
         if row is None:

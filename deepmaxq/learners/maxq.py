@@ -209,6 +209,19 @@ class MaxQQ:
         self.offset = 0  # trajectory index of traj_*[0] (trimmed from the front)
         self._last = None  # (primitive node, state, context) awaiting observe()
 
+    def episode_state(self) -> tuple:
+        """The in-episode state (stack and trajectory), to set aside around an evaluation."""
+        frames = [(f.node, f.slot, f.child, f.child_start) for f in self.stack]
+        return frames, list(self.traj_s), list(self.traj_g), list(self.traj_c), self.offset, self._last
+
+    def set_episode_state(self, state: tuple) -> None:
+        frames, self.traj_s, self.traj_g, self.traj_c, self.offset, self._last = state
+        self.stack = []
+        for node, slot, child, start in frames:
+            f = Frame(node)
+            f.slot, f.child, f.child_start = slot, child, start
+            self.stack.append(f)
+
     def current_subtask(self, depth: int) -> str | None:
         """Name of the subtask this agent executes at stack depth ``depth`` (None if none)."""
         if depth < len(self.stack) and self.stack[depth].child >= 0:

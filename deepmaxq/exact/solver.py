@@ -114,7 +114,7 @@ def solve(hierarchy: Hierarchy, P, n_states: int, gamma: float = 1.0, tol: float
                 if term[s]:
                     continue
                 c = slot.node(s)
-                if nodes[c].primitive or not nodes[c].terminal(s):
+                if nodes[c].can_start(s):
                     Vs[s, slot.index] = V[c][s]
                     Ms[slot.index, s] = Mx[c][s]
         active = ~term

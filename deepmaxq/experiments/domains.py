@@ -18,22 +18,48 @@ from deepmaxq.errors import ConfigError
 class Domain:
     """How the experiments layer drives one environment.
 
-    make_env(kwargs, seed): a gymnasium env (single-agent domains).
+    make_driver(kwargs, agent, seed): the env wrapped in a driver (see ``drivers``).
     hierarchy(kwargs): the domain's MAXQ task graph.
     actions(kwargs): the primitive actions (for flat Q).
+    n_agents(kwargs): how many learners act in it.
     evaluate(agent, kwargs, cfg): greedy evaluation -> the summary's ``eval`` dict.
-    start_state(env, seed): a start state for ``deepmaxq trace``.
+    trace(agent, kwargs, seed): the greedy hierarchical policy as text lines (Fig. 6).
     """
 
     name: str
-    make_env: Callable[[dict, int], Any]
+    make_driver: Callable[[dict, Any, int], Any]
     hierarchy: Callable[[dict], Any]
     actions: Callable[[dict], list]
     evaluate: Callable[..., dict]
+    trace: Callable[..., list]
     learners: tuple[str, ...]
+    n_agents: Callable[[dict], int] = lambda kw: 1
     budget_key: str = "steps"
-    describe_state: Callable[[Any], str] = repr
     kwargs_allowed: frozenset = field(default_factory=frozenset)
+
+
+def format_trace(events: list, indent: int = 0) -> list[str]:
+    """Indent subtasks by depth; runs of one primitive are folded ("North x3")."""
+    out: list[str] = []
+    pad = "  " * indent
+    run_name, run_depth, count = None, 0, 0
+
+    def flush():
+        if run_name is not None:
+            out.append(pad + "  " * run_depth + run_name + (f" x{count}" if count > 1 else ""))
+
+    for kind, depth, name in events:
+        if kind == "act" and name == run_name and depth == run_depth:
+            count += 1
+            continue
+        flush()
+        run_name = None
+        if kind == "act":
+            run_name, run_depth, count = name, depth, 1
+        elif kind == "enter":
+            out.append(pad + "  " * depth + name)
+    flush()
+    return out
 
 
 # --------------------------------------------------------------------------- Taxi
@@ -43,6 +69,12 @@ def _taxi_env(kwargs: dict, seed: int):
     import gymnasium as gym
 
     return gym.make("Taxi-v4", **kwargs)
+
+
+def _taxi_driver(kwargs: dict, agent, seed: int):
+    from deepmaxq.experiments.drivers import GymDriver
+
+    return GymDriver(_taxi_env(kwargs, seed), agent)
 
 
 def _taxi_hierarchy(kwargs: dict):
@@ -77,24 +109,126 @@ def _taxi_evaluate(agent, kwargs: dict, cfg) -> dict:
     return {"mean_return": float(returns.mean()), "min_return": float(returns.min()), "start_states": len(returns)}
 
 
-def _taxi_state(s) -> str:
+def _taxi_trace(agent, kwargs: dict, seed: int) -> list[str]:
     from deepmaxq.envs.taxi.hierarchy import NAMES, decode
 
-    row, col, p, d = decode(int(s))
-    where = "in taxi" if p == 4 else f"at {NAMES[p]}"
-    return f"taxi at (row {row}, col {col}), passenger {where}, destination {NAMES[d]}"
+    env = _taxi_env(kwargs, seed)
+    obs, _ = env.reset(seed=seed)
+    row, col, p, d = decode(int(obs))
+    lines = [f"start: taxi at (row {row}, col {col}), passenger at {NAMES[p]}, destination {NAMES[d]}"]
+    agent.reset()
+    agent.trace = []
+    ret, term = 0.0, False
+    while True:
+        obs, r, term, trunc, _ = env.step(agent.act(obs))
+        agent.observe(r, obs, term, trunc)
+        ret += r
+        if term or trunc:
+            break
+    lines += format_trace(agent.trace)
+    lines.append(f"end: return {ret:g}" + ("" if term else " (time limit: not delivered)"))
+    return lines
+
+
+# --------------------------------------------------------------------------- trash collection
+
+
+def _trash_world(kwargs: dict, seed: int | None = None):
+    from deepmaxq.envs.trash.env import TrashWorld
+
+    return TrashWorld(n_robots=kwargs.get("n_robots", 2), seed=seed, max_steps=kwargs.get("max_steps", 1000))
+
+
+def _trash_driver(kwargs: dict, agent, seed: int):
+    from deepmaxq.experiments.drivers import ParallelDriver
+
+    return ParallelDriver(_trash_world(kwargs, seed), agent)
+
+
+def _trash_hierarchy(kwargs: dict):
+    from deepmaxq.envs.trash.hierarchy import trash_hierarchy
+
+    return trash_hierarchy(result_abstraction=kwargs.get("result_abstraction", True))
+
+
+def _trash_starts(kwargs: dict) -> list:
+    """Evaluation start states: all 124 for one robot; a fixed sample of 100 for two."""
+    world = _trash_world(kwargs)
+    starts = list(world.start_states())
+    if len(starts) > 100:
+        pick = np.random.default_rng(20240101).choice(len(starts), size=100, replace=False)
+        starts = [starts[i] for i in sorted(pick)]
+    return starts
+
+
+def _trash_evaluate(agent, kwargs: dict, cfg) -> dict:
+    """Greedy steps until both items are in the Dump, averaged over start states.
+
+    ``race_fraction``: episodes in which two robots navigated to the same can at once.
+    """
+    from deepmaxq.experiments.drivers import ParallelDriver
+
+    driver = ParallelDriver(_trash_world(kwargs, 0), agent)
+    steps, finished, races = [], 0, 0
+    for start in _trash_starts(kwargs):
+        driver.reset(start=start)
+        raced, t = False, 0
+        while True:
+            _, ended = driver.step(auto_reset=False)
+            t += 1
+            running = [x for x in agent.subtasks(0) if x in ("Nav(T1)", "Nav(T2)")]
+            raced = raced or len(running) != len(set(running))
+            if ended:
+                break
+        finished += bool(driver.last[1])
+        races += raced
+        steps.append(t)
+    n = len(steps)
+    return {"steps_to_goal": float(np.mean(steps)), "finished": finished / n, "race_fraction": races / n, "start_states": n}
+
+
+def _trash_trace(agent, kwargs: dict, seed: int) -> list[str]:
+    from deepmaxq.experiments.drivers import ParallelDriver
+
+    driver = ParallelDriver(_trash_world(kwargs, seed), agent)
+    driver.reset(start="standard")
+    for a in agent.agents:
+        a.trace = []
+    t = 0
+    while True:
+        _, ended = driver.step(auto_reset=False)
+        t += 1
+        if ended:
+            break
+    lines = []
+    for k, a in enumerate(agent.agents):
+        lines.append(f"Learned policy for robot {k}")
+        lines += format_trace(a.trace, indent=1)
+    lines.append(f"end: {t} steps" + ("" if driver.last[1] else " (time limit: not finished)"))
+    return lines
 
 
 DOMAINS: dict[str, Domain] = {
     "taxi": Domain(
         "taxi",
-        _taxi_env,
+        _taxi_driver,
         _taxi_hierarchy,
         lambda kw: list(range(6)),
         _taxi_evaluate,
+        _taxi_trace,
         learners=("maxq", "flat_q"),
-        describe_state=_taxi_state,
         kwargs_allowed=frozenset({"is_rainy", "fickle_passenger"}),
+    ),
+    "trash": Domain(
+        "trash",
+        _trash_driver,
+        _trash_hierarchy,
+        lambda kw: list(range(6)),
+        _trash_evaluate,
+        _trash_trace,
+        learners=("maxq", "flat_q", "coop", "selfish"),
+        n_agents=lambda kw: kw.get("n_robots", 2),
+        kwargs_allowed=frozenset({"n_robots", "max_steps", "result_abstraction"}),
     ),
 }
 
@@ -119,5 +253,12 @@ def check_config(cfg) -> None:
         )
     if getattr(cfg.budget, dom.budget_key) is None:
         raise ConfigError(f"config key 'budget.{dom.budget_key}' is required for {dom.name}")
+    n = dom.n_agents(cfg.env.kwargs)
+    if not isinstance(n, int) or n < 1:
+        raise ConfigError(f"config: {dom.name} needs at least one agent (got {n!r})")
+    if cfg.learner.name in ("coop", "selfish") and n < 2:
+        raise ConfigError(f"config key 'learner.name': {cfg.learner.name} needs at least 2 agents (this env has {n})")
+    if cfg.learner.name == "maxq" and n != 1:
+        raise ConfigError(f"config key 'learner.name': maxq is single-agent; use coop or selfish for {n} agents")
     if cfg.mode == "neural" and cfg.learner.name not in ("maxq", "coop", "selfish"):
         raise ConfigError("config key 'mode': neural runs MAXQ learners only (maxq, coop, selfish)")

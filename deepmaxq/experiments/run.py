@@ -22,22 +22,33 @@ from deepmaxq.experiments.config import RunConfig, dump_config, load_config
 from deepmaxq.experiments.domains import get_domain
 from deepmaxq.learners.flat_q import FlatQ
 from deepmaxq.learners.maxq import EpsilonSchedule, MaxQQ
+from deepmaxq.learners.multi import Team, maxq_team
 
 
 def build_agent(cfg: RunConfig, rng: np.random.Generator):
-    """The learner a config names, with its exploration drawn from ``rng``."""
+    """The learner (or team of learners) a config names, exploring with draws from ``rng``."""
     dom = get_domain(cfg.env.id)
     lc = cfg.learner
+    n = dom.n_agents(cfg.env.kwargs)
     eps = EpsilonSchedule(**lc.epsilon.model_dump())
-    common = dict(alpha=lc.alpha, gamma=lc.gamma, epsilon=eps, rng=rng, init=lc.init)
+    common = dict(alpha=lc.alpha, gamma=lc.gamma, epsilon=eps, init=lc.init)
     if lc.name == "flat_q":
-        return FlatQ(dom.actions(cfg.env.kwargs), **common)
+        actions = dom.actions(cfg.env.kwargs)
+        if n == 1 and dom.name == "taxi":
+            return FlatQ(actions, rng=rng, **common)
+        return Team([FlatQ(actions, rng=r, **common) for r in rng.spawn(n)])
     hierarchy = dom.hierarchy(cfg.env.kwargs)
+    if lc.name in ("coop", "selfish"):
+        return maxq_team(
+            hierarchy, n, kind=lc.name, joint_levels=lc.joint_levels, share_tables=lc.share_tables, rng=rng, **common
+        )
     if cfg.mode == "neural":
         from deepmaxq.learners.neural_maxq import build_neural_maxq
 
-        return build_neural_maxq(hierarchy, neural=cfg.neural, seed=cfg.seed, **common)
-    return MaxQQ(hierarchy, **common)
+        agent = build_neural_maxq(hierarchy, neural=cfg.neural, seed=cfg.seed, rng=rng, **common)
+    else:
+        agent = MaxQQ(hierarchy, rng=rng, **common)
+    return agent if dom.name == "taxi" else Team([agent])
 
 
 @contextmanager
@@ -108,56 +119,57 @@ def _train(cfg: RunConfig, run_dir: Path, progress: bool | None) -> dict:
     dom = get_domain(cfg.env.id)
     rng = np.random.default_rng(cfg.seed)
     agent = build_agent(cfg, rng)
-    env = dom.make_env(cfg.env.kwargs, cfg.seed)
+    driver = dom.make_driver(cfg.env.kwargs, agent, cfg.seed)
     logger = _Logger(run_dir, cfg.logger.tensorboard)
-    budget = int(cfg.budget.steps)
-    every = int(cfg.eval.every)
-    ckpt_every = int(cfg.checkpoint.every) if cfg.checkpoint.every else None
+    budget = float(getattr(cfg.budget, dom.budget_key))
+    every = float(cfg.eval.every)
+    ckpt_every = float(cfg.checkpoint.every) if cfg.checkpoint.every else None
     show = sys.stderr.isatty() if progress is None else progress
-    bar = tqdm(total=budget, disable=not show, unit="step", desc=f"{cfg.env.id}/{cfg.learner.name}")
+    bar = tqdm(total=budget, disable=not show, unit=dom.budget_key, desc=f"{cfg.env.id}/{cfg.learner.name}")
     t0 = time.perf_counter()
     eval_wall = 0.0
-    obs, _ = env.reset(seed=cfg.seed)
-    agent.reset()
-    episodes = 0
+    driver.reset(seed=cfg.seed)
+    done = 0.0  # budget units spent (primitive steps or simulated seconds)
+    steps = episodes = 0
+    next_eval, next_ckpt = every, ckpt_every
     last_eval = None
-    for step in range(1, budget + 1):
-        a = agent.act(obs)
-        obs, r, term, trunc, _ = env.step(a)
-        agent.observe(r, obs, term, trunc)
-        if term or trunc:
-            episodes += 1
-            obs, _ = env.reset()
-            agent.reset()
-        if step % every == 0 or step == budget:
+    while done < budget:
+        units, ended = driver.step()
+        done += units
+        steps += 1
+        episodes += ended
+        if done >= next_eval or done >= budget:
+            next_eval += every
             te = time.perf_counter()
             with greedy(agent):
                 last_eval = dom.evaluate(agent, cfg.env.kwargs, cfg)
             eval_wall += time.perf_counter() - te
-            row = {"step": step, "episodes": episodes, "wall_s": time.perf_counter() - t0, **last_eval}
+            row = {dom.budget_key: done, "episodes": episodes, "wall_s": time.perf_counter() - t0, **last_eval}
             row["charts/values_stored"] = agent.num_values()
             if hasattr(agent, "metrics"):
                 row.update(agent.metrics())
-            logger.log(step, row)
+            logger.log(int(done), row)
             bar.set_postfix({k: round(v, 3) for k, v in last_eval.items() if isinstance(v, float)})
-        if ckpt_every and step % ckpt_every == 0 and step != budget:
-            checkpoint.save(run_dir, step, {"step": step, "agent": agent.state_dict()}, cfg.checkpoint.keep)
-        if step % 1000 == 0:
-            bar.update(1000)
+        if next_ckpt is not None and done >= next_ckpt and done < budget:
+            next_ckpt += ckpt_every
+            checkpoint.save(run_dir, int(done), {"done": done, "agent": agent.state_dict()}, cfg.checkpoint.keep)
+        if steps % 1000 == 0:
+            bar.update(done - bar.n)
     bar.update(budget - bar.n)
     bar.close()
     logger.close()
     wall = time.perf_counter() - t0
-    checkpoint.save(run_dir, budget, {"step": budget, "agent": agent.state_dict()}, cfg.checkpoint.keep)
+    checkpoint.save(run_dir, int(done), {"done": done, "agent": agent.state_dict()}, cfg.checkpoint.keep)
     summary = {
         "env": cfg.env.id,
         "learner": cfg.learner.name,
         "mode": cfg.mode,
         "seed": cfg.seed,
-        "primitive_steps": budget,
+        "primitive_steps": steps if dom.budget_key == "steps" else driver.primitive_steps,
+        dom.budget_key: done,
         "episodes": episodes,
         "wall_s": wall,
-        "train_steps_per_s": budget / max(wall - eval_wall, 1e-9),
+        "train_steps_per_s": steps / max(wall - eval_wall, 1e-9),
         "values_stored": agent.num_values(),
         "eval": last_eval,
     }
@@ -194,49 +206,10 @@ def evaluate(run_dir: str | Path) -> dict:
     return get_domain(cfg.env.id).evaluate(agent, cfg.env.kwargs, cfg)
 
 
-def trace(run_dir: str | Path, seed: int = 0, max_steps: int = 200) -> str:
+def trace(run_dir: str | Path, seed: int = 0) -> str:
     """The greedy hierarchical policy from a start state as an indented trace (Fig. 6)."""
     agent = load(run_dir)
     cfg = agent.config
-    dom = get_domain(cfg.env.id)
-    if not isinstance(agent, MaxQQ):
+    if not all(isinstance(a, MaxQQ) for a in getattr(agent, "agents", [agent])):
         raise RunDirError(f"{str(run_dir)!r} is a flat learner: it has no hierarchy to trace")
-    env = dom.make_env(cfg.env.kwargs, seed)
-    obs, _ = env.reset(seed=seed)
-    lines = [f"start: {dom.describe_state(obs)}"]
-    agent.reset()
-    agent.trace = []
-    ret = 0.0
-    for _ in range(max_steps):
-        obs, r, term, trunc, _ = env.step(agent.act(obs))
-        agent.observe(r, obs, term, trunc)
-        ret += r
-        if term or trunc:
-            break
-    lines += format_trace(agent.trace)
-    lines.append(f"end: return {ret:g}" + ("" if term else " (not finished)"))
-    return "\n".join(lines)
-
-
-def format_trace(events: list) -> list[str]:
-    """Indent subtasks by depth; runs of one primitive are folded ("North x3")."""
-    out: list[str] = []
-    run_name, run_depth, count = None, 0, 0
-
-    def flush():
-        if run_name is not None:
-            out.append("  " * run_depth + run_name + (f" x{count}" if count > 1 else ""))
-
-    for kind, depth, name in events:
-        if kind == "act" and name == run_name and depth == run_depth:
-            count += 1
-            continue
-        flush()
-        run_name = None
-        if kind == "act":
-            run_name, run_depth, count = name, depth, 1
-        elif kind == "enter":
-            out.append("  " * depth + name)
-    flush()
-    return out
-
+    return "\n".join(get_domain(cfg.env.id).trace(agent, cfg.env.kwargs, seed))

@@ -38,11 +38,15 @@ class Primitive:
 
     ``abstraction`` maps a state to the variables that the expected one-step reward
     ``V(a, s)`` depends on (default: the whole state).
+    ``available(s)``: where the action may be chosen (an action mask; default: everywhere).
+    Not in Dietterich's MAXQ, where an illegal action is only discouraged by its reward; a
+    mask keeps a greedy policy from looping on a no-op whose value it has never learned.
     """
 
     name: str
     action: Any
     abstraction: Abstraction | None = None
+    available: Callable[[State], bool] | None = None
 
 
 @dataclass(frozen=True)
@@ -117,6 +121,14 @@ class Node:
     _terminal: Callable[[State], bool] | None = None
     _ends_on: Callable[[frozenset], bool] | None = None
     _pseudo: Callable[[State], float] | None = None
+    _available: Callable[[State], bool] | None = None
+
+    def can_start(self, s: State) -> bool:
+        """Whether a parent may choose this node in ``s``: a task whose T holds may not, nor
+        a primitive outside its ``available`` set."""
+        if self.primitive:
+            return self._available is None or bool(self._available(s))
+        return not self.terminal(s)
 
     def terminal(self, s: State) -> bool:
         """T_i(s) as a state predicate; primitives are never 'terminal' before running."""
@@ -201,8 +213,9 @@ class Hierarchy:
             raise HierarchyError(f"root {root!r} cannot be parameterised")
         for d in defs.values():
             if isinstance(d, Primitive):
-                if d.abstraction is not None and not callable(d.abstraction):
-                    raise HierarchyError(f"primitive {d.name!r}: abstraction is not a function")
+                for fname in ("abstraction", "available"):
+                    if getattr(d, fname) is not None and not callable(getattr(d, fname)):
+                        raise HierarchyError(f"primitive {d.name!r}: {fname} is not a function")
                 continue
             self._validate_task(d)
         # Cycles: depth-first search over the child relation.
@@ -272,7 +285,9 @@ class Hierarchy:
         nid = len(self.nodes)
         self._ids[key] = nid
         if isinstance(d, Primitive):
-            node = Node(nid, d.name, d.name, None, True, action=d.action, key=d.abstraction or (lambda s: s))
+            node = Node(
+                nid, d.name, d.name, None, True, action=d.action, key=d.abstraction or (lambda s: s), _available=d.available
+            )
             self.nodes.append(node)
             return nid
         par = d.params is not None

@@ -108,7 +108,7 @@ class MaxQQ:
     # ================================================================= abstractions
     def _info(self, nid: int, s) -> tuple:
         """For composite node ``nid`` in state ``s``: ((slot, child, key), ...) of the
-        children that may start in ``s`` (a composite child whose T holds is excluded)."""
+        children that may start in ``s`` (``Node.can_start``)."""
         cache = self._cache[nid]
         if self.cache_keys:
             hit = cache.get(s)
@@ -118,8 +118,7 @@ class MaxQQ:
         out = []
         for slot in nodes[nid].slots:
             child = slot.target if slot.resolve is None else slot.resolve(s)
-            c = nodes[child]
-            if c.primitive or not c.terminal(s):
+            if nodes[child].can_start(s):
                 out.append((slot.index, child, slot.key(s)))
         out = tuple(out)
         if self.cache_keys:
@@ -208,14 +207,16 @@ class MaxQQ:
         self.traj_c: list[tuple] = []  # the joint context at each of those states
         self.offset = 0  # trajectory index of traj_*[0] (trimmed from the front)
         self._last = None  # (primitive node, state, context) awaiting observe()
+        # The subtask last started at each joint depth: what this agent tells the others.
+        self.started: list[str | None] = [None] * self.joint_levels
 
     def episode_state(self) -> tuple:
         """The in-episode state (stack and trajectory), to set aside around an evaluation."""
         frames = [(f.node, f.slot, f.child, f.child_start) for f in self.stack]
-        return frames, list(self.traj_s), list(self.traj_g), list(self.traj_c), self.offset, self._last
+        return frames, list(self.traj_s), list(self.traj_g), list(self.traj_c), self.offset, self._last, list(self.started)
 
     def set_episode_state(self, state: tuple) -> None:
-        frames, self.traj_s, self.traj_g, self.traj_c, self.offset, self._last = state
+        frames, self.traj_s, self.traj_g, self.traj_c, self.offset, self._last, self.started = state
         self.stack = []
         for node, slot, child, start in frames:
             f = Frame(node)
@@ -223,9 +224,9 @@ class MaxQQ:
             self.stack.append(f)
 
     def current_subtask(self, depth: int) -> str | None:
-        """Name of the subtask this agent executes at stack depth ``depth`` (None if none)."""
+        """Name of the subtask this agent executes below stack depth ``depth`` (None if none)."""
         if depth < len(self.stack) and self.stack[depth].child >= 0:
-            return self.nodes[self.stack[depth].child].task
+            return self.nodes[self.stack[depth].child].name
         return None
 
     def _choose(self, frame: Frame, s, depth: int, ctx) -> tuple:
@@ -269,6 +270,8 @@ class MaxQQ:
             if frame.slot < 0:
                 frame.slot, frame.child = self._choose(frame, obs, depth, ctx)
                 frame.child_start = t_now
+                if depth < len(self.started):
+                    self.started[depth] = self.nodes[frame.child].name
             child = self.nodes[frame.child]
             if self.trace is not None:
                 self.trace.append(("act" if child.primitive else "enter", depth + 1, child.name))

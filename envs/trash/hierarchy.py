@@ -66,7 +66,7 @@ the other robot) Root's two rows grow five-fold: 3 x 70 + 2 x 8,680, 19,064 in a
 
 from __future__ import annotations
 
-from deepmaxq.envs.trash.env import EAST, IN_DUMP, NORTH, PICK, PUT, SOUTH, TARGETS, WEST, TrashWorld
+from deepmaxq.envs.trash.env import AT_CAN, CARRIED_BY_ME, EAST, IN_DUMP, NORTH, PICK, PUT, SOUTH, TARGETS, WEST, TrashWorld
 from deepmaxq.hierarchy import Child, Hierarchy, Primitive, Task
 
 NAV_LABELS = {"T1": "NavT1", "T2": "NavT2", "Dump": "NavDump"}
@@ -100,6 +100,16 @@ def trash_hierarchy(world: TrashWorld | None = None, *, result_abstraction: bool
     def after_nav(s) -> tuple:
         return (s[1], s[2])
 
+    def pick_works(s) -> bool:
+        """Pick is offered only where it picks something up (hands empty, at a full can)."""
+        if CARRIED_BY_ME in (s[1], s[2]):
+            return False
+        return (s[0] == target_cell["T1"] and s[1] == AT_CAN) or (s[0] == target_cell["T2"] and s[2] == AT_CAN)
+
+    def put_works(s) -> bool:
+        """Put is offered only at the Dump while carrying an item."""
+        return s[0] == target_cell["Dump"] and CARRIED_BY_ME in (s[1], s[2])
+
     nav_q = None if not result_abstraction else after_nav
     return Hierarchy(
         "Root",
@@ -121,7 +131,7 @@ def trash_hierarchy(world: TrashWorld | None = None, *, result_abstraction: bool
             Primitive("South", SOUTH, abstraction=_nothing),
             Primitive("East", EAST, abstraction=_nothing),
             Primitive("West", WEST, abstraction=_nothing),
-            Primitive("Pick", PICK, abstraction=_nothing),
-            Primitive("Put", PUT, abstraction=_nothing),
+            Primitive("Pick", PICK, abstraction=_nothing, available=pick_works),
+            Primitive("Put", PUT, abstraction=_nothing, available=put_works),
         ],
     )

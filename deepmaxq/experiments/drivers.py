@@ -1,0 +1,57 @@
+"""Drivers: the loop that feeds an environment's steps to its learner(s), one step at a time.
+
+``step()`` executes one decision round and returns ``(units, episode_ended)``, where units
+are what the budget counts (primitive steps, or simulated seconds in continuous time).
+"""
+
+from __future__ import annotations
+
+
+class GymDriver:
+    """One learner on a gymnasium env (Taxi)."""
+
+    def __init__(self, env, agent):
+        self.env, self.agent = env, agent
+        self.obs = None
+
+    def reset(self, seed: int | None = None, **options) -> None:
+        self.obs, _ = self.env.reset(seed=seed, options=options or None)
+        self.agent.reset()
+
+    def step(self) -> tuple[float, bool]:
+        obs, r, term, trunc, _ = self.env.step(self.agent.act(self.obs))
+        self.agent.observe(r, obs, term, trunc)
+        self.last = (r, term, trunc)
+        if term or trunc:
+            self.reset()
+            return 1.0, True
+        self.obs = obs
+        return 1.0, False
+
+
+class ParallelDriver:
+    """A team on a world where every agent acts at every step (trash collection).
+
+    ``world.step(actions) -> (observations, reward, terminated, truncated, info)`` with
+    ``info["events"][k]`` the events of agent k.
+    """
+
+    def __init__(self, world, team):
+        self.world, self.team = world, team
+        self.obs = None
+        self.last = None
+
+    def reset(self, seed: int | None = None, start=None) -> None:
+        self.obs, _ = self.world.reset(seed=seed, start=start)
+        self.team.reset()
+
+    def step(self, auto_reset: bool = True) -> tuple[float, bool]:
+        obs, r, term, trunc, info = self.world.step(self.team.act(self.obs))
+        self.team.observe(r, obs, term, trunc, events=info.get("events"))
+        self.last = (r, term, trunc)
+        self.obs = obs
+        if term or trunc:
+            if auto_reset:
+                self.reset()
+            return 1.0, True
+        return 1.0, False

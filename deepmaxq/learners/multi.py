@@ -1,0 +1,148 @@
+"""Multi-agent MAXQ: a team of MAXQ-Q learners sharing one hierarchy (the paper's Sec. 3).
+
+* ``coop`` — cooperative multi-agent MAXQ. At the joint levels (stack depth < ``joint_levels``;
+  1 = the children of Root) agent j's completion function is over joint subtasks,
+  ``C^j(i, s, a^j, a^-j)``: its Q-node key is its own abstracted state plus the subtasks
+  ``a^-j`` the other agents run at that level (Eq. 2). Agents tell each other only which
+  joint-level subtask they start; nothing of their primitives, states or locations. The
+  SMDP update of a joint completion value keys the start state with the others' subtasks at
+  the start and bootstraps from the others' subtasks at the end (``MaxQQ.observe``).
+* ``selfish`` — the same hierarchy and learner, no knowledge of the others at all.
+
+Choice the paper leaves open: what ``a^-k`` is while agent k is between two subtasks (it has
+ended one and not yet chosen the next, e.g. when several agents decide at the same instant
+and are served in index order). We use the subtask k *last started* at that level, and a
+marker ``None`` only before k's first choice: k's last subtask is the best summary of k's
+situation that costs no extra message.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+
+from deepmaxq.hierarchy import Hierarchy
+from deepmaxq.learners.maxq import EpsilonSchedule, MaxQQ
+from deepmaxq.values.tabular import TabularValues
+
+KINDS = ("coop", "selfish")
+
+
+class Team:
+    """Learners acting side by side (any with the ``act``/``observe`` interface).
+
+    With ``shared=True`` every agent holds the same value tables: the state dict keeps them
+    once, and the values are counted once.
+    """
+
+    def __init__(self, agents: Sequence, shared: bool = False):
+        if not agents:
+            raise ValueError("a team needs at least one agent")
+        self.agents = list(agents)
+        self.share_tables = shared
+
+    # -------------------------------------------------------------- team-wide views
+    def act(self, observations: Sequence) -> list:
+        """One action per agent, each from its own observation."""
+        return [a.act(o) for a, o in zip(self.agents, observations)]
+
+    def observe(self, reward, observations: Sequence, terminated: bool, truncated: bool = False, *, events=None) -> None:
+        """Every agent sees the team reward and its own next observation and events."""
+        for k, (a, o) in enumerate(zip(self.agents, observations)):
+            a.observe(reward, o, terminated, truncated, events=events[k] if events else frozenset())
+
+    @property
+    def training(self) -> bool:
+        return self.agents[0].training
+
+    @training.setter
+    def training(self, flag: bool) -> None:
+        for a in self.agents:
+            a.training = flag
+
+    def reset(self) -> None:
+        for a in self.agents:
+            a.reset()
+
+    def subtasks(self, depth: int = 0) -> list[str | None]:
+        """The subtask each agent runs below ``depth`` now."""
+        return [a.current_subtask(depth) for a in self.agents]
+
+    def num_values(self) -> int:
+        if self.share_tables:
+            return self.agents[0].num_values()
+        return sum(a.num_values() for a in self.agents)
+
+    def episode_state(self) -> list:
+        return [a.episode_state() for a in self.agents]
+
+    def set_episode_state(self, states: Sequence) -> None:
+        for a, s in zip(self.agents, states):
+            a.set_episode_state(s)
+
+    def state_dict(self) -> dict:
+        if self.share_tables:
+            return {"shared": self.agents[0].state_dict(), "decisions": [a.decisions for a in self.agents]}
+        return {"agents": [a.state_dict() for a in self.agents]}
+
+    def load_state_dict(self, state: dict) -> None:
+        if self.share_tables:
+            self.agents[0].load_state_dict(state["shared"])
+            for a, d in zip(self.agents, state["decisions"]):
+                a.values = self.agents[0].values
+                a.decisions = list(d)
+            return
+        for a, s in zip(self.agents, state["agents"]):
+            a.load_state_dict(s)
+
+
+def maxq_team(
+    hierarchy: Hierarchy,
+    n_agents: int,
+    *,
+    kind: str = "coop",
+    joint_levels: int = 1,
+    share_tables: bool = False,
+    alpha: float = 0.25,
+    gamma: float = 1.0,
+    epsilon: EpsilonSchedule | None = None,
+    rng: np.random.Generator | None = None,
+    init: float = 0.0,
+    cache_keys: bool = True,
+) -> Team:
+    """``n_agents`` MAXQ-Q learners over one hierarchy: ``coop`` (joint levels) or ``selfish``.
+
+    Each agent draws its exploration from its own generator spawned from ``rng``.
+    """
+    if kind not in KINDS:
+        raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
+    levels = joint_levels if kind == "coop" else 0
+    rngs = (rng if rng is not None else np.random.default_rng(0)).spawn(n_agents)
+    shared = TabularValues(hierarchy, init) if share_tables else None
+    agents: list[MaxQQ] = []
+
+    def context_of(j: int):
+        """What agent j knows of the others: the subtask each last started at each joint level."""
+
+        def context(depth: int) -> tuple:
+            return tuple(a.started[depth] for k, a in enumerate(agents) if k != j)
+
+        return context
+
+    for j in range(n_agents):
+        agents.append(
+            MaxQQ(
+                hierarchy,
+                alpha=alpha,
+                gamma=gamma,
+                epsilon=epsilon,
+                rng=rngs[j],
+                init=init,
+                joint_levels=levels,
+                context=context_of(j) if levels else None,
+                cache_keys=cache_keys,
+                values=shared,
+            )
+        )
+    return Team(agents, shared=share_tables)

@@ -11,7 +11,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from deepmaxq.errors import ConfigError
+from deepmaxq.errors import ConfigError, EnvError
 
 
 @dataclass
@@ -36,6 +36,7 @@ class Domain:
     n_agents: Callable[[dict], int] = lambda kw: 1
     budget_key: str = "steps"
     kwargs_allowed: frozenset = field(default_factory=frozenset)
+    run_rule: Callable | None = None  # fixed policies: evaluate the rule a config names
 
 
 def format_trace(events: list, indent: int = 0) -> list[str]:
@@ -208,6 +209,89 @@ def _trash_trace(agent, kwargs: dict, seed: int) -> list[str]:
     return lines
 
 
+# --------------------------------------------------------------------------- AGV scheduling
+
+
+def _agv_config(kwargs: dict):
+    from deepmaxq.envs.agv.config import AGVConfig
+
+    try:
+        return AGVConfig.from_dict(kwargs)
+    except EnvError as e:
+        raise ConfigError(f"config key 'env.kwargs': {e}") from None
+
+
+def _agv_driver(kwargs: dict, agent, seed: int):
+    from deepmaxq.envs.agv.sim import AGVSim
+    from deepmaxq.experiments.drivers import EventDriver
+
+    return EventDriver(AGVSim(_agv_config(kwargs), seed), agent)
+
+
+def _agv_hierarchy(kwargs: dict):
+    from deepmaxq.envs.agv.hierarchy import agv_hierarchy
+
+    return agv_hierarchy(_agv_config(kwargs))
+
+
+EVAL_SEED = 1_000_003  # evaluation horizons use their own arrival stream, apart from training's
+
+
+def _agv_evaluate(agent, kwargs: dict, cfg) -> dict:
+    """Throughput of the greedy policy on a fresh horizon, with the capacity bound (both in
+    assemblies delivered per simulated second)."""
+    from deepmaxq.envs.agv.bound import capacity_bound
+    from deepmaxq.envs.agv.sim import AGVSim
+    from deepmaxq.experiments.drivers import EventDriver
+
+    config = _agv_config(kwargs)
+    horizon = cfg.eval.horizon or 2000.0
+    sim = AGVSim(config, EVAL_SEED + cfg.seed, horizon=horizon)
+    driver = EventDriver(sim, agent)
+    driver.reset()
+    while not driver.step()[1]:
+        pass
+    bound = capacity_bound(config)
+    tp = sim.delivered / sim.time
+    return {"throughput": tp, "capacity_bound": bound, "fraction_of_bound": tp / bound, "delivered": sim.delivered}
+
+
+def _agv_rule(cfg) -> dict:
+    from deepmaxq.envs.agv.rules import evaluate_rule
+
+    res = evaluate_rule(_agv_config(cfg.env.kwargs), cfg.learner.rule, cfg.budget.sim_time, EVAL_SEED + cfg.seed)
+    res["fraction_of_bound"] = res["throughput"] / res["capacity_bound"]
+    return res
+
+
+def _agv_trace(agent, kwargs: dict, seed: int, horizon: float = 120.0) -> list[str]:
+    """Each AGV's subtasks over the first ``horizon`` simulated seconds of a fresh run."""
+    from deepmaxq.envs.agv.sim import AGVSim
+    from deepmaxq.experiments.drivers import EventDriver
+
+    sim = AGVSim(_agv_config(kwargs), EVAL_SEED + seed, horizon=horizon)
+    driver = EventDriver(sim, agent)
+    driver.reset()
+    for a in agent.agents:
+        a.trace = []
+    while not driver.step()[1]:
+        pass
+    lines = []
+    for k, a in enumerate(agent.agents):
+        lines.append(f"Learned policy for AGV {k} (first {horizon:g} s)")
+        lines += format_trace(a.trace, indent=1)
+    lines.append(f"delivered {sim.delivered} assemblies in {sim.time:g} s")
+    return lines
+
+
+def _agv_fields() -> frozenset:
+    from dataclasses import fields
+
+    from deepmaxq.envs.agv.config import AGVConfig
+
+    return frozenset(f.name for f in fields(AGVConfig))
+
+
 DOMAINS: dict[str, Domain] = {
     "taxi": Domain(
         "taxi",
@@ -229,6 +313,19 @@ DOMAINS: dict[str, Domain] = {
         learners=("maxq", "flat_q", "coop", "selfish"),
         n_agents=lambda kw: kw.get("n_robots", 2),
         kwargs_allowed=frozenset({"n_robots", "max_steps", "result_abstraction"}),
+    ),
+    "agv": Domain(
+        "agv",
+        _agv_driver,
+        _agv_hierarchy,
+        lambda kw: list(range(8)),
+        _agv_evaluate,
+        _agv_trace,
+        learners=("maxq", "flat_q", "coop", "selfish", "rule"),
+        n_agents=lambda kw: _agv_config(kw).n_agvs,
+        budget_key="sim_time",
+        kwargs_allowed=_agv_fields(),
+        run_rule=_agv_rule,
     ),
 }
 
@@ -260,5 +357,12 @@ def check_config(cfg) -> None:
         raise ConfigError(f"config key 'learner.name': {cfg.learner.name} needs at least 2 agents (this env has {n})")
     if cfg.learner.name == "maxq" and n != 1:
         raise ConfigError(f"config key 'learner.name': maxq is single-agent; use coop or selfish for {n} agents")
+    if cfg.learner.name == "rule":
+        if dom.run_rule is None:
+            raise ConfigError(f"config key 'learner.name': {dom.name} has no dispatching rules")
+        from deepmaxq.envs.agv.rules import RULES
+
+        if cfg.learner.rule not in RULES:
+            raise ConfigError(f"config key 'learner.rule': {cfg.learner.rule!r} is not a rule (allowed: {', '.join(RULES)})")
     if cfg.mode == "neural" and cfg.learner.name not in ("maxq", "coop", "selfish"):
         raise ConfigError("config key 'mode': neural runs MAXQ learners only (maxq, coop, selfish)")

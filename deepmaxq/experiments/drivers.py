@@ -55,3 +55,46 @@ class ParallelDriver:
                 self.reset()
             return 1.0, True
         return 1.0, False
+
+
+class EventDriver:
+    """A team on an asynchronous discrete-event simulator (AGV): only agents whose action
+    ended decide. ``sim.step({agent: action}) -> [Decision]`` (see ``envs/agv/sim.py``); a
+    Decision carries the reward accrued over its interval tau and ``discount = exp(-beta tau)``.
+    Learners that take an action mask (flat Q) get the Decision's mask.
+    """
+
+    def __init__(self, sim, team):
+        self.sim, self.team = sim, team
+        self.masked = [_takes_mask(a) for a in team.agents]
+        self.pending: list = []
+        self.acted: set[int] = set()
+        self.primitive_steps = 0
+
+    def reset(self, seed: int | None = None) -> None:
+        self.pending = self.sim.reset(seed)
+        self.team.reset()
+        self.acted = set()
+
+    def step(self) -> tuple[float, bool]:
+        t0 = self.sim.time
+        agents = self.team.agents
+        for d in self.pending:  # every agent that decides now first learns from what ended
+            if d.agent in self.acted:
+                agents[d.agent].observe(d.reward, d.obs, False, discount=d.discount, events=d.events)
+        if self.sim.done:
+            return 0.0, True
+        actions = {}
+        for d in self.pending:
+            a = agents[d.agent]
+            actions[d.agent] = a.act(d.obs, mask=d.mask) if self.masked[d.agent] else a.act(d.obs)
+            self.acted.add(d.agent)
+        self.primitive_steps += len(actions)
+        self.pending = self.sim.step(actions)
+        return self.sim.time - t0, False
+
+
+def _takes_mask(agent) -> bool:
+    import inspect
+
+    return "mask" in inspect.signature(agent.act).parameters

@@ -117,6 +117,8 @@ def _train(cfg: RunConfig, run_dir: Path, progress: bool | None) -> dict:
 
     (run_dir / "config.yaml").write_text(dump_config(cfg))
     dom = get_domain(cfg.env.id)
+    if cfg.learner.name == "rule":
+        return _write_summary(run_dir, cfg, {"primitive_steps": 0, "wall_s": 0.0, "eval": dom.run_rule(cfg)})
     rng = np.random.default_rng(cfg.seed)
     agent = build_agent(cfg, rng)
     driver = dom.make_driver(cfg.env.kwargs, agent, cfg.seed)
@@ -160,19 +162,23 @@ def _train(cfg: RunConfig, run_dir: Path, progress: bool | None) -> dict:
     logger.close()
     wall = time.perf_counter() - t0
     checkpoint.save(run_dir, int(done), {"done": done, "agent": agent.state_dict()}, cfg.checkpoint.keep)
-    summary = {
-        "env": cfg.env.id,
-        "learner": cfg.learner.name,
-        "mode": cfg.mode,
-        "seed": cfg.seed,
-        "primitive_steps": steps if dom.budget_key == "steps" else driver.primitive_steps,
-        dom.budget_key: done,
-        "episodes": episodes,
-        "wall_s": wall,
-        "train_steps_per_s": steps / max(wall - eval_wall, 1e-9),
-        "values_stored": agent.num_values(),
-        "eval": last_eval,
-    }
+    return _write_summary(
+        run_dir,
+        cfg,
+        {
+            "primitive_steps": steps if dom.budget_key == "steps" else driver.primitive_steps,
+            dom.budget_key: done,
+            "episodes": episodes,
+            "wall_s": wall,
+            "train_steps_per_s": steps / max(wall - eval_wall, 1e-9),
+            "values_stored": agent.num_values(),
+            "eval": last_eval,
+        },
+    )
+
+
+def _write_summary(run_dir: Path, cfg: RunConfig, body: dict) -> dict:
+    summary = {"env": cfg.env.id, "learner": cfg.learner.name, "mode": cfg.mode, "seed": cfg.seed, **body}
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     return summary
 

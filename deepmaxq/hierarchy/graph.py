@@ -78,6 +78,9 @@ class Task:
     pseudo_reward: ``R~_i(s')`` paid on reaching a terminal state; drives the task's own
         policy through C~ but is never reported to the parent (C).
     params: the parameter domain of a parameterised task (one node per value is compiled).
+    success_reward: a pseudo-reward paid (to C~ only) when the task ends through its
+        ``ends_on`` events -- the success of an event-terminated task, which a state alone
+        cannot tell from the task becoming impossible.
     """
 
     name: str
@@ -87,6 +90,7 @@ class Task:
     abstraction: Abstraction | None = None
     pseudo_reward: Callable[..., float] | None = None
     params: Sequence[Hashable] | None = None
+    success_reward: float = 0.0
 
 
 # --------------------------------------------------------------------------- compiled form
@@ -140,12 +144,18 @@ class Node:
             return True
         return self._ends_on is not None and bool(events) and bool(self._ends_on(events))
 
-    def pseudo_reward(self, s: State) -> float:
-        return 0.0 if self._pseudo is None else float(self._pseudo(s))
+    _success: float = 0.0
+
+    def pseudo_reward(self, s: State, events: frozenset = frozenset()) -> float:
+        """R~_i(s') on ending in s' after a primitive that emitted ``events``."""
+        r = 0.0 if self._pseudo is None else float(self._pseudo(s))
+        if self._success and self._ends_on is not None and events and self._ends_on(events):
+            r += self._success
+        return r
 
     @property
     def has_pseudo_reward(self) -> bool:
-        return self._pseudo is not None
+        return self._pseudo is not None or self._success != 0.0
 
 
 def _bind(fn: Callable | None, param: Any, parameterised: bool) -> Callable | None:
@@ -300,6 +310,7 @@ class Hierarchy:
             _terminal=_bind(d.terminal, param, par),
             _ends_on=_event_predicate(d.ends_on, param, par, name),
             _pseudo=_bind(d.pseudo_reward, param, par),
+            _success=float(d.success_reward),
         )
         self.nodes.append(node)
         own_key = _bind(d.abstraction, param, par) or (lambda s: s)

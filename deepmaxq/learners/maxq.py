@@ -319,7 +319,7 @@ class MaxQQ:
         for d in range(len(stack) - 1, max(ends - 1, 0) - 1, -1):
             frame = stack[d]
             if self.training:
-                self._update(frame, d, obs, ended[d], ctx_end)
+                self._update(frame, d, obs, ended[d], ctx_end, events)
             if d >= ends:
                 if self.trace is not None:
                     self.trace.append(("exit", d, nodes[frame.node].name))
@@ -338,12 +338,12 @@ class MaxQQ:
         k = self._leaf_key(prim, s)
         table[k] = (1.0 - self.alpha) * table.get(k, self.values.init) + self.alpha * reward
 
-    def _update(self, frame: Frame, depth: int, s1, done: bool, ctx_end) -> None:
+    def _update(self, frame: Frame, depth: int, s1, done: bool, ctx_end, events: frozenset = frozenset()) -> None:
         """SMDP update of C and C~ at frame's Q node, for every state its child visited."""
         nid, slot = frame.node, frame.slot
         vals = self.values
         if done:
-            tgt_c, tgt_ct = 0.0, self.nodes[nid].pseudo_reward(s1)
+            tgt_c, tgt_ct = 0.0, self.nodes[nid].pseudo_reward(s1, events)
         else:
             best = self._greedy(nid, s1, depth, ctx_end)
             if best is None:  # nothing can run in s1 under this task: no sample to learn from

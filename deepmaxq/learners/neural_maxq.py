@@ -1,0 +1,631 @@
+"""Neural MAXQ-Q: the tabular stack machine of :mod:`deepmaxq.learners.maxq` with C, C~ and V
+held by per-Q-node MLPs (:mod:`deepmaxq.values.neural`) and learned from TorchRL replay buffers.
+
+Acting is unchanged (``act`` / ``observe`` / epsilon per node come from :class:`MaxQQ`);
+what changes is where the values come from and how the SMDP updates are applied:
+
+* every primitive step pushes ``(a, key(s), r)`` to the primitive replay buffer; the target
+  of ``V(a, s)`` is ``r``;
+* every completed child execution of task i pushes, for each state ``s_k`` the child
+  visited (all-states updating) ``(Q node (i, a), key(s_k), g_k, terminal, R~_i(s'),
+  view(s'))`` to task i's ``TensorDictReplayBuffer``. ``g_k`` is the product of the
+  per-step discounts from ``s_k`` to ``s'`` (``gamma^N``, or ``exp(-beta tau)`` in
+  continuous time); ``view(s')`` is the graph view of the end state (the key rows of every
+  Q node reachable from i, with the joint context at the end, see
+  :mod:`deepmaxq.values.neural`);
+* a gradient step samples a minibatch from every task's buffer and computes the targets
+  with the target networks, exactly the tabular equations::
+
+      a*  = argmax_a' [V(a', s') + C~(i, s', a')]
+      y   = g * (0                      if terminal else V(a*, s') + C (i, s', a*))
+      y~  = g * (R~_i(s')               if terminal else V(a*, s') + C~(i, s', a*))
+
+  where ``V(a', s')`` of a composite child is evaluated through the graph for the whole
+  minibatch at once (``NeuralValues.evaluate``), then regresses ``C(i, s_k, a)`` on ``y``
+  (and ``C~`` on ``y~`` where i has a pseudo-reward) with Huber or MSE loss.
+
+With ``replay=False`` each transition is used once, in order, at the moment the tabular
+learner would update (batch size 1, online networks as targets): with one-hot features of
+the full abstracted key, bias-free linear layers initialised to the tabular init and plain
+SGD with ``lr = alpha``, the loss ``0.5 (y - w)^2`` gives ``w <- (1 - alpha) w + alpha y``
+and the learner reproduces the tabular MAXQ-Q values (``tests/test_neural_equivalence.py``).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Callable, Hashable
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from tensordict import TensorDict
+from torchrl.data import LazyTensorStorage, RandomSampler, TensorDictReplayBuffer
+
+from deepmaxq.errors import ConfigError, HierarchyError
+from deepmaxq.hierarchy import Hierarchy
+from deepmaxq.learners.maxq import EpsilonSchedule, Frame, MaxQQ
+from deepmaxq.values.features import FeatureMap, factored_one_hot
+from deepmaxq.values.neural import NeuralValues
+
+logging.getLogger("torchrl").setLevel(logging.WARNING)  # LazyTensorStorage logs every init at INFO
+
+_DTYPES = {"float32": torch.float32, "float64": torch.float64}
+
+
+@dataclass
+class NeuralConfig:
+    """Hyperparameters of the neural mode (the ``neural:`` section of a config)."""
+
+    # ---- model
+    hidden: tuple[int, ...] = (64,)
+    """Hidden widths of each Q node's MLP (C and C~ outputs). ``()`` = a linear layer."""
+    leaf_hidden: tuple[int, ...] | None = ()
+    """Hidden widths of each primitive's MLP for V(a, s); None = same as ``hidden``.
+    Default linear: V(a, s) is an expected one-step reward over a small abstracted key."""
+    activation: str = "relu"
+    """Hidden-layer nonlinearity: ``relu`` or ``tanh``."""
+    bias: bool = True
+    """Biases in every layer (False for the tabular-equivalence setting)."""
+    output_init: float | None = 0.0
+    """Every network starts out constant at this value (last layer W = 0, b = value; without
+    biases, W = value) -- 0 is the tabular init (optimistic for negative rewards).
+    None: PyTorch's default init for the last layer too."""
+    dtype: str = "float32"
+    """``float32`` or ``float64`` (the equivalence test uses float64)."""
+    batched: bool = True
+    """All Q nodes' MLPs as one stacked ensemble evaluated in one batched pass (True), or a
+    Python loop over separate per-node networks and per-task updates (False; same maths)."""
+    # ---- optimisation
+    optimizer: str = "adam"
+    """``adam`` or ``sgd`` (plain SGD, no momentum)."""
+    lr: float | None = 1e-3
+    """Learning rate; None = the learner's tabular ``alpha``."""
+    loss: str = "huber"
+    """``huber`` (smooth L1 with ``huber_delta``) or ``mse`` (``0.5 (y - pred)^2``)."""
+    huber_delta: float = 1.0
+    """Huber threshold."""
+    max_grad_norm: float | None = 10.0
+    """Clip each Q node's / primitive's gradient norm separately; None = no clipping."""
+    # ---- replay and schedule
+    replay: bool = True
+    """Learn from replay buffers (True) or online: each transition once, in order, at the
+    moment the tabular learner would update (False; ``batch_size`` is then 1)."""
+    buffer_size: int = 50_000
+    """Capacity of each task's replay buffer and of the primitive buffer (transitions)."""
+    batch_size: int = 64
+    """Minibatch drawn (uniformly, with replacement) from *each* buffer per gradient step."""
+    learning_starts: int = 500
+    """Primitive steps before the first gradient step."""
+    train_every: int = 1
+    """Primitive steps between gradient steps."""
+    updates_per_step: int = 1
+    """Gradient steps each time training is due."""
+    target_every: int = 200
+    """Gradient steps between target-network updates; 0 = no target networks (targets from
+    the online networks)."""
+    tau: float = 1.0
+    """Target update ``theta' <- tau theta + (1 - tau) theta'``: 1.0 = hard copy, < 1 = soft."""
+    all_states: bool = True
+    """All-states updating: a completed child execution yields one sample per state it
+    visited (Dietterich's MAXQ-Q), not only for the state it started in."""
+
+    def validate(self) -> None:
+        def bad(msg: str):
+            raise ConfigError(f"neural: {msg}")
+
+        if self.activation not in ("relu", "tanh"):
+            bad(f"activation must be relu or tanh, got {self.activation!r}")
+        if self.dtype not in _DTYPES:
+            bad(f"dtype must be float32 or float64, got {self.dtype!r}")
+        if self.optimizer not in ("adam", "sgd"):
+            bad(f"optimizer must be adam or sgd, got {self.optimizer!r}")
+        if self.loss not in ("huber", "mse"):
+            bad(f"loss must be huber or mse, got {self.loss!r}")
+        for name in ("buffer_size", "batch_size", "train_every", "updates_per_step"):
+            if int(getattr(self, name)) < 1:
+                bad(f"{name} must be >= 1")
+        if self.learning_starts < 0 or self.target_every < 0:
+            bad("learning_starts and target_every must be >= 0")
+        if not 0.0 < self.tau <= 1.0:
+            bad("tau must be in (0, 1]")
+        if self.lr is not None and self.lr <= 0:
+            bad("lr must be > 0")
+        if any(int(w) < 1 for w in self.hidden) or any(int(w) < 1 for w in (self.leaf_hidden or ())):
+            bad("hidden widths must be >= 1")
+
+
+def _loss(cfg: NeuralConfig, pred: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    if cfg.loss == "mse":
+        return 0.5 * (pred - y) ** 2
+    return F.huber_loss(pred, y, reduction="none", delta=cfg.huber_delta)
+
+
+class NeuralMaxQ(MaxQQ):
+    """MAXQ-Q with neural value functions (see the module docstring).
+
+    Parameters (beyond :class:`MaxQQ`'s)
+    ----------
+    features: encoders of every Q node's and primitive's key (:mod:`deepmaxq.values.features`).
+    config: :class:`NeuralConfig`.
+    seed: seeds the learner's ``torch.Generator`` (initial weights and replay sampling).
+
+    ``alpha`` is used only where ``config.lr`` is None. ``rng`` drives exploration, as in
+    the tabular learner; with the same rng and equal values the two make the same choices.
+    """
+
+    def __init__(
+        self,
+        hierarchy: Hierarchy,
+        *,
+        features: FeatureMap,
+        config: NeuralConfig | None = None,
+        alpha: float = 0.25,
+        gamma: float = 1.0,
+        epsilon: EpsilonSchedule | None = None,
+        rng: np.random.Generator | None = None,
+        seed: int = 0,
+        joint_levels: int = 0,
+        context: Callable[[int], Hashable] | None = None,
+        cache_keys: bool = True,
+    ):
+        cfg = config or NeuralConfig()
+        cfg.validate()
+        self.cfg = cfg
+        self.seed = int(seed)
+        self.generator = torch.Generator().manual_seed(self.seed)
+        self.dtype = _DTYPES[cfg.dtype]
+        use_target = cfg.replay and cfg.target_every > 0
+        values = NeuralValues(
+            hierarchy,
+            features,
+            hidden=cfg.hidden,
+            leaf_hidden=cfg.leaf_hidden,
+            activation=cfg.activation,
+            bias=cfg.bias,
+            output_init=cfg.output_init,
+            dtype=self.dtype,
+            batched=cfg.batched,
+            target=use_target,
+            generator=self.generator,
+        )
+        super().__init__(
+            hierarchy,
+            alpha=alpha,
+            gamma=gamma,
+            epsilon=epsilon,
+            rng=rng,
+            init=values.init,
+            joint_levels=joint_levels,
+            context=context,
+            cache_keys=cache_keys,
+            values=values,  # type: ignore[arg-type]
+        )
+        self._check_joint_depths()
+        v = self.values
+        self._qslots = {nid: [v.qidx[(nid, s.index)] for s in self.nodes[nid].slots] for nid in range(len(self.nodes))}
+        lr = self.alpha if cfg.lr is None else cfg.lr
+        params = list(v.net.parameters())
+        self.optimizer = torch.optim.SGD(params, lr=lr) if cfg.optimizer == "sgd" else torch.optim.Adam(params, lr=lr)
+        self.buffers: dict[int, TensorDictReplayBuffer] = {}
+        if cfg.replay:
+            for n in hierarchy.composites:
+                self.buffers[n.id] = self._make_buffer()
+            self.leaf_buffer = self._make_buffer()
+        # counters
+        self.steps = 0  # primitive steps observed while training
+        self.grad_steps = 0
+        self.samples_used = 0  # transitions consumed by gradient steps
+        self.train_time = 0.0
+        self.version = 0  # bumped on every parameter change (invalidates the value caches)
+        self._last_loss: dict[str, float] = {}
+        self._loss_acc: torch.Tensor | None = None
+        self._views: dict = {}
+        self._ev_cache: dict = {}
+        self._ev_version = -1
+
+    # ================================================================= setup
+    def _make_buffer(self) -> TensorDictReplayBuffer:
+        return TensorDictReplayBuffer(
+            storage=LazyTensorStorage(self.cfg.buffer_size),
+            sampler=RandomSampler(),
+            generator=self.generator,
+        )
+
+    def _check_joint_depths(self) -> None:
+        """A composite at a joint depth must have one depth only (its key carries
+        ``context[depth]``, and its MLP's input width depends on being joint)."""
+        if self.joint_levels == 0:
+            return
+        depths: dict[int, set] = {self.h.root: {0}}
+        for node in reversed(self.h.topological()):  # parents first
+            for slot in node.slots:
+                for c in self.h.slot_nodes(slot):
+                    depths.setdefault(c, set()).update(d + 1 for d in depths.get(node.id, ()))
+        for nid, ds in depths.items():
+            if not self.nodes[nid].primitive and min(ds) < self.joint_levels and len(ds) > 1:
+                raise HierarchyError(
+                    f"task {self.nodes[nid].name!r} is reachable at depths {sorted(ds)}; a joint-level task "
+                    f"(depth < {self.joint_levels}) must have a single depth in the neural learner"
+                )
+
+    # ================================================================= graph views
+    def _view(self, s, ctx: tuple, nid: int, depth: int) -> np.ndarray:
+        """The graph view of ``s`` covering every node reachable from ``nid`` (at stack depth
+        ``depth``) through children that may start in ``s`` -- the nodes the tabular
+        ``_evaluate(nid, s)`` would visit. Memoised per (state, context) with ``cache_keys``."""
+        v = self.values
+        entry = self._views.get((s, ctx)) if self.cache_keys else None
+        if entry is None:
+            entry = (np.zeros(v.W, dtype=np.int64), set())
+            if self.cache_keys:
+                self._views[(s, ctx)] = entry
+        arr, done = entry
+        if nid in done:
+            return arr
+        Q, nodes = v.Q, self.nodes
+        todo = [(nid, depth)]
+        while todo:
+            n, d = todo.pop()
+            if n in done:
+                continue
+            done.add(n)
+            if nodes[n].primitive:
+                p = v.pidx[n]
+                arr[2 * Q + p] = v.leaf_row(p, self._leaf_key(n, s))
+                continue
+            for slot, child, key in self._info(n, s):
+                q = v.qidx[(n, slot)]
+                arr[q] = v.q_row(q, self._qkey(key, d, ctx))
+                arr[Q + q] = child
+                todo.append((child, d + 1))
+        return arr
+
+    def _evaluation(self, s, ctx: tuple, nid: int, depth: int):
+        """(view, evaluate(view)) for one state under the online networks, cached until the
+        parameters change."""
+        if self._ev_version != self.version:
+            self._ev_cache.clear()
+            self._ev_version = self.version
+        view = self._view(s, ctx, nid, depth)
+        hit = self._ev_cache.get((s, ctx))
+        if hit is not None and hit[0] is view and view.sum() == hit[1]:
+            return view, hit[2]
+        ev = self.values.evaluate(torch.from_numpy(view).unsqueeze(0))
+        ev = {k: t[0] for k, t in ev.items()}
+        if self.cache_keys:
+            self._ev_cache[(s, ctx)] = (view, int(view.sum()), ev)
+        return view, ev
+
+    # ================================================================= values (overrides)
+    def _evaluate(self, nid: int, s, depth: int, ctx) -> float:
+        """V(i, s) through the graph, batched (see ``NeuralValues.evaluate``)."""
+        _, ev = self._evaluation(s, ctx, nid, depth)
+        return float(ev["V"][nid])
+
+    def _greedy(self, nid: int, s, depth: int, ctx):
+        """argmax_j [V(j,s) + C~(i,s,j)] -> (slot, child, key, V(j,s), C(i,s,j)) or None."""
+        view, ev = self._evaluation(s, ctx, nid, depth)
+        j = int(ev["best"][nid])
+        if j < 0:
+            return None
+        v = self.values
+        q = v.qidx[(nid, j)]
+        child = int(view[v.Q + q])
+        key = next(k for sl, _, k in self._info(nid, s) if sl == j)
+        return j, child, self._qkey(key, depth, ctx), float(ev["V"][child]), float(ev["C"][q])
+
+    # ================================================================= transitions
+    def _update_leaf(self, prim: int, s, reward: float) -> None:
+        """Primitive a ran in s with reward r: a sample for V(a, s) <- r."""
+        v = self.values
+        p = v.pidx[prim]
+        row = v.leaf_row(p, self._leaf_key(prim, s))
+        td = TensorDict(
+            {"start": torch.tensor([p, row]), "reward": torch.tensor(float(reward), dtype=self.dtype)},
+            batch_size=[],
+        )
+        if self.cfg.replay:
+            self.leaf_buffer.add(td)
+        else:
+            self._learn_online_leaf(td.unsqueeze(0))
+
+    def _update(self, frame: Frame, depth: int, s1, done: bool, ctx_end) -> None:
+        """Frame's child ended in s1: one sample per state it visited (its own discount)."""
+        nid, slot = frame.node, frame.slot
+        v = self.values
+        if done:
+            view1 = np.zeros(v.W, dtype=np.int64)
+            pseudo = self.nodes[nid].pseudo_reward(s1)
+        else:
+            view1 = self._view(s1, ctx_end, nid, depth)
+            if not view1[self._qslots[nid]].any():  # nothing can run in s1 under this task
+                return
+            pseudo = 0.0
+        q = v.qidx[(nid, slot)]
+        key_of = self.nodes[nid].slots[slot].key
+        joint = depth < self.joint_levels
+        traj_s, traj_g, traj_c = self.traj_s, self.traj_g, self.traj_c
+        rows, gs = [], []
+        g = 1.0
+        for i in range(len(traj_s) - 1, frame.child_start - self.offset - 1, -1):
+            g *= traj_g[i]
+            if not self.cfg.all_states and i != frame.child_start - self.offset:
+                continue
+            key = key_of(traj_s[i])
+            if joint:
+                key = (key, traj_c[i][depth])
+            rows.append(v.q_row(q, key))
+            gs.append(g)
+        n = len(rows)
+        td = TensorDict(
+            {
+                "start": torch.tensor([[q, r] for r in rows], dtype=torch.long),
+                "discount": torch.tensor(gs, dtype=self.dtype),
+                "terminal": torch.full((n,), bool(done)),
+                "pseudo_reward": torch.full((n,), float(pseudo), dtype=self.dtype),
+                "next_view": torch.from_numpy(view1).unsqueeze(0).expand(n, v.W).clone(),
+            },
+            batch_size=[n],
+        )
+        if self.cfg.replay:
+            self.buffers[nid].extend(td)
+        else:
+            self._learn_online(td)
+
+    # ================================================================= targets and losses
+    def _targets(self, td: TensorDict, net) -> tuple[torch.Tensor, torch.Tensor]:
+        """(y, y~) for a batch of completed child executions (module docstring)."""
+        v = self.values
+        ev = v.evaluate(td["next_view"], net)
+        node = v.q_node[td["start"][:, 0]].unsqueeze(1)
+        V1 = ev["V"].gather(1, node).squeeze(1)
+        Vt1 = ev["Vt"].gather(1, node).squeeze(1)
+        g, term = td["discount"], td["terminal"]
+        y = g * torch.where(term, torch.zeros_like(V1), V1)
+        yt = g * torch.where(term, td["pseudo_reward"], Vt1)
+        return y, yt
+
+    def _q_loss(self, td: TensorDict, y: torch.Tensor, yt: torch.Tensor) -> torch.Tensor:
+        """Per-sample loss of C (and C~ where the task has a pseudo-reward)."""
+        v = self.values
+        q, rows = td["start"][:, 0], td["start"][:, 1]
+        pred = v.q_values(rows, q)
+        loss = _loss(self.cfg, pred[:, 0], y)
+        has_ct = v.ct_col[q] == 1
+        if bool(has_ct.any()):
+            loss = loss + torch.where(has_ct, _loss(self.cfg, pred[:, 1], yt), torch.zeros_like(loss))
+        return loss
+
+    def _leaf_loss(self, td: TensorDict) -> torch.Tensor:
+        pred = self.values.leaf_values(td["start"][:, 1], td["start"][:, 0])
+        return _loss(self.cfg, pred, td["reward"])
+
+    def _step(self, loss: torch.Tensor) -> None:
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        if self.cfg.max_grad_norm is not None:
+            self.values.net.q.clip_grad_norm_(self.cfg.max_grad_norm)
+            self.values.net.leaf.clip_grad_norm_(self.cfg.max_grad_norm)
+        self.optimizer.step()
+        self.version += 1
+
+    # ================================================================= online (no replay)
+    def _learn_online_leaf(self, td: TensorDict) -> None:
+        loss = self._leaf_loss(td).sum()
+        self._step(loss)
+        self._last_loss[self.nodes[self.values.prims[int(td["start"][0, 0])]].name] = float(loss)
+
+    def _learn_online(self, td: TensorDict) -> None:
+        """The samples of one completed execution, in order, batch size 1. Their common
+        target is computed once before any of them is applied, as in the tabular update."""
+        with torch.no_grad():
+            y, yt = self._targets(td, self.values.net)
+        name = self.nodes[int(self.values.q_node[td["start"][0, 0]])].name
+        for b in range(td.shape[0]):
+            loss = self._q_loss(td[b : b + 1], y[b : b + 1], yt[b : b + 1]).sum()
+            self._step(loss)
+            self._last_loss[name] = float(loss)
+
+    # ================================================================= replay training
+    def observe(self, reward, obs, terminated, truncated=False, *, discount=None, events=frozenset()) -> None:
+        super().observe(reward, obs, terminated, truncated, discount=discount, events=events)
+        if not (self.training and self.cfg.replay):
+            return
+        self.steps += 1
+        if self.steps >= self.cfg.learning_starts and self.steps % self.cfg.train_every == 0:
+            for _ in range(self.cfg.updates_per_step):
+                self.train_step()
+
+    def train_step(self) -> None:
+        """One gradient step on a minibatch from every non-empty buffer."""
+        t0 = time.perf_counter()
+        ready = [(nid, b) for nid, b in self.buffers.items() if len(b) > 0]
+        if not ready and len(self.leaf_buffer) == 0:
+            return
+        if self.cfg.batched:
+            self._train_batched(ready)
+        else:
+            self._train_loop(ready)
+        self.grad_steps += 1
+        if self.cfg.target_every and self.grad_steps % self.cfg.target_every == 0:
+            self.values.update_target(self.cfg.tau)
+        self.train_time += time.perf_counter() - t0
+
+    def _sample(self, buf: TensorDictReplayBuffer, keys) -> dict[str, torch.Tensor]:
+        td = buf.sample(self.cfg.batch_size)
+        return {k: td[k] for k in keys}
+
+    _Q_KEYS = ("start", "discount", "terminal", "pseudo_reward", "next_view")
+
+    def _train_batched(self, ready) -> None:
+        """Every task's minibatch concatenated: one graph evaluation for all targets, one
+        forward / backward / optimiser step over the stacked networks. Each task's loss is
+        the mean over its own minibatch."""
+        v = self.values
+        loss = torch.zeros((), dtype=self.dtype)
+        node_loss = None
+        if ready:
+            parts = [self._sample(b, self._Q_KEYS) for _, b in ready]
+            td = TensorDict({k: torch.cat([p[k] for p in parts]) for k in self._Q_KEYS}, batch_size=[])
+            sizes = torch.tensor([p["start"].shape[0] for p in parts])
+            w = (1.0 / sizes.to(self.dtype)).repeat_interleave(sizes)
+            with torch.no_grad():
+                y, yt = self._targets(td, v.target)
+            lq = self._q_loss(td, y, yt)
+            loss = loss + (lq * w).sum()
+            node_loss = (torch.tensor([nid for nid, _ in ready]), (lq.detach() * w).split(sizes.tolist()))
+            self.samples_used += int(sizes.sum())
+        leaf_loss = None
+        if len(self.leaf_buffer) > 0:
+            lt = self._sample(self.leaf_buffer, ("start", "reward"))
+            ll = self._leaf_loss(lt)
+            loss = loss + ll.mean()
+            leaf_loss = (lt["start"][:, 0], ll.detach())
+            self.samples_used += ll.shape[0]
+        self._step(loss)
+        self._loss_acc = (node_loss, leaf_loss)
+
+    def _train_loop(self, ready) -> None:
+        """The per-node loop: each task sampled, evaluated and stepped on its own."""
+        v = self.values
+        per_node = []
+        for nid, b in ready:
+            td = TensorDict(self._sample(b, self._Q_KEYS), batch_size=[])
+            with torch.no_grad():
+                y, yt = self._targets(td, v.target)
+            lq = self._q_loss(td, y, yt).mean()
+            self._step(lq)
+            per_node.append(lq.detach())
+            self.samples_used += td["start"].shape[0]
+        node_loss = (torch.tensor([nid for nid, _ in ready]), [l.unsqueeze(0) for l in per_node]) if ready else None
+        leaf_loss = None
+        if len(self.leaf_buffer) > 0:
+            lt = self._sample(self.leaf_buffer, ("start", "reward"))
+            ll = self._leaf_loss(lt)
+            self._step(ll.mean())
+            leaf_loss = (lt["start"][:, 0], ll.detach())
+            self.samples_used += ll.shape[0]
+        self._loss_acc = (node_loss, leaf_loss)
+
+    # ================================================================= metrics
+    def metrics(self) -> dict[str, float]:
+        """Scalars for the run loop, under stable tags:
+
+        ``losses/<node>`` (last minibatch loss of each composite task's C/C~ and of each
+        primitive's V), ``charts/replay_size/<node>`` (``charts/replay_size/primitives``),
+        ``charts/epsilon/<node>``, ``charts/grad_steps``, ``charts/updates_per_s`` (gradient
+        steps per second of training time), ``charts/samples_per_s`` (replayed transitions
+        per second of training time), ``charts/primitive_steps``.
+        """
+        out: dict[str, float] = {}
+        if self._loss_acc is not None:
+            node_loss, leaf_loss = self._loss_acc
+            if node_loss is not None:
+                for nid, l in zip(node_loss[0].tolist(), node_loss[1]):
+                    out[f"losses/{self.nodes[nid].name}"] = float(l.sum())
+            if leaf_loss is not None:
+                p, l = leaf_loss
+                sums = torch.zeros(self.values.P, dtype=l.dtype).index_add_(0, p, l)
+                cnt = torch.zeros(self.values.P, dtype=l.dtype).index_add_(0, p, torch.ones_like(l))
+                for i in torch.nonzero(cnt).squeeze(1).tolist():
+                    out[f"losses/{self.nodes[self.values.prims[i]].name}"] = float(sums[i] / cnt[i])
+        for name, l in self._last_loss.items():
+            out[f"losses/{name}"] = l
+        for nid, b in self.buffers.items():
+            out[f"charts/replay_size/{self.nodes[nid].name}"] = float(len(b))
+        if self.cfg.replay:
+            out["charts/replay_size/primitives"] = float(len(self.leaf_buffer))
+        for n in self.h.composites:
+            out[f"charts/epsilon/{n.name}"] = float(self.epsilon(self.decisions[n.id]))
+        out["charts/grad_steps"] = float(self.grad_steps)
+        out["charts/primitive_steps"] = float(self.steps)
+        out["charts/updates_per_s"] = self.grad_steps / self.train_time if self.train_time > 0 else 0.0
+        out["charts/samples_per_s"] = self.samples_used / self.train_time if self.train_time > 0 else 0.0
+        return out
+
+    # ================================================================= checkpoints
+    def state_dict(self) -> dict:
+        """Everything a resumed run needs to continue as if not stopped: networks, target
+        networks, interned keys, optimiser, replay contents (storage + writer cursor),
+        counters, the torch generator and the exploration rng -- tensors and plain Python
+        only, for ``torch.load(weights_only=True)``. The episode in progress is not kept
+        (checkpoint between episodes, as for the tabular learner)."""
+
+        def rb_state(b: TensorDictReplayBuffer) -> dict:
+            sd = b.state_dict()
+            sd["_rng"] = None  # the learner's generator is saved once, below
+            return sd
+
+        return {
+            **super().state_dict(),
+            "config": asdict(self.cfg),
+            "optimizer": self.optimizer.state_dict(),
+            "replay": {self.nodes[nid].name: rb_state(b) for nid, b in self.buffers.items()},
+            "leaf_replay": rb_state(self.leaf_buffer) if self.cfg.replay else None,
+            "torch_generator": self.generator.get_state(),
+            "numpy_rng": self.rng.bit_generator.state,
+            "counters": {
+                "steps": self.steps,
+                "grad_steps": self.grad_steps,
+                "samples_used": self.samples_used,
+                "train_time": self.train_time,
+            },
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        super().load_state_dict(state)
+        self.optimizer.load_state_dict(state["optimizer"])
+        for name, sd in state["replay"].items():
+            self.buffers[self.h.by_name[name].id].load_state_dict(sd)
+        if state["leaf_replay"] is not None:
+            self.leaf_buffer.load_state_dict(state["leaf_replay"])
+        self.generator.set_state(state["torch_generator"])
+        self.rng.bit_generator.state = state["numpy_rng"]
+        c = state["counters"]
+        self.steps, self.grad_steps = int(c["steps"]), int(c["grad_steps"])
+        self.samples_used, self.train_time = int(c["samples_used"]), float(c["train_time"])
+        self.version += 1
+        self._views.clear()
+
+
+def build_neural_maxq(
+    hierarchy: Hierarchy,
+    *,
+    encoder: FeatureMap | dict,
+    neural: NeuralConfig,
+    alpha: float,
+    gamma: float,
+    epsilon: EpsilonSchedule | None,
+    rng: np.random.Generator,
+    seed: int,
+    joint_levels: int = 0,
+    context: Callable[[int], Hashable] | None = None,
+    context_encoder=None,
+    cache_keys: bool = True,
+) -> NeuralMaxQ:
+    """The neural MAXQ-Q learner for ``hierarchy``.
+
+    ``encoder``: a :class:`FeatureMap`, or a cardinality table for
+    :func:`~deepmaxq.values.features.factored_one_hot` (then ``context_encoder`` encodes the
+    others' subtasks at joint levels). ``neural``: the :class:`NeuralConfig`. The rest as
+    for :class:`MaxQQ`; ``seed`` seeds the learner's torch generator.
+    """
+    if not isinstance(encoder, FeatureMap):
+        encoder = factored_one_hot(hierarchy, encoder, joint_levels=joint_levels, context=context_encoder)
+    return NeuralMaxQ(
+        hierarchy,
+        features=encoder,
+        config=neural,
+        alpha=alpha,
+        gamma=gamma,
+        epsilon=epsilon,
+        rng=rng,
+        seed=seed,
+        joint_levels=joint_levels,
+        context=context,
+        cache_keys=cache_keys,
+    )

@@ -1,0 +1,324 @@
+"""Feature encoders: a Q node's (or a primitive's) abstracted key -> a float vector.
+
+The hierarchy API abstracts per Q node: ``slot.key(s)`` is an int, a bool or a tuple of
+ints/bools (``()`` for "depends on nothing"), and at the joint levels of a multi-agent
+learner the learner extends it to ``(key, context)`` with the other agents' subtasks.
+A neural value store needs every such key as a fixed-width float vector; an
+:class:`Encoder` does that, and a :class:`FeatureMap` holds one encoder per Q node and per
+primitive.
+
+Encoders here:
+
+* :class:`OneHot` -- factored one-hot: one one-hot block per tuple component, given each
+  component's cardinality, concatenated. The default for the MLPs.
+* :class:`KeyIndex` -- one-hot of the *whole* key over an enumerated key set: the exact
+  "one-hot of the full abstracted state" (a linear layer over it is a table; the
+  tabular/neural equivalence test relies on it).
+* :class:`Values` -- one-hot of hashable values from a vocabulary (the other agents'
+  subtasks at a joint level: one value, or a tuple of one per other agent).
+* :class:`Joint` -- ``(key, context) -> [base(key), context(context)]``.
+
+Builders: :func:`factored_one_hot` (cardinalities per Q node / primitive, e.g.
+:data:`TAXI_CARDINALITIES`), :func:`exact_one_hot` (enumerate a finite state space, apply
+every Q node's key function, index the distinct keys) and :func:`infer_factored`
+(cardinalities read off an enumerable state space).
+
+An empty key ``()`` encodes as the constant ``[1.0]``, so that even a bias-free linear
+layer can represent the one value such a Q node has.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Hashable, Iterable, Mapping, Sequence
+
+import numpy as np
+
+from deepmaxq.errors import ConfigError
+from deepmaxq.hierarchy import Hierarchy
+
+
+def _components(key) -> tuple:
+    """A key as a flat tuple of ints: ``3 -> (3,)``, ``True -> (1,)``, ``(2, 4) -> (2, 4)``."""
+    if isinstance(key, tuple):
+        return tuple(int(k) for k in key)
+    return (int(key),)
+
+
+class Encoder:
+    """``encoder(key) -> np.ndarray`` of shape ``(dim,)``, float64."""
+
+    dim: int
+
+    def __call__(self, key) -> np.ndarray:  # pragma: no cover - interface
+        raise NotImplementedError
+
+
+class OneHot(Encoder):
+    """Factored one-hot: component ``k`` of the key (an int in ``0..cards[k]-1``) sets one
+    bit in its own block; blocks are concatenated. ``OneHot(())`` encodes ``()`` as ``[1.0]``."""
+
+    def __init__(self, cardinalities: Sequence[int] | int):
+        cards = (cardinalities,) if isinstance(cardinalities, int) else tuple(int(c) for c in cardinalities)
+        if any(c < 1 for c in cards):
+            raise ConfigError(f"one-hot cardinalities must be >= 1, got {cards}")
+        self.cards = cards
+        self.offsets = np.concatenate([[0], np.cumsum(cards)[:-1]]).astype(int) if cards else np.zeros(0, int)
+        self.dim = int(sum(cards)) if cards else 1
+
+    def __call__(self, key) -> np.ndarray:
+        out = np.zeros(self.dim)
+        if not self.cards:
+            if key != ():
+                raise ValueError(f"expected the empty key (), got {key!r}")
+            out[0] = 1.0
+            return out
+        comps = _components(key)
+        if len(comps) != len(self.cards):
+            raise ValueError(f"key {key!r} has {len(comps)} components, the encoder expects {len(self.cards)}")
+        for c, card, off in zip(comps, self.cards, self.offsets):
+            if not 0 <= c < card:
+                raise ValueError(f"key {key!r}: component {c} is outside 0..{card - 1}")
+            out[off + c] = 1.0
+        return out
+
+    def __repr__(self) -> str:
+        return f"OneHot({list(self.cards)})"
+
+
+class KeyIndex(Encoder):
+    """One-hot of the whole key over a fixed, enumerated set of keys (in first-seen order)."""
+
+    def __init__(self, keys: Iterable[Hashable]):
+        self.index: dict = {}
+        for k in keys:
+            self.index.setdefault(k, len(self.index))
+        self.dim = max(len(self.index), 1)
+
+    def __call__(self, key) -> np.ndarray:
+        try:
+            i = self.index[key]
+        except KeyError:
+            raise KeyError(f"key {key!r} was not in the enumerated key set ({len(self.index)} keys)") from None
+        out = np.zeros(self.dim)
+        out[i] = 1.0
+        return out
+
+    def __repr__(self) -> str:
+        return f"KeyIndex({len(self.index)} keys)"
+
+
+class Values(Encoder):
+    """One-hot of hashable values from ``vocab``; with ``n`` > 1 the input is a tuple of
+    ``n`` values (one per other agent), one block each."""
+
+    def __init__(self, vocab: Sequence[Hashable], n: int = 1):
+        self.vocab = list(vocab)
+        self.pos = {v: i for i, v in enumerate(self.vocab)}
+        self.n = int(n)
+        self.dim = len(self.vocab) * self.n
+
+    def __call__(self, value) -> np.ndarray:
+        vals = (value,) if self.n == 1 else tuple(value)
+        if len(vals) != self.n:
+            raise ValueError(f"context {value!r}: expected {self.n} values")
+        out = np.zeros(self.dim)
+        for j, v in enumerate(vals):
+            try:
+                out[j * len(self.vocab) + self.pos[v]] = 1.0
+            except KeyError:
+                raise KeyError(f"context value {v!r} is not in the vocabulary {self.vocab}") from None
+        return out
+
+    def __repr__(self) -> str:
+        return f"Values({self.vocab}, n={self.n})"
+
+
+class Joint(Encoder):
+    """A joint-level Q-node key ``(key, context)`` -> ``[base(key), context(context)]``."""
+
+    def __init__(self, base: Encoder, context: Encoder):
+        self.base, self.context = base, context
+        self.dim = base.dim + context.dim
+
+    def __call__(self, qkey) -> np.ndarray:
+        key, ctx = qkey
+        return np.concatenate([self.base(key), self.context(ctx)])
+
+    def __repr__(self) -> str:
+        return f"Joint({self.base!r}, {self.context!r})"
+
+
+@dataclass
+class FeatureMap:
+    """One encoder per Q node and per primitive of a compiled hierarchy.
+
+    ``qnodes[(node_id, slot_index)]`` encodes that Q node's key *as the learner forms it*
+    (``key``, or ``(key, context)`` at a joint level); ``leaves[node_id]`` encodes a
+    primitive's V key.
+    """
+
+    qnodes: dict[tuple[int, int], Encoder] = field(default_factory=dict)
+    leaves: dict[int, Encoder] = field(default_factory=dict)
+
+    def check(self, hierarchy: Hierarchy) -> None:
+        missing = [f"{n.name}/{s.label}" for n in hierarchy.composites for s in n.slots if (n.id, s.index) not in self.qnodes]
+        missing += [n.name for n in hierarchy.primitives if n.id not in self.leaves]
+        if missing:
+            raise ConfigError(f"no feature encoder for: {', '.join(missing)}")
+
+    def describe(self, hierarchy: Hierarchy) -> str:
+        lines = []
+        for n in hierarchy.composites:
+            for s in n.slots:
+                e = self.qnodes[(n.id, s.index)]
+                lines.append(f"{n.name}/{s.label}: {e!r} -> {e.dim}")
+        for n in hierarchy.primitives:
+            e = self.leaves[n.id]
+            lines.append(f"V({n.name}): {e!r} -> {e.dim}")
+        return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------- builders
+
+
+def joint_nodes(hierarchy: Hierarchy, joint_levels: int) -> set[int]:
+    """Composite nodes whose Q nodes are joint (their depth is < ``joint_levels``)."""
+    return {n.id for n in hierarchy.composites if hierarchy.depth[n.id] < joint_levels}
+
+
+def factored_one_hot(
+    hierarchy: Hierarchy,
+    cardinalities: Mapping[str, Sequence[int] | int],
+    *,
+    joint_levels: int = 0,
+    context: Encoder | None = None,
+) -> FeatureMap:
+    """Factored one-hot encoders from a table of cardinalities.
+
+    ``cardinalities`` is keyed by ``"Task/slot label"`` for Q nodes (the *task* name, so
+    ``"Navigate/North"`` covers every ``Navigate(t)``; a compiled name such as
+    ``"Navigate(R)/North"`` overrides it) and by the primitive's name for V. A value is the
+    cardinality of each key component (``()`` for the empty key). At joint levels each Q
+    node's encoder is ``Joint(OneHot(...), context)``.
+    """
+    joint = joint_nodes(hierarchy, joint_levels)
+    if joint and context is None:
+        raise ConfigError("joint levels need a context encoder (the other agents' subtasks)")
+    fm = FeatureMap()
+    for n in hierarchy.composites:
+        for s in n.slots:
+            cards = cardinalities.get(f"{n.name}/{s.label}", cardinalities.get(f"{n.task}/{s.label}"))
+            if cards is None:
+                raise ConfigError(f"no cardinalities for Q node {n.task}/{s.label}")
+            enc: Encoder = OneHot(cards)
+            fm.qnodes[(n.id, s.index)] = Joint(enc, context) if n.id in joint else enc
+    for n in hierarchy.primitives:
+        if n.name not in cardinalities:
+            raise ConfigError(f"no cardinalities for primitive {n.name}")
+        fm.leaves[n.id] = OneHot(cardinalities[n.name])
+    return fm
+
+
+def enumerate_keys(hierarchy: Hierarchy, states: Iterable) -> tuple[dict, dict]:
+    """Every key each Q node and primitive can see over ``states``, in first-seen order.
+
+    A Q node's key is taken where the learner takes it: in states where its parent is not
+    terminal and the child it runs may start (a primitive, or a composite whose T is false).
+    """
+    qkeys: dict[tuple[int, int], dict] = {(n.id, s.index): {} for n in hierarchy.composites for s in n.slots}
+    lkeys: dict[int, dict] = {n.id: {} for n in hierarchy.primitives}
+    nodes = hierarchy.nodes
+    for st in states:
+        for n in hierarchy.composites:
+            if n.terminal(st):
+                continue
+            for s in n.slots:
+                c = nodes[s.node(st)]
+                if c.primitive or not c.terminal(st):
+                    qkeys[(n.id, s.index)].setdefault(s.key(st), None)
+        for n in hierarchy.primitives:
+            lkeys[n.id].setdefault(n.key(st), None)
+    return qkeys, lkeys
+
+
+def exact_one_hot(
+    hierarchy: Hierarchy,
+    states: Iterable,
+    *,
+    joint_levels: int = 0,
+    contexts: Sequence[Hashable] | None = None,
+) -> FeatureMap:
+    """One-hot of the full abstracted state of every Q node, learned from an enumerable
+    state space (Taxi: all 500 states). At joint levels the index runs over ``(key, c)``
+    for every context value ``c`` in ``contexts``, so a linear layer over it is a table of
+    the joint completion function ``C^j(i, s, a^j, a^-j)``."""
+    joint = joint_nodes(hierarchy, joint_levels)
+    if joint and contexts is None:
+        raise ConfigError("joint levels need the list of possible contexts")
+    qkeys, lkeys = enumerate_keys(hierarchy, list(states))
+    fm = FeatureMap()
+    for (nid, slot), keys in qkeys.items():
+        ks = [(k, c) for k in keys for c in contexts] if nid in joint else list(keys)
+        fm.qnodes[(nid, slot)] = KeyIndex(ks)
+    for nid, keys in lkeys.items():
+        fm.leaves[nid] = KeyIndex(keys)
+    return fm
+
+
+def infer_factored(
+    hierarchy: Hierarchy,
+    states: Iterable,
+    *,
+    joint_levels: int = 0,
+    context: Encoder | None = None,
+) -> FeatureMap:
+    """Factored one-hot with each component's cardinality = 1 + its largest value seen
+    over ``states`` (the generic default for a new discrete domain)."""
+    qkeys, lkeys = enumerate_keys(hierarchy, list(states))
+
+    def cards(keys) -> tuple:
+        comps = [_components(k) if k != () else () for k in keys]
+        if not comps or comps[0] == ():
+            return ()
+        width = len(comps[0])
+        if any(len(c) != width for c in comps):
+            raise ConfigError("keys of one Q node have different lengths; give cardinalities explicitly")
+        return tuple(1 + max(c[i] for c in comps) for i in range(width))
+
+    table: dict[str, tuple] = {}
+    for n in hierarchy.composites:
+        for s in n.slots:
+            table[f"{n.name}/{s.label}"] = cards(qkeys[(n.id, s.index)])
+    for n in hierarchy.primitives:
+        table[n.name] = cards(lkeys[n.id])
+    return factored_one_hot(hierarchy, table, joint_levels=joint_levels, context=context)
+
+
+#: Cardinalities of Dietterich's Taxi abstractions (``deepmaxq.envs.taxi.hierarchy``):
+#: taxi cell 25, passenger 5 (4 landmarks + in taxi), destination 4, Pickup's "legal"
+#: flag 2, Putdown's outcome 3. (Domain data: it belongs beside the hierarchy in
+#: ``envs/taxi/hierarchy.py``; kept here until the lead moves it.)
+TAXI_CARDINALITIES: dict[str, tuple] = {
+    "Root/Get": (5, 4),
+    "Root/Put": (),
+    "Get/Pickup": (25, 5),
+    "Get/Navigate(source)": (5,),
+    "Put/Putdown": (25, 4),
+    "Put/Navigate(destination)": (4,),
+    "Navigate/North": (25,),
+    "Navigate/South": (25,),
+    "Navigate/East": (25,),
+    "Navigate/West": (25,),
+    "North": (),
+    "South": (),
+    "East": (),
+    "West": (),
+    "Pickup": (2,),
+    "Putdown": (3,),
+}
+
+
+def taxi_features(hierarchy: Hierarchy) -> FeatureMap:
+    """Factored one-hot features for the Taxi hierarchy."""
+    return factored_one_hot(hierarchy, TAXI_CARDINALITIES)

@@ -1,0 +1,451 @@
+"""Neural value store: per-Q-node MLPs for C and C~, per-primitive MLPs for V.
+
+Why per Q node (and not one per-task MLP with a head per child): in our hierarchy API the
+state abstraction belongs to the *Q node* -- under Taxi's Get, QPickup sees
+``(taxi cell, passenger)`` and QNavigateForGet sees only ``passenger``. A per-task trunk over
+the union of its Q nodes' inputs would let C(Get, s, Navigate) depend on the taxi cell,
+throwing away Dietterich's safe abstraction (the reason MAXQ needs 632 values instead of
+3,000) and breaking the exact tabular/neural equivalence. So every Q node ``(i, a)`` gets its
+own small MLP over its own abstracted key, with output ``C(i, s, a)`` and, where task ``i``
+has a pseudo-reward, a second output ``C~(i, s, a)``. A task's "heads" are its Q nodes' MLPs.
+
+To keep that fast, the MLPs of *all* Q nodes are one :class:`StackedMLP`: parameters of
+shape ``(members, in, out)``, inputs zero-padded to the widest Q node, so evaluating every
+Q node of the graph on a minibatch is one batched matmul per layer. :class:`LoopMLP` holds
+the same members as separate ``nn.Linear`` stacks and loops over them (same initial
+weights, same numbers; it exists to measure what stacking buys).
+
+Keys are interned: each distinct (Q node, key) pair seen gets a *row* (>= 1) in a feature
+bank holding its encoded vector; row 0 is the all-zero "absent" row. Replay buffers and
+graph views store rows (ints), never floats, so their size does not depend on the
+encoders' widths.
+
+A **graph view** of a state s is a long vector ``[kid(Q) | child(Q) | leaf(P)]``: the row
+of every Q node's key at s (0 where that Q node cannot run at s, or was not reached),
+the node id each Q node runs at s (parameterised children resolve per state), and the row
+of each primitive's V key. :meth:`NeuralValues.evaluate` turns a batch of views into
+``V(n, s)`` for every node, level by level (primitives, then composites by height), with no
+per-sample Python -- the MAXQ graph recursion of Dietterich's EvaluateMaxNode, batched.
+"""
+
+from __future__ import annotations
+
+import ast
+import copy
+import math
+from typing import Hashable, Sequence
+
+import numpy as np
+import torch
+from torch import nn
+
+from deepmaxq.hierarchy import Hierarchy
+from deepmaxq.values.features import FeatureMap
+
+_ACTIVATIONS = {"relu": torch.relu, "tanh": torch.tanh}
+
+
+def _init_member(in_dim: int, hidden: Sequence[int], out_dim: int, bias: bool, output_init: float | None,
+                 generator: torch.Generator, dtype) -> list[tuple[torch.Tensor, torch.Tensor | None]]:
+    """One member's layers ``[(W (in, out), b (out,) | None), ...]``.
+
+    PyTorch's ``nn.Linear`` default: ``U(-1/sqrt(fan_in), 1/sqrt(fan_in))`` for W and b.
+    ``output_init`` = v: the last layer starts constant -- with a bias, ``W = 0, b = v``
+    (every output is v); without a bias (a linear layer over one-hot features), ``W = v``.
+    """
+    sizes = [in_dim, *hidden, out_dim]
+    layers = []
+    for li, (a, b) in enumerate(zip(sizes[:-1], sizes[1:])):
+        last = li == len(sizes) - 2
+        bound = 1.0 / math.sqrt(max(a, 1))
+        if last and output_init is not None:
+            W = torch.full((a, b), 0.0 if bias else float(output_init), dtype=dtype)
+            B = torch.full((b,), float(output_init), dtype=dtype) if bias else None
+        else:
+            W = (torch.rand((a, b), generator=generator, dtype=dtype) * 2 - 1) * bound
+            B = (torch.rand((b,), generator=generator, dtype=dtype) * 2 - 1) * bound if bias else None
+        layers.append((W, B))
+    return layers
+
+
+class StackedMLP(nn.Module):
+    """``M`` independent MLPs as stacked parameters ``W_l: (M, in_l, out_l)``.
+
+    Member m reads the first ``in_dims[m]`` input columns (the rest are zero padding) and
+    writes the first ``out_dims[m]`` outputs. ``forward_all`` evaluates every member on every
+    sample; ``forward_members`` evaluates member ``m[b]`` on sample ``b`` (gathered weights).
+    """
+
+    def __init__(self, in_dims: Sequence[int], out_dims: Sequence[int], hidden: Sequence[int], *,
+                 activation: str = "relu", bias: bool = True, output_init: float | None = None,
+                 generator: torch.Generator, dtype=torch.float32):
+        super().__init__()
+        self.M, self.in_dim, self.out_dim = len(in_dims), max(in_dims), max(out_dims)
+        self.in_dims, self.out_dims = list(in_dims), list(out_dims)
+        self.act = _ACTIVATIONS[activation]
+        sizes = [self.in_dim, *hidden, self.out_dim]
+        Ws = [torch.zeros((self.M, a, b), dtype=dtype) for a, b in zip(sizes[:-1], sizes[1:])]
+        Bs = [torch.zeros((self.M, b), dtype=dtype) for b in sizes[1:]] if bias else None
+        for m, (d, o) in enumerate(zip(in_dims, out_dims)):
+            for li, (W, B) in enumerate(_init_member(d, hidden, o, bias, output_init, generator, dtype)):
+                Ws[li][m, : W.shape[0], : W.shape[1]] = W
+                if bias:
+                    Bs[li][m, : B.shape[0]] = B
+        self.weights = nn.ParameterList([nn.Parameter(W) for W in Ws])
+        self.biases = nn.ParameterList([nn.Parameter(B) for B in Bs]) if bias else None
+
+    def forward_all(self, x: torch.Tensor) -> torch.Tensor:
+        """``x: (B, M, in) -> (B, M, out)``."""
+        h = x.transpose(0, 1)  # (M, B, in)
+        n = len(self.weights)
+        for li in range(n):
+            h = torch.bmm(h, self.weights[li])
+            if self.biases is not None:
+                h = h + self.biases[li].unsqueeze(1)
+            if li < n - 1:
+                h = self.act(h)
+        return h.transpose(0, 1)
+
+    def forward_members(self, x: torch.Tensor, m: torch.Tensor) -> torch.Tensor:
+        """``x: (B, in)``, ``m: (B,)`` member of each sample ``-> (B, out)``."""
+        h = x.unsqueeze(1)
+        n = len(self.weights)
+        for li in range(n):
+            h = torch.bmm(h, self.weights[li][m])
+            if self.biases is not None:
+                h = h + self.biases[li][m].unsqueeze(1)
+            if li < n - 1:
+                h = self.act(h)
+        return h.squeeze(1)
+
+    @torch.no_grad()
+    def clip_grad_norm_(self, max_norm: float) -> None:
+        """Clip each member's gradient norm separately (members are independent networks)."""
+        params = [p for p in self.parameters() if p.grad is not None]
+        if not params:
+            return
+        sq = sum(p.grad.pow(2).flatten(1).sum(1) for p in params)
+        scale = (max_norm / (sq.sqrt() + 1e-6)).clamp(max=1.0)
+        for p in params:
+            p.grad.mul_(scale.view(-1, *([1] * (p.dim() - 1))))
+
+    def member_parameters(self, m: int) -> int:
+        """Parameter count of member m (its true, unpadded shape)."""
+        sizes = [self.in_dims[m], *[w.shape[2] for w in self.weights[:-1]], self.out_dims[m]]
+        return sum(a * b + (b if self.biases is not None else 0) for a, b in zip(sizes[:-1], sizes[1:]))
+
+
+class LoopMLP(nn.Module):
+    """The same ``M`` MLPs as :class:`StackedMLP` (same initial weights), as separate
+    ``nn.Linear`` stacks evaluated in a Python loop over members."""
+
+    def __init__(self, in_dims: Sequence[int], out_dims: Sequence[int], hidden: Sequence[int], *,
+                 activation: str = "relu", bias: bool = True, output_init: float | None = None,
+                 generator: torch.Generator, dtype=torch.float32):
+        super().__init__()
+        self.M, self.in_dim, self.out_dim = len(in_dims), max(in_dims), max(out_dims)
+        self.in_dims, self.out_dims = list(in_dims), list(out_dims)
+        self.act = _ACTIVATIONS[activation]
+        self.members = nn.ModuleList()
+        for d, o in zip(in_dims, out_dims):
+            layers = nn.ModuleList()
+            for W, B in _init_member(d, hidden, o, bias, output_init, generator, dtype):
+                lin = nn.Linear(W.shape[0], W.shape[1], bias=bias, dtype=dtype)
+                with torch.no_grad():
+                    lin.weight.copy_(W.T)
+                    if bias:
+                        lin.bias.copy_(B)
+                layers.append(lin)
+            self.members.append(layers)
+
+    def _member(self, m: int, x: torch.Tensor) -> torch.Tensor:
+        layers = self.members[m]
+        h = x[..., : self.in_dims[m]]
+        for li, lin in enumerate(layers):
+            h = lin(h)
+            if li < len(layers) - 1:
+                h = self.act(h)
+        return h
+
+    def _pad(self, y: torch.Tensor) -> torch.Tensor:
+        return y if y.shape[-1] == self.out_dim else torch.nn.functional.pad(y, (0, self.out_dim - y.shape[-1]))
+
+    def forward_all(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.stack([self._pad(self._member(m, x[:, m])) for m in range(self.M)], dim=1)
+
+    def forward_members(self, x: torch.Tensor, m: torch.Tensor) -> torch.Tensor:
+        out = x.new_zeros((x.shape[0], self.out_dim))
+        for u in torch.unique(m).tolist():
+            idx = (m == u).nonzero().squeeze(1)
+            out = out.index_put((idx,), self._pad(self._member(u, x[idx])))
+        return out
+
+    @torch.no_grad()
+    def clip_grad_norm_(self, max_norm: float) -> None:
+        for layers in self.members:
+            ps = [p for p in layers.parameters() if p.grad is not None]
+            if ps:
+                torch.nn.utils.clip_grad_norm_(ps, max_norm)
+
+    def member_parameters(self, m: int) -> int:
+        return sum(p.numel() for p in self.members[m].parameters())
+
+
+class Nets(nn.Module):
+    """The Q-node ensemble (outputs ``[C, C~]``) and the primitive ensemble (output ``V``)."""
+
+    def __init__(self, q_in: Sequence[int], q_out: Sequence[int], leaf_in: Sequence[int], *, hidden, leaf_hidden,
+                 activation, bias, output_init, batched: bool, generator, dtype):
+        super().__init__()
+        cls = StackedMLP if batched else LoopMLP
+        kw = dict(activation=activation, bias=bias, output_init=output_init, generator=generator, dtype=dtype)
+        self.q = cls(q_in, q_out, hidden, **kw)
+        self.leaf = cls(leaf_in, [1] * len(leaf_in), leaf_hidden, **kw)
+
+
+class NeuralValues:
+    """The neural value store: same reads as :class:`~deepmaxq.values.tabular.TabularValues`
+    (``completion``, ``completion_tilde``, ``leaf``, ``num_values``), plus batched graph
+    evaluation over views.
+
+    Parameters
+    ----------
+    hierarchy: the compiled task graph.
+    features: an encoder per Q node and per primitive (see :mod:`deepmaxq.values.features`).
+    hidden / leaf_hidden: hidden widths of each Q node's / each primitive's MLP (``()`` =
+        linear).
+    activation, bias, output_init, dtype: see :class:`~deepmaxq.learners.neural_maxq.NeuralConfig`.
+    batched: all members in one :class:`StackedMLP` (True) or a :class:`LoopMLP`.
+    target: keep a separate target copy of the networks (False: ``self.target is self.net``).
+    generator: the learner's ``torch.Generator`` (initial weights are drawn from it).
+    """
+
+    def __init__(self, hierarchy: Hierarchy, features: FeatureMap, *, hidden: Sequence[int] = (64,),
+                 leaf_hidden: Sequence[int] | None = None, activation: str = "relu", bias: bool = True,
+                 output_init: float | None = 0.0, dtype=torch.float32, batched: bool = True, target: bool = True,
+                 generator: torch.Generator | None = None):
+        features.check(hierarchy)
+        self.h = hierarchy
+        self.features = features
+        self.dtype = dtype
+        self.init = 0.0 if output_init is None else float(output_init)
+        nodes = hierarchy.nodes
+        self.N = len(nodes)
+        # ---- indices: Q nodes (composite, slot) and primitives
+        self.qnodes: list[tuple[int, int]] = [(n.id, s.index) for n in hierarchy.composites for s in n.slots]
+        self.qidx = {qs: q for q, qs in enumerate(self.qnodes)}
+        self.Q = len(self.qnodes)
+        self.prims = [n.id for n in hierarchy.primitives]
+        self.pidx = {nid: p for p, nid in enumerate(self.prims)}
+        self.P = len(self.prims)
+        self.W = 2 * self.Q + self.P  # width of a graph view
+        self.pseudo = {n.id for n in hierarchy.composites if n.has_pseudo_reward}
+        q_in = [features.qnodes[qs].dim for qs in self.qnodes]
+        q_out = [2 if qs[0] in self.pseudo else 1 for qs in self.qnodes]
+        leaf_in = [features.leaves[nid].dim for nid in self.prims]
+        g = generator if generator is not None else torch.Generator().manual_seed(0)
+        self.net = Nets(q_in, q_out, leaf_in, hidden=tuple(hidden),
+                        leaf_hidden=tuple(hidden if leaf_hidden is None else leaf_hidden), activation=activation,
+                        bias=bias, output_init=output_init, batched=batched, generator=g, dtype=dtype)
+        self.target = copy.deepcopy(self.net) if target else self.net
+        for p in self.target.parameters():
+            if self.target is not self.net:
+                p.requires_grad_(False)
+        # column of C~ in each Q node's output (C~ aliases C where there is no pseudo-reward)
+        self.ct_col = torch.tensor([1 if o == 2 else 0 for o in q_out], dtype=torch.long)
+        self.q_node = torch.tensor([qs[0] for qs in self.qnodes], dtype=torch.long)  # parent node of each Q node
+        # ---- interned keys: row 0 is "absent"
+        self.q_rows: dict[tuple[int, Hashable], int] = {}
+        self.q_keys: list[tuple[int, Hashable]] = [(-1, None)]
+        self.q_bank = torch.zeros((64, max(q_in)), dtype=dtype)
+        self.leaf_rows: dict[tuple[int, Hashable], int] = {}
+        self.leaf_keys: list[tuple[int, Hashable]] = [(-1, None)]
+        self.leaf_bank = torch.zeros((64, max(leaf_in)), dtype=dtype)
+        self._build_levels()
+
+    # ------------------------------------------------------------------ structure
+    def _build_levels(self) -> None:
+        """Composite nodes grouped by height (1 + the highest child), each level as padded
+        ``(nodes, slots)`` index tables, so one level is evaluated in a handful of ops."""
+        h = self.h
+        height = {}
+        for node in h.topological():
+            if node.primitive:
+                height[node.id] = 0
+            else:
+                height[node.id] = 1 + max(height[c] for s in node.slots for c in h.slot_nodes(s))
+        self.levels = []
+        for lv in sorted({height[n.id] for n in h.composites}):
+            ids = [n.id for n in h.composites if height[n.id] == lv]
+            k = max(len(h.nodes[i].slots) for i in ids)
+            qtab = torch.zeros((len(ids), k), dtype=torch.long)
+            valid = torch.zeros((len(ids), k), dtype=torch.bool)
+            for r, i in enumerate(ids):
+                for s in h.nodes[i].slots:
+                    qtab[r, s.index] = self.qidx[(i, s.index)]
+                    valid[r, s.index] = True
+            self.levels.append((torch.tensor(ids, dtype=torch.long), qtab, valid))
+
+    # ------------------------------------------------------------------ interning
+    def q_row(self, q: int, qkey: Hashable) -> int:
+        """Row of Q node ``q``'s key ``qkey`` in the feature bank (encoded on first sight)."""
+        r = self.q_rows.get((q, qkey))
+        if r is None:
+            vec = self.features.qnodes[self.qnodes[q]](qkey)
+            r = self.q_rows[(q, qkey)] = len(self.q_keys)
+            self.q_keys.append((q, qkey))
+            self.q_bank = self._put(self.q_bank, r, vec)
+        return r
+
+    def leaf_row(self, p: int, key: Hashable) -> int:
+        r = self.leaf_rows.get((p, key))
+        if r is None:
+            vec = self.features.leaves[self.prims[p]](key)
+            r = self.leaf_rows[(p, key)] = len(self.leaf_keys)
+            self.leaf_keys.append((p, key))
+            self.leaf_bank = self._put(self.leaf_bank, r, vec)
+        return r
+
+    def _put(self, bank: torch.Tensor, r: int, vec: np.ndarray) -> torch.Tensor:
+        if r >= bank.shape[0]:
+            bank = torch.cat([bank, torch.zeros_like(bank)])
+        bank[r, : len(vec)] = torch.as_tensor(vec, dtype=self.dtype)
+        return bank
+
+    # ------------------------------------------------------------------ evaluation
+    def q_values(self, rows: torch.Tensor, q: torch.Tensor, net: Nets | None = None) -> torch.Tensor:
+        """``[C, C~]`` of Q node ``q[b]`` at key row ``rows[b]``: shape (B, 2). Differentiable."""
+        net = self.net if net is None else net
+        out = net.q.forward_members(self.q_bank[rows], q)
+        return torch.stack([out[:, 0], out.gather(1, self.ct_col[q].unsqueeze(1)).squeeze(1)], dim=1)
+
+    def leaf_values(self, rows: torch.Tensor, p: torch.Tensor, net: Nets | None = None) -> torch.Tensor:
+        """V(a, s) of primitive index ``p[b]`` at key row ``rows[b]``: shape (B,). Differentiable."""
+        net = self.net if net is None else net
+        return net.leaf.forward_members(self.leaf_bank[rows], p)[:, 0]
+
+    @torch.no_grad()
+    def evaluate(self, view: torch.Tensor, net: Nets | None = None) -> dict[str, torch.Tensor]:
+        """Batched MAXQ graph evaluation on views ``(B, W)``.
+
+        Returns ``V`` (B, N): ``V(n, s)`` for every node n reached in the view (0 elsewhere,
+        and 0 for a composite with no child available, as in the tabular learner);
+        ``Vt`` (B, N): ``max_j [V(j,s) + C~(n,s,j)]`` for composites (the value driving n's
+        own policy); ``best`` (B, N): the greedy slot of each composite (-1 if none);
+        ``C``/``Ct`` (B, Q): every Q node's completion values.
+
+        Level by level, children first: ``j* = argmax_j [V(j,s) + C~(n,s,j)]`` over the
+        available slots (first index on ties, as the tabular ``_greedy``), then
+        ``V(n,s) = V(j*,s) + C(n,s,j*)``.
+        """
+        net = self.net if net is None else net
+        Q = self.Q
+        B = view.shape[0]
+        kid, child, lrow = view[:, :Q], view[:, Q : 2 * Q], view[:, 2 * Q :]
+        out = net.q.forward_all(self.q_bank[kid])  # (B, Q, out)
+        C = out[:, :, 0]
+        Ct = out.gather(2, self.ct_col.expand(B, Q).unsqueeze(2)).squeeze(2)
+        L = net.leaf.forward_all(self.leaf_bank[lrow])[:, :, 0]  # (B, P)
+        V = torch.zeros((B, self.N), dtype=self.dtype)
+        V[:, self.prims] = L
+        Vt = V.clone()
+        best = torch.full((B, self.N), -1, dtype=torch.long)
+        neg_inf = torch.tensor(-math.inf, dtype=self.dtype)
+        for ids, qtab, valid in self.levels:
+            n, k = qtab.shape
+            flat = qtab.reshape(-1)
+            ch = child[:, flat]  # (B, n*k)
+            vch = V.gather(1, ch).view(B, n, k)
+            avail = (kid[:, flat] > 0).view(B, n, k) & valid
+            qt = torch.where(avail, vch + Ct[:, flat].view(B, n, k), neg_inf)
+            j = qt.argmax(dim=2, keepdim=True)  # first max
+            some = avail.any(dim=2)
+            v = vch.gather(2, j).squeeze(2) + C[:, flat].view(B, n, k).gather(2, j).squeeze(2)
+            zero = torch.zeros((), dtype=self.dtype)
+            V[:, ids] = torch.where(some, v, zero)
+            Vt[:, ids] = torch.where(some, qt.gather(2, j).squeeze(2), zero)
+            best[:, ids] = torch.where(some, j.squeeze(2), torch.tensor(-1))
+        return {"V": V, "Vt": Vt, "best": best, "C": C, "Ct": Ct}
+
+    # ------------------------------------------------------------------ reads (tabular interface)
+    @torch.no_grad()
+    def _q_read(self, node: int, slot: int, key: Hashable) -> torch.Tensor:
+        q = self.qidx[(node, slot)]
+        r = self.q_rows.get((q, key))
+        if r is not None:
+            x = self.q_bank[r : r + 1]
+        else:
+            vec = self.features.qnodes[(node, slot)](key)
+            x = torch.zeros((1, self.q_bank.shape[1]), dtype=self.dtype)
+            x[0, : len(vec)] = torch.as_tensor(vec, dtype=self.dtype)
+        out = self.net.q.forward_members(x, torch.tensor([q]))
+        return out[0]
+
+    def completion(self, node: int, slot: int, key: Hashable) -> float:
+        """C(node, s, slot) at the Q node's (abstracted) key."""
+        return float(self._q_read(node, slot, key)[0])
+
+    def completion_tilde(self, node: int, slot: int, key: Hashable) -> float:
+        out = self._q_read(node, slot, key)
+        return float(out[1] if node in self.pseudo else out[0])
+
+    @torch.no_grad()
+    def leaf(self, node: int, key: Hashable) -> float:
+        """V(a, s) of primitive ``node`` at its key."""
+        p = self.pidx[node]
+        vec = self.features.leaves[node](key)
+        x = torch.zeros((1, self.leaf_bank.shape[1]), dtype=self.dtype)
+        x[0, : len(vec)] = torch.as_tensor(vec, dtype=self.dtype)
+        return float(self.net.leaf.forward_members(x, torch.tensor([p]))[0, 0])
+
+    # ------------------------------------------------------------------ counting
+    def counts(self) -> dict[str, int]:
+        """Trainable parameters per Q node (``"Parent/child"``) and per primitive (``"V(a)"``)."""
+        out = {}
+        for q, (nid, slot) in enumerate(self.qnodes):
+            node = self.h.nodes[nid]
+            out[f"{node.name}/{node.slots[slot].label}"] = self.net.q.member_parameters(q)
+        for p, nid in enumerate(self.prims):
+            out[f"V({self.h.nodes[nid].name})"] = self.net.leaf.member_parameters(p)
+        return out
+
+    def num_values(self) -> int:
+        """The neural analogue of the tabular count: trainable parameters (unpadded)."""
+        return sum(self.counts().values())
+
+    # ------------------------------------------------------------------ target network
+    @torch.no_grad()
+    def update_target(self, tau: float = 1.0) -> None:
+        """``theta' <- tau theta + (1 - tau) theta'`` (tau = 1: hard copy)."""
+        if self.target is self.net:
+            return
+        for tp, p in zip(self.target.parameters(), self.net.parameters()):
+            if tau >= 1.0:
+                tp.copy_(p)
+            else:
+                tp.lerp_(p, tau)
+
+    # ------------------------------------------------------------------ checkpoints
+    def state_dict(self) -> dict:
+        """Networks, target networks and the interned keys (as ``repr``), all tensors or
+        plain lists: loads with ``torch.load(weights_only=True)``. Feature rows are
+        re-encoded from the keys on load, in the same order."""
+        return {
+            "net": self.net.state_dict(),
+            "target": None if self.target is self.net else self.target.state_dict(),
+            "q_keys": [[q, repr(k)] for q, k in self.q_keys[1:]],
+            "leaf_keys": [[p, repr(k)] for p, k in self.leaf_keys[1:]],
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        self.net.load_state_dict(state["net"])
+        if state["target"] is not None and self.target is not self.net:
+            self.target.load_state_dict(state["target"])
+        self.q_rows, self.q_keys = {}, [(-1, None)]
+        self.q_bank.zero_()
+        for q, k in state["q_keys"]:
+            self.q_row(int(q), ast.literal_eval(k))
+        self.leaf_rows, self.leaf_keys = {}, [(-1, None)]
+        self.leaf_bank.zero_()
+        for p, k in state["leaf_keys"]:
+            self.leaf_row(int(p), ast.literal_eval(k))

@@ -59,7 +59,8 @@ class FlatQ:
 
     def act(self, obs, mask=None) -> Any:
         """Epsilon-greedy (greedy when not training); ``mask`` marks the legal actions."""
-        row = self._row(obs)
+        # greedy evaluation reads without growing the table (an unseen state is all init)
+        row = self._row(obs) if self.training else self.Q.get(obs) or [self.init] * len(self.actions)
         legal = range(len(row)) if mask is None else [i for i in range(len(row)) if mask[i]]
         if self.training:
             eps = self.epsilon(self.decisions)
@@ -78,12 +79,13 @@ class FlatQ:
         if not self.training:
             return
         g = self.gamma if discount is None else float(discount)
+        reward = float(reward)  # numpy scalars would not load with weights_only=True
         target = reward if terminated else reward + g * max(self._row(obs))
         row = self._row(s)
         row[i] = (1.0 - self.alpha) * row[i] + self.alpha * target
 
     def value(self, state) -> float:
-        return max(self._row(state))
+        return max(self.Q.get(state) or [self.init])
 
     def num_values(self) -> int:
         return len(self.Q) * len(self.actions)

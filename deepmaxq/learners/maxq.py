@@ -175,6 +175,8 @@ class MaxQQ:
         one entry per joint depth.
         """
         node = self.h.by_name[task]
+        if not node.primitive and node.terminal(state):
+            return 0.0  # a task that has ended has nothing left to earn
         return self._evaluate(node.id, state, self.h.depth[node.id], self._ctx_arg(context))
 
     def completion(self, task: str, state, child: str, context: Hashable = None) -> float:
@@ -303,6 +305,7 @@ class MaxQQ:
         prim, s, ctx = self._last
         self._last = None
         g = self.gamma if discount is None else float(discount)
+        reward = float(reward)  # numpy scalars would not load with weights_only=True
         if self.training:
             self._update_leaf(prim, s, reward)
         self.traj_s.append(s)
@@ -319,7 +322,7 @@ class MaxQQ:
         for d in range(len(stack) - 1, max(ends - 1, 0) - 1, -1):
             frame = stack[d]
             if self.training:
-                self._update(frame, d, obs, ended[d], ctx_end, events)
+                self._update(frame, d, obs, ended[d], ctx_end, events, terminated)
             if d >= ends:
                 if self.trace is not None:
                     self.trace.append(("exit", d, nodes[frame.node].name))
@@ -338,12 +341,15 @@ class MaxQQ:
         k = self._leaf_key(prim, s)
         table[k] = (1.0 - self.alpha) * table.get(k, self.values.init) + self.alpha * reward
 
-    def _update(self, frame: Frame, depth: int, s1, done: bool, ctx_end, events: frozenset = frozenset()) -> None:
+    def _update(
+        self, frame: Frame, depth: int, s1, done: bool, ctx_end, events: frozenset = frozenset(), terminated: bool = False
+    ) -> None:
         """SMDP update of C and C~ at frame's Q node, for every state its child visited."""
         nid, slot = frame.node, frame.slot
         vals = self.values
         if done:
-            tgt_c, tgt_ct = 0.0, self.nodes[nid].pseudo_reward(s1, events)
+            # The episode's end is an absorbing state: no pseudo-reward there (as in the solver).
+            tgt_c, tgt_ct = 0.0, 0.0 if terminated else self.nodes[nid].pseudo_reward(s1, events)
         else:
             best = self._greedy(nid, s1, depth, ctx_end)
             if best is None:  # nothing can run in s1 under this task: no sample to learn from

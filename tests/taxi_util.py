@@ -17,7 +17,7 @@ import numpy as np
 
 from deepmaxq.envs.taxi.hierarchy import N_ACTIONS, N_STATES, start_states, taxi_hierarchy
 from deepmaxq.exact.solver import solve, value_iteration
-from deepmaxq.hierarchy import Child, Hierarchy, Primitive, Task
+from deepmaxq.hierarchy import Hierarchy, Primitive, Task
 from deepmaxq.learners.flat_q import FlatQ
 from deepmaxq.learners.maxq import EpsilonSchedule, MaxQQ
 

@@ -122,16 +122,13 @@ def test_checkpoint_round_trip_weights_only(taxi_flat, tmp_path):
         assert ta == tb
 
 
-# ============================================================================ bugs found (failing)
+# ============================================================================ regressions: bugs found here
 
 
 def test_greedy_evaluation_does_not_grow_the_table():
-    """BUG: ``FlatQ.act`` (also with training=False) and ``FlatQ.value`` call ``_row``, which
-    inserts a row of ``init`` values for an unseen state, so evaluating or querying a
-    learner changes ``num_values()`` (the "values stored" we report against MAXQ-Q).
-    Fix: read with ``self.Q.get(s)`` (falling back to ``[init] * len(actions)`` without
-    storing it) in ``act`` when not training and in ``value``; only ``observe`` should add
-    rows."""
+    """Was a bug: ``FlatQ.act`` (also with training=False) and ``FlatQ.value`` inserted a row
+    of ``init`` values for an unseen state, so evaluating or querying a learner changed
+    ``num_values()`` (the "values stored" we report against MAXQ-Q)."""
     q = make_flat(0)
     train_on_gym(q, 300, 0)
     before = q.num_values()
@@ -144,14 +141,10 @@ def test_greedy_evaluation_does_not_grow_the_table():
 
 @pytest.mark.parametrize("learner", ["maxq", "flat"])
 def test_checkpoint_with_numpy_rewards_loads_weights_only(learner, tmp_path):
-    """BUG: rewards that are numpy scalars (np.float64, what numpy-based simulators and many
-    gymnasium wrappers return) are stored as-is: ``(1-alpha) v + alpha * reward`` is an
-    np.float64, the tables fill with np.float64, and ``torch.load(weights_only=True)``
-    rejects the checkpoint ("Unsupported global: numpy...scalar"). Fix: ``reward =
-    float(reward)`` at the top of ``MaxQQ.observe`` and ``FlatQ.observe`` (and ``float(v)``
-    when dumping in ``TabularValues.state_dict`` / ``FlatQ.state_dict``). The same holds
-    for table keys: ``repr(np.int64(3))`` is ``'np.int64(3)'``, which ``ast.literal_eval``
-    cannot read back, so numpy-typed observations break ``load_state_dict``."""
+    """Was a bug: rewards that are numpy scalars (np.float64, what numpy-based simulators and
+    many gymnasium wrappers return) were stored as-is, the tables filled with np.float64,
+    and ``torch.load(weights_only=True)`` rejected the checkpoint ("Unsupported global:
+    GLOBAL numpy._core.multiarray.scalar")."""
     agent = make_maxq(0) if learner == "maxq" else make_flat(0)
     P = taxi_P()
     s = STARTS[0]
@@ -168,4 +161,32 @@ def test_checkpoint_with_numpy_rewards_loads_weights_only(learner, tmp_path):
     state = torch.load(path, weights_only=True)
     fresh = make_maxq(1) if learner == "maxq" else make_flat(1)
     fresh.load_state_dict(state)
+    assert fresh.state_dict() == agent.state_dict()
+
+
+@pytest.mark.parametrize("learner", ["maxq", "flat"])
+def test_checkpoint_with_numpy_integer_observations_round_trips(learner, tmp_path):
+    """BUG: table keys are written as ``repr(key)`` and read back with ``ast.literal_eval``;
+    for a numpy-typed observation (``np.int64(3)``, what ``observation_space.sample()``,
+    vector envs and numpy-based simulators hand out) the repr is ``'np.int64(3)'``, which
+    ``literal_eval`` cannot parse, so ``load_state_dict`` raises ValueError on a checkpoint
+    that saved fine. (np.int64(3) == 3 and hashes the same, so learning itself works.)
+    Fix: in ``TabularValues.state_dict`` and ``FlatQ.state_dict`` dump keys with numpy
+    scalars converted to Python ones (``k.item()`` for ``np.generic``, element-wise inside
+    tuples) before ``repr``."""
+    agent = make_maxq(0) if learner == "maxq" else make_flat(0)
+    P = taxi_P()
+    s = STARTS[0]
+    agent.reset()
+    for _ in range(50):
+        a = agent.act(np.int64(s))
+        _, s1, r, done = P[s][int(a)][0]
+        agent.observe(r, np.int64(s1), done)
+        s = STARTS[0] if done else s1
+        if done:
+            agent.reset()
+    path = tmp_path / "ckpt.pt"
+    torch.save(agent.state_dict(), path)
+    fresh = make_maxq(1) if learner == "maxq" else make_flat(1)
+    fresh.load_state_dict(torch.load(path, weights_only=True))
     assert fresh.state_dict() == agent.state_dict()

@@ -23,7 +23,7 @@ from taxi_util import (
     train_on_model,
 )
 
-from deepmaxq.envs.taxi.hierarchy import IN_TAXI, N_STATES, encode, passenger, taxi_hierarchy
+from deepmaxq.envs.taxi.hierarchy import N_STATES, taxi_hierarchy
 from deepmaxq.exact.solver import solve
 from deepmaxq.hierarchy import Hierarchy, Primitive, Task
 from deepmaxq.learners.maxq import EpsilonSchedule, MaxQQ
@@ -472,14 +472,13 @@ def test_episode_termination_ends_every_task_with_target_zero():
     assert agent.stack == [] and agent.traj_s == []
 
 
-# ============================================================================ bugs found (failing)
+# ============================================================================ regressions: bugs found here
 
 
 def test_value_of_a_task_in_its_terminal_state_is_zero():
-    """BUG: ``MaxQQ.value(task, s)`` for s in T_task returns max_j V(j,s) + C(task,s,j)
+    """Was a bug: ``MaxQQ.value(task, s)`` for s in T_task returned max_j V(j,s) + C(task,s,j)
     (-1 here, a move's cost) instead of 0, the value of a task that has ended (the exact
-    solver reports 0). Fix: in ``value()`` return 0.0 when the node is composite and
-    ``node.terminal(state)``."""
+    solver reports 0)."""
     P = corridor_model(slip=0.0)
     h = corridor_hierarchy()
     sol = solve(h, P, CORRIDOR_STATES, gamma=1.0)
@@ -492,16 +491,12 @@ def test_value_of_a_task_in_its_terminal_state_is_zero():
 
 
 def test_pseudo_reward_at_the_episode_end_learner_and_solver_agree():
-    """BUG (learner vs solver): when a primitive ends the episode (done), the learner pays
-    the task's pseudo-reward R~_i(s') of the real successor s' into C~ (``_update``:
-    ``tgt_ct = pseudo_reward(s1, events)`` whenever ``terminated``), but the solver sends
-    every done transition to its absorbing state, where the pseudo-reward is 0. Here
-    Deliver has R~ = +5 on (4,1) (the delivery cell) and the delivering Drop ends the
-    episode: the learner's C~(Deliver, (4,1), Drop) is 5, the solver's 0.
-    Fix (solver): keep, per action, the done mass towards each successor and add
-    ``sum_{s'} p_done(s, s') * R~_i(s')`` to C~ and to the V~ iteration of task i (episode
-    end is terminal for every task) -- or, if R~ on done transitions is meant to be 0, make
-    ``MaxQQ._update`` use ``tgt_ct = 0`` when ``terminated`` and document it."""
+    """Was a bug (learner vs solver): when a primitive ended the episode (done), the learner
+    paid the task's pseudo-reward R~_i(s') of the real successor s' into C~, while the
+    solver sends every done transition to its absorbing state, where the pseudo-reward is 0.
+    Here Deliver has R~ = +5 on (4,1) (the delivery cell) and the delivering Drop ends the
+    episode: the learner's C~(Deliver, (4,1), Drop) was 5, the solver's 0. Both now pay no
+    pseudo-reward on the episode's end."""
     P = corridor_model(slip=0.0)
     goal = cstate(4, 1)
     h = Hierarchy(

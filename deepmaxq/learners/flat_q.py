@@ -12,6 +12,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from deepmaxq.learners.maxq import EpsilonSchedule
+from deepmaxq.values.tabular import plain_key
 
 
 class FlatQ:
@@ -91,7 +92,7 @@ class FlatQ:
         return len(self.Q) * len(self.actions)
 
     def state_dict(self) -> dict:
-        return {"Q": [[repr(s), row] for s, row in self.Q.items()], "decisions": self.decisions}
+        return {"Q": [[repr(plain_key(s)), row] for s, row in self.Q.items()], "decisions": self.decisions}
 
     def load_state_dict(self, state: dict) -> None:
         self.Q = {ast.literal_eval(s): list(row) for s, row in state["Q"]}

@@ -66,7 +66,7 @@ class TabularValues:
         lists and loads with ``torch.load(weights_only=True)``."""
 
         def dump(table: dict) -> list:
-            return [[repr(k), v] for k, v in table.items()]
+            return [[repr(plain_key(k)), v] for k, v in table.items()]
 
         return {
             "C": [[dump(t) for t in self.C[n.id]] for n in self.h.composites],
@@ -84,3 +84,11 @@ class TabularValues:
             self.Ct[n.id] = [load(t) for t in tables] if n.has_pseudo_reward else self.C[n.id]
         for n, rows in zip(self.h.primitives, state["V"]):
             self.V[n.id] = load(rows)
+
+
+def plain_key(key):
+    """A key with numpy scalars turned into python ones, so ``repr`` round-trips through
+    ``ast.literal_eval`` (``repr(np.int64(3))`` is ``'np.int64(3)'``)."""
+    if isinstance(key, tuple):
+        return tuple(plain_key(k) for k in key)
+    return key.item() if hasattr(key, "item") and not isinstance(key, (int, float, str)) else key

@@ -1,17 +1,17 @@
-# Cooperative multi-agent MAXQ on the AGV task (the paper's Sec. 5.2, Fig. 8): 4 AGVs,
-# joint completion functions at the children of Root, fast travel (the paper's parameters).
+# Cooperative multi-agent MAXQ (the paper's Sec. 5.2, Fig. 8): 4 AGVs, joint completion
+# functions over the other AGVs' subtasks at the children of Root; fast travel.
 seed: 0
 env:
   id: agv
-  kwargs: {regime: fast, n_agvs: 4}
+  kwargs: {regime: fast, n_agvs: 4, buffer_capacity: 3}
 learner:
   name: coop
-  alpha: 0.1
+  alpha: 0.5
   gamma: 1.0
   joint_levels: 1
-  epsilon: {start: 1.0, end: 0.01, decay_steps: 2000}
+  epsilon: {start: 1.0, end: 0.05, decay_steps: 300}
 budget:
-  sim_time: 20000
+  sim_time: 100000
 eval:
-  every: 2000
+  every: 5000
   horizon: 2000

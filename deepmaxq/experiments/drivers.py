@@ -75,6 +75,15 @@ class EventDriver:
         self.pending = self.sim.reset(seed)
         self.team.reset()
         self.acted = set()
+        self._mark = (0.0, 0)
+
+    def online(self) -> dict:
+        """Throughput while learning (exploration included) since the last call: the curve
+        the paper's figures plot."""
+        t0, d0 = self._mark
+        t, d = self.sim.time, self.sim.delivered
+        self._mark = (t, d)
+        return {"online_throughput": (d - d0) / (t - t0) if t > t0 else 0.0}
 
     def step(self) -> tuple[float, bool]:
         t0 = self.sim.time

@@ -148,6 +148,8 @@ def _train(cfg: RunConfig, run_dir: Path, progress: bool | None) -> dict:
             eval_wall += time.perf_counter() - te
             row = {dom.budget_key: done, "episodes": episodes, "wall_s": time.perf_counter() - t0, **last_eval}
             row["charts/values_stored"] = agent.num_values()
+            if hasattr(driver, "online"):
+                row.update(driver.online())
             if hasattr(agent, "metrics"):
                 row.update(agent.metrics())
             logger.log(int(done), row)

@@ -1,0 +1,15 @@
+# Single-agent MAXQ: one AGV does all the work with the same hierarchy; fast travel.
+seed: 0
+env:
+  id: agv
+  kwargs: {regime: fast, n_agvs: 1, buffer_capacity: 3}
+learner:
+  name: maxq
+  alpha: 0.5
+  gamma: 1.0
+  epsilon: {start: 1.0, end: 0.05, decay_steps: 300}
+budget:
+  sim_time: 100000
+eval:
+  every: 5000
+  horizon: 2000

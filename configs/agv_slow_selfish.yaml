@@ -1,0 +1,15 @@
+# Selfish MAXQ, slow travel (Fig. 9).
+seed: 0
+env:
+  id: agv
+  kwargs: {regime: slow, n_agvs: 4, buffer_capacity: 3}
+learner:
+  name: selfish
+  alpha: 0.5
+  gamma: 1.0
+  epsilon: {start: 1.0, end: 0.05, decay_steps: 300}
+budget:
+  sim_time: 100000
+eval:
+  every: 5000
+  horizon: 2000

@@ -520,7 +520,6 @@ def test_pseudo_reward_at_the_episode_end_learner_and_solver_agree():
     assert agent.values.completion_tilde(deliver.id, drop, goal) == pytest.approx(sol.Ct[deliver.id][goal, drop])
 
 
-@pytest.mark.xfail(reason="known limitation: the exact solver ignores ancestors' termination inside a child (see issue 2 note)", strict=True)
 def test_interrupted_child_learner_and_solver_agree_or_solver_refuses():
     """BUG (learner vs solver): the learner ends a child when an ancestor's termination
     holds (Dietterich's stack discipline; ``observe``: "the highest task whose termination

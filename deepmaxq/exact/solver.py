@@ -17,7 +17,8 @@ How: nodes are solved children first. Every node ``a`` gets an *exit matrix*
   masks of i's terminal / non-terminal states.
 
 Episode termination (``done``) leads to an absorbing state (index ``n``) where every
-task is terminal and every value is 0.
+task is terminal and every value is 0. Hierarchies in which an ancestor's termination can
+interrupt a running child are refused (:func:`_check_no_interruption`).
 """
 
 from __future__ import annotations
@@ -167,4 +168,67 @@ def solve(hierarchy: Hierarchy, P, n_states: int, gamma: float = 1.0, tol: float
         out_V[node.id], out_C[node.id], out_Ct[node.id], out_pi[node.id] = Vi[:n], C[:n], Ct[:n], pi[:n]
     for node in hierarchy.primitives:
         out_V[node.id] = V[node.id][:n]
+    _check_no_interruption(hierarchy, P, n)
     return ExactSolution(hierarchy, out_V, out_C, out_Ct, out_pi)
+
+
+def _check_no_interruption(hierarchy: Hierarchy, P, n: int) -> None:
+    """Refuse hierarchies in which an ancestor's termination can cut a child short.
+
+    The learner ends every task below the highest one whose termination holds (Dietterich's
+    stack discipline); the exit matrices above let each child run to its own termination.
+    The two agree exactly when no state reachable inside a child's execution (started where
+    its parent may choose it) is terminal for the parent or an ancestor on that path; the
+    episode's end (``done``) is not such a state. Checked by search over the model, per path.
+    """
+    nodes = hierarchy.nodes
+    states = range(n)
+    term = {nd.id: np.array([nd.terminal(s) for s in states]) for nd in hierarchy.composites}
+
+    def subtree_actions(nid: int, seen=None) -> set:
+        seen = set() if seen is None else seen
+        if nid in seen:
+            return set()
+        seen.add(nid)
+        if nodes[nid].primitive:
+            return {nodes[nid].action}
+        out: set = set()
+        for slot in nodes[nid].slots:
+            for c in hierarchy.slot_nodes(slot):
+                out |= subtree_actions(c, seen)
+        return out
+
+    visited_paths: set = set()
+
+    def visit(nid: int, stop: np.ndarray, path: tuple) -> None:
+        key = (nid, stop.tobytes())
+        if key in visited_paths:
+            return
+        visited_paths.add(key)
+        stop_below = stop | term[nid]
+        for slot in nodes[nid].slots:
+            for c in hierarchy.slot_nodes(slot):
+                if nodes[c].primitive:
+                    continue
+                starts = [
+                    s for s in states if not stop_below[s] and slot.node(s) == c and nodes[c].can_start(s)
+                ]
+                actions = subtree_actions(c)
+                frontier, seen = list(starts), set(starts)
+                while frontier:
+                    s = frontier.pop()
+                    for a in actions:
+                        for p, s1, _r, done in P[s][a]:
+                            if p <= 0 or done or s1 in seen or term[c][s1]:
+                                continue
+                            if stop_below[s1]:
+                                names = " / ".join(nodes[x].name for x in path + (nid,))
+                                raise HierarchyError(
+                                    f"task {nodes[c].name!r} can be cut short by the termination of {names} "
+                                    f"(state {s1}): the exact solver does not model interrupted subtasks"
+                                )
+                            seen.add(s1)
+                            frontier.append(s1)
+                visit(c, stop_below, path + (nid,))
+
+    visit(hierarchy.root, np.zeros(n, dtype=bool), ())

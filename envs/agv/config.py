@@ -1,0 +1,216 @@
+"""Every parameter of the AGV scheduling task in one dataclass; defaults are the paper's (Sec. 5.2).
+
+Times are in simulated seconds. Travel, load and unload times come from a named *regime*
+unless given explicitly:
+
+=========  ===========  =========  ===========  ================================================
+regime     travel_time  load_time  unload_time  meaning
+=========  ===========  =========  ===========  ================================================
+``fast``   0.1 s/cell   1 s        1 s          travel << assembly (the paper's Fig. 8): a mean
+                                                material trip LD -> Di (21.1 cells) + load +
+                                                unload = 4.1 s against a mean assembly of 24 s
+``slow``   0.5 s/cell   7 s        7 s          travel + load/unload ~ mean assembly time (the
+                                                paper's Fig. 9): the same trip takes 24.6 s
+=========  ===========  =========  ===========  ================================================
+
+(The mean material trip weighs LD -> D1..D4 = 6, 16, 36, 25 cells by the part mix; the mean
+assembly time weighs 15, 24, 24, 30 s by the part mix: 24.0 s.) In ``fast`` four AGVs have
+transport to spare (the capacity bound is the machines' and arrivals' 1/6 assembly per second)
+while one AGV alone is transport-limited (bound 0.111/s); in ``slow`` the fleet's transport
+capacity binds (bound 0.08/s). See ``envs/agv/bound.py``.
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+from dataclasses import asdict, dataclass, fields
+from typing import Any, Mapping
+
+from deepmaxq.errors import EnvError
+
+N_TYPES = 4  # part types = machines = stations; fixed by the layout (envs/agv/layout.py)
+TICK = 1e-6  # the simulator's clock counts whole microseconds; every duration is rounded to it
+
+REGIMES: dict[str, dict[str, float]] = {
+    "fast": {"travel_time": 0.1, "load_time": 1.0, "unload_time": 1.0},
+    "slow": {"travel_time": 0.5, "load_time": 7.0, "unload_time": 7.0},
+}
+
+
+@dataclass(frozen=True)
+class AGVConfig:
+    """The AGV task. Build with ``AGVConfig()``, ``AGVConfig.fast(**kw)``, ``AGVConfig.slow(**kw)``
+    or ``AGVConfig.from_dict(d)``; every field is validated on construction (:class:`EnvError`)."""
+
+    regime: str = "fast"
+    """Named travel regime, ``"fast"`` or ``"slow"``: supplies travel/load/unload times left at None."""
+    n_agvs: int = 4
+    """Number of AGVs (agents); each carries one item at a time."""
+    interarrival_mean: float = 4.0
+    """Mean time between part arrivals at the warehouse (s)."""
+    interarrival_var: float = 1.0
+    """Variance of the inter-arrival time (s^2); the gap is uniform on mean -+ sqrt(3 var)."""
+    part_mix: tuple[float, ...] = (0.20, 0.28, 0.22, 0.30)
+    """Probability that an arriving part is of type 1..4 (sums to 1)."""
+    assembly_mean: tuple[float, ...] = (15.0, 24.0, 24.0, 30.0)
+    """Mean assembly time of machine 1..4 (s), before truncation."""
+    assembly_var: tuple[float, ...] = (2.0, 2.0, 2.0, 2.0)
+    """Variance of the assembly time of machine 1..4 (s^2); a single number applies to all."""
+    assembly_min: float = 1.0
+    """Truncation: an assembly time is max(assembly_min, normal draw) (s)."""
+    buffer_capacity: int = 3
+    """Capacity of each machine's drop-off (input) and pick-up (output) buffer (the paper: 3; 1 for
+    its flat-Q figure)."""
+    warehouse_capacity: int = 10
+    """Parts of each type the warehouse holds; an arrival that finds its type full is lost (counted)."""
+    travel_time: float | None = None
+    """Time to move one cell along the guide path (s); None: from the regime."""
+    load_time: float | None = None
+    """Time to load an item onto an AGV (s); None: from the regime."""
+    unload_time: float | None = None
+    """Time to unload an item from an AGV (s); None: from the regime."""
+    wait_time: float = 1.0
+    """Longest duration of the explicit Wait action (s); it ends earlier when the observation changes."""
+    beta: float = 0.01
+    """Continuous-time discount rate (1/s): a reward t seconds after a decision counts exp(-beta t)."""
+    reward: str = "team"
+    """``"team"``: every delivery pays +1 to every agent; ``"own"``: only to the AGV that delivered it."""
+
+    # ------------------------------------------------------------------ construction
+    @classmethod
+    def fast(cls, **overrides: Any) -> "AGVConfig":
+        """The fast-travel regime (travel much shorter than assembly; the paper's Fig. 8)."""
+        return cls(**{"regime": "fast", **overrides})
+
+    @classmethod
+    def slow(cls, **overrides: Any) -> "AGVConfig":
+        """The slow regime (travel + load/unload about the mean assembly time; the paper's Fig. 9)."""
+        return cls(**{"regime": "slow", **overrides})
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any] | None) -> "AGVConfig":
+        """Build from a plain mapping (e.g. a yaml section); unknown keys are an error."""
+        if d is None:
+            return cls()
+        if not isinstance(d, Mapping):
+            raise EnvError(f"AGVConfig.from_dict: expected a mapping of field -> value, got {type(d).__name__}")
+        allowed = [f.name for f in fields(cls)]
+        unknown = sorted(set(d) - set(allowed))
+        if unknown:
+            raise EnvError(f"AGVConfig: unknown key(s) {unknown}; allowed keys are {allowed}")
+        return cls(**dict(d))
+
+    def to_dict(self) -> dict[str, Any]:
+        """The resolved config as plain python (tuples as lists); ``from_dict`` inverts it."""
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+
+    def __post_init__(self) -> None:
+        set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731 (frozen dataclass)
+        if not isinstance(self.regime, str) or self.regime not in REGIMES:
+            _bad("regime", f"must be one of {sorted(REGIMES)}", self.regime)
+        for k, v in REGIMES[self.regime].items():
+            if getattr(self, k) is None:
+                set_(k, v)
+        set_("n_agvs", _int(self, "n_agvs", lo=1, hi=64))
+        set_("buffer_capacity", _int(self, "buffer_capacity", lo=1, hi=100))
+        set_("warehouse_capacity", _int(self, "warehouse_capacity", lo=1, hi=10**6))
+        for k in ("travel_time", "load_time", "unload_time", "wait_time", "assembly_min"):
+            v = _float(self, k)
+            if not v >= TICK:
+                _bad(k, f"must be a duration of at least {TICK} s (the clock's tick)", v)
+            set_(k, v)
+        m = _float(self, "interarrival_mean")
+        var = _float(self, "interarrival_var")
+        if not m > 0:
+            _bad("interarrival_mean", "must be > 0", m)
+        if not var >= 0:
+            _bad("interarrival_var", "must be >= 0", var)
+        if m - math.sqrt(3 * var) < 0:
+            _bad(
+                "interarrival_var",
+                f"is too large for interarrival_mean={m}: the uniform gap mean -+ sqrt(3 var) "
+                f"must not go below 0 (var <= mean^2/3 = {m * m / 3:g})",
+                var,
+            )
+        set_("interarrival_mean", m)
+        set_("interarrival_var", var)
+        mix = _vector(self, "part_mix", lo=0.0, allow_zero=True)
+        if abs(sum(mix) - 1.0) > 1e-6:
+            _bad("part_mix", f"must sum to 1 (sums to {sum(mix):g})", self.part_mix)
+        set_("part_mix", mix)
+        set_("assembly_mean", _vector(self, "assembly_mean", lo=0.0, allow_zero=False))
+        av = self.assembly_var
+        if isinstance(av, numbers.Real) and not isinstance(av, bool):
+            av = (float(av),) * N_TYPES
+            set_("assembly_var", av)
+        set_("assembly_var", _vector(self, "assembly_var", lo=0.0, allow_zero=True))
+        b = _float(self, "beta")
+        if not b >= 0:
+            _bad("beta", "must be >= 0 (a discount rate per second)", b)
+        set_("beta", b)
+        if not isinstance(self.reward, str) or self.reward not in ("team", "own"):
+            _bad("reward", "must be 'team' or 'own'", self.reward)
+
+    # ------------------------------------------------------------------ derived quantities
+    @property
+    def arrival_rate(self) -> float:
+        """Parts arriving per second (all types)."""
+        return 1.0 / self.interarrival_mean
+
+    @property
+    def interarrival_bounds(self) -> tuple[float, float]:
+        h = math.sqrt(3.0 * self.interarrival_var)
+        return self.interarrival_mean - h, self.interarrival_mean + h
+
+    def assembly_time_mean(self, i: int) -> float:
+        """E[max(assembly_min, N(mu_i, var_i))] for machine i = 1..4 (the truncated mean)."""
+        mu, sd, lo = self.assembly_mean[i - 1], math.sqrt(self.assembly_var[i - 1]), self.assembly_min
+        if sd == 0:
+            return max(lo, mu)
+        a = (lo - mu) / sd
+        cdf = 0.5 * (1.0 + math.erf(a / math.sqrt(2.0)))
+        pdf = math.exp(-0.5 * a * a) / math.sqrt(2.0 * math.pi)
+        # E[max(lo, X)] = lo P(X < lo) + E[X; X >= lo] = lo Phi(a) + mu (1 - Phi(a)) + sd phi(a)
+        return lo * cdf + mu * (1.0 - cdf) + sd * pdf
+
+
+def _bad(name: str, what: str, value: Any) -> None:
+    raise EnvError(f"AGVConfig.{name} {what} (got {value!r})")
+
+
+def _int(cfg: AGVConfig, name: str, lo: int, hi: int) -> int:
+    v = getattr(cfg, name)
+    if isinstance(v, bool) or not isinstance(v, numbers.Integral):
+        if isinstance(v, float) and v.is_integer():
+            v = int(v)
+        else:
+            _bad(name, f"must be an integer in [{lo}, {hi}]", v)
+    if not lo <= v <= hi:
+        _bad(name, f"must be an integer in [{lo}, {hi}]", v)
+    return int(v)
+
+
+def _float(cfg: AGVConfig, name: str) -> float:
+    v = getattr(cfg, name)
+    if isinstance(v, bool) or not isinstance(v, numbers.Real):
+        _bad(name, "must be a number", v)
+    v = float(v)
+    if not math.isfinite(v):
+        _bad(name, "must be finite", v)
+    return v
+
+
+def _vector(cfg: AGVConfig, name: str, lo: float, allow_zero: bool) -> tuple[float, ...]:
+    v = getattr(cfg, name)
+    if isinstance(v, (str, bytes)) or not hasattr(v, "__len__") or len(v) != N_TYPES:
+        _bad(name, f"must be a list of {N_TYPES} numbers (one per part type / machine)", v)
+    out = []
+    for x in v:
+        if isinstance(x, bool) or not isinstance(x, numbers.Real) or not math.isfinite(float(x)):
+            _bad(name, f"must be a list of {N_TYPES} finite numbers", v)
+        x = float(x)
+        if x < lo or (x == lo and not allow_zero):
+            _bad(name, f"entries must be {'>=' if allow_zero else '>'} {lo:g}", v)
+        out.append(x)
+    return tuple(out)

@@ -1,0 +1,201 @@
+"""The MAXQ hierarchy of the AGV task (the paper's Fig. 5), written once in the hierarchy API.
+
+::
+
+    Root                         (never ends: the shop runs on)
+      DM1 .. DM4                 deliver material to station i: ends on "unloaded_part:i"
+        NavLoad   = Nav(LD)
+        Load_i    (primitive LOADi: load part i at LD)
+        NavPut_i  = Nav(Di)
+        Unload    (primitive UNLOAD)
+      DA1 .. DA4                 deliver the assembly from station i: ends on "delivered_assembly:i"
+        NavPick_i = Nav(Pi)
+        Load_i    (primitive LOADi: load assembly i at Pi)
+        NavUnload = Nav(UD)
+        Unload
+      Wait        (primitive WAIT)
+    Nav(t), t in LD, UD, D1..D4, P1..P4:  ends when the AGV is at t
+      Forward, Branch (primitives FORWARD, BRANCH)
+
+The state ``s`` every predicate sees is the agent's observation (``Decision.obs``, indices
+``OBS_*`` in ``envs/agv/sim.py``): location, load, input-buffer occupancy 1..4, output-buffer
+contents 1..4, warehouse bits 1..4.
+
+**Availability** (the terminal predicates; a task whose predicate holds cannot be chosen, and a
+running task ends when it becomes true):
+
+- ``DMi`` is terminal unless it can make sense: ``(load == part i or (load == empty and
+  warehouse bit i == 1)) and input occupancy i < buffer_capacity``.
+- ``DAi`` is terminal unless ``load == assembly i or (load == empty and output i > 0)``.
+- ``Nav(t)`` is terminal when ``location == t``, or when the load does not fit t's role
+  (NavLoad / NavPick_i: empty; NavPut_i: carrying part i; NavUnload: carrying an assembly).
+- ``Root`` never terminates; Wait is always available.
+
+So an AGV carrying part i whose drop-off buffer is full can only Wait; an empty AGV with
+nothing to fetch can only Wait. Inside a non-terminal DMi / DAi some child is always available
+(checked by the tests). ``DMi`` ends on the event ``"unloaded_part:i"`` and ``DAi`` on
+``"delivered_assembly:i"``, which only the agent's own Unload emits.
+
+**State abstractions** (the paper's Sec. 4.1), per Q node:
+
+=======================  ================================================  ===================
+node / Q node            sees                                              values (cap 3)
+=======================  ================================================  ===================
+Root -> DMi              location, load, input occupancy i, warehouse bit i  103 x 9 x 4 x 2
+Root -> DAi              location, load, output contents i                 103 x 9 x 4
+Root -> Wait             location, load                                    103 x 9
+DMi, DAi (their C)       location, load                                    103 x 9
+Nav(t) (its C)           location (t is the node's parameter)              103
+primitives (V)           location, load                                    103 x 9
+=======================  ================================================  ===================
+
+The top level is the paper's 100 x 9 x 4 x 2 ~ 2^13 per Q node. These abstractions are
+approximate for Root (the others' behaviour matters too), as in the paper.
+"""
+
+from __future__ import annotations
+
+from deepmaxq.envs.agv.config import N_TYPES, AGVConfig
+from deepmaxq.envs.agv.layout import LAYOUT
+from deepmaxq.envs.agv.sim import (
+    BRANCH,
+    EMPTY,
+    FORWARD,
+    OBS_IN,
+    OBS_LOAD,
+    OBS_LOC,
+    OBS_OUT,
+    OBS_WH,
+    UNLOAD,
+    WAIT,
+    assembly,
+    load_action,
+    part,
+)
+from deepmaxq.hierarchy import Child, Hierarchy, Primitive, Task
+
+TYPES = tuple(range(1, N_TYPES + 1))
+TOP_LEVEL = tuple(f"DM{i}" for i in TYPES) + tuple(f"DA{i}" for i in TYPES) + ("Wait",)
+NAV_TARGETS = ("LD", "UD") + tuple(f"D{i}" for i in TYPES) + tuple(f"P{i}" for i in TYPES)
+
+
+# Pseudo-reward on reaching a Nav target and on a DMi / DAi's success event. Only the
+# parent's completion carries real reward (deliveries), so without it every route and every
+# order inside a subtask has value 0 and its own policy has no reason to be quick; paid at
+# the end of the subtask and discounted by exp(-beta tau), it makes the quickest way best.
+# It drives C~ (the subtask's own policy) only; C, reported upward, stays pseudo-reward free.
+PSEUDO_REWARD = 1.0
+
+
+def dm_available(s: tuple, i: int, capacity: int) -> bool:
+    """Whether DMi can make sense in observation s (see the module docstring)."""
+    ld = s[OBS_LOAD]
+    return (ld == part(i) or (ld == EMPTY and s[OBS_WH + i - 1] == 1)) and s[OBS_IN + i - 1] < capacity
+
+
+def da_available(s: tuple, i: int) -> bool:
+    """Whether DAi can make sense in observation s."""
+    ld = s[OBS_LOAD]
+    return ld == assembly(i) or (ld == EMPTY and s[OBS_OUT + i - 1] > 0)
+
+
+def _loc_load(s: tuple) -> tuple:
+    return (s[OBS_LOC], s[OBS_LOAD])
+
+
+def agv_hierarchy(config: AGVConfig | None = None) -> Hierarchy:
+    """The Fig. 5 hierarchy for this config (the buffer capacity enters DMi's availability)."""
+    cap = (config or AGVConfig()).buffer_capacity
+    where = {t: LAYOUT.loc(t) for t in NAV_TARGETS}
+    junctions = frozenset(LAYOUT.junctions)
+    LD, UD = where["LD"], where["UD"]
+
+    def can_branch(s) -> bool:
+        return s[OBS_LOC] in junctions
+
+    def can_load(i: int):
+        def legal(s) -> bool:
+            if s[OBS_LOAD] != EMPTY:
+                return False
+            loc = s[OBS_LOC]
+            return (loc == LD and s[OBS_WH + i - 1] == 1) or (loc == where[f"P{i}"] and s[OBS_OUT + i - 1] > 0)
+
+        return legal
+
+    def can_unload(s) -> bool:
+        ld, loc = s[OBS_LOAD], s[OBS_LOC]
+        if ld == EMPTY:
+            return False
+        if ld <= N_TYPES:
+            return loc == where[f"D{ld}"] and s[OBS_IN + ld - 1] < cap
+        return loc == UD
+
+    # Each Nav target serves one role, and a Nav is pointless with the wrong load: NavLoad and
+    # NavPick_i need an empty AGV, NavPut_i one carrying part i, NavUnload one carrying an
+    # assembly. Ending (so: not offering) Nav(t) otherwise orders each DMi / DAi the way Fig. 5
+    # draws it; the load does not change while navigating, so Nav's cell-only C stays exact.
+    carrying_fits = {"LD": lambda ld: ld == EMPTY, "UD": lambda ld: ld > N_TYPES}
+    for i in TYPES:
+        carrying_fits[f"D{i}"] = lambda ld, i=i: ld == part(i)
+        carrying_fits[f"P{i}"] = lambda ld: ld == EMPTY
+
+    # The primitives' `available` is the simulator's action mask read off the observation.
+    defs: list = [
+        Primitive("Forward", FORWARD, abstraction=_loc_load),
+        Primitive("Branch", BRANCH, abstraction=_loc_load, available=can_branch),
+        Primitive("Unload", UNLOAD, abstraction=_loc_load, available=can_unload),
+        Primitive("Wait", WAIT, abstraction=_loc_load),
+    ]
+    defs += [Primitive(f"Load{i}", load_action(i), abstraction=_loc_load, available=can_load(i)) for i in TYPES]
+    defs.append(
+        Task(
+            "Nav",
+            ["Forward", "Branch"],
+            terminal=lambda s, t: s[OBS_LOC] == where[t] or not carrying_fits[t](s[OBS_LOAD]),
+            abstraction=lambda s, t: s[OBS_LOC],
+            pseudo_reward=lambda s, t: PSEUDO_REWARD,
+            params=list(NAV_TARGETS),
+        )
+    )
+    root_children: list[Child] = []
+    for i in TYPES:
+        k = i - 1
+        defs.append(
+            Task(
+                f"DM{i}",
+                [
+                    Child("Nav", param="LD", label="NavLoad"),
+                    Child(f"Load{i}"),
+                    Child("Nav", param=f"D{i}", label=f"NavPut{i}"),
+                    Child("Unload"),
+                ],
+                terminal=lambda s, i=i: not dm_available(s, i, cap),
+                ends_on=f"unloaded_part:{i}",
+                abstraction=_loc_load,
+                success_reward=PSEUDO_REWARD,
+            )
+        )
+        defs.append(
+            Task(
+                f"DA{i}",
+                [
+                    Child("Nav", param=f"P{i}", label=f"NavPick{i}"),
+                    Child(f"Load{i}"),
+                    Child("Nav", param="UD", label="NavUnload"),
+                    Child("Unload"),
+                ],
+                terminal=lambda s, i=i: not da_available(s, i),
+                ends_on=f"delivered_assembly:{i}",
+                abstraction=_loc_load,
+                success_reward=PSEUDO_REWARD,
+            )
+        )
+        root_children.append(
+            Child(f"DM{i}", abstraction=lambda s, k=k: (s[OBS_LOC], s[OBS_LOAD], s[OBS_IN + k], s[OBS_WH + k]))
+        )
+    for i in TYPES:
+        k = i - 1
+        root_children.append(Child(f"DA{i}", abstraction=lambda s, k=k: (s[OBS_LOC], s[OBS_LOAD], s[OBS_OUT + k])))
+    root_children.append(Child("Wait", abstraction=_loc_load))
+    defs.append(Task("Root", root_children, terminal=lambda s: False))
+    return Hierarchy("Root", defs)

@@ -1,0 +1,947 @@
+"""A fast discrete-event simulator of the multi-AGV shop floor (the paper's Sec. 4, Figs. 4-5).
+
+The shop (map in ``envs/agv/layout.py`` and ``envs/agv/README.md``): parts of four types arrive
+at the warehouse next to the loading deck ``LD``; AGV moves them to the drop-off point ``Di`` of
+machine ``i``; the machine assembles them into assemblies of type ``i`` that wait at its pick-up
+point ``Pi``; AGVs carry those to the unloading deck ``UD``, where they leave the system. The
+guide path is one-way (103 cells, a main loop with four station spurs and one cross-link)::
+
+    LD >  >  J1 >  >  R1 >  >  X  >  >  >  J2 >  >  R2 >  >  >  >  v
+    ^        v  M1    ^        v           v  M2    ^              v
+    ^        v        ^        v           v        ^              v
+    ^        D1 >  >  P1       v           D2 >  >  P2             v
+    ^                          v                                   v
+    ^                          v                                   v
+    ^                          v                                   v
+    ^        P4 <  <  D4       v                    P3 <  <  D3    v
+    ^        v        ^        v                    v        ^     v
+    ^        v  M4    ^        v                    v  M3    ^     v
+    UD <  <  R4 <  <  J4 <  <  Y  <  <  <  <  <  <  R3 <  <  J3 <  <
+
+**Core API.** ``sim = AGVSim(config, seed)``; ``sim.reset() -> [Decision]``;
+``sim.step({agent: action}) -> [Decision]``. Decisions are asynchronous: an agent decides when
+its own action ends. ``step`` starts the given action, advances continuous time through the
+events (part arrivals, machine completions, other AGVs' actions) until some agent's action has
+ended, and returns that agent's :class:`Decision`. When several actions end at the same instant
+the agents are released *one at a time* (lowest index first), each seeing the effect of the
+choices made before it at that instant, so every mask is exact and two AGVs can never both be
+told they may take the last part. The returned list therefore holds one Decision, except at the
+horizon (below).
+
+**Primitive actions** (``N_ACTIONS = 8``; ``mask`` says which are legal now):
+
+=====  ===========  ==========================================================================
+code   name         legal when / effect
+=====  ===========  ==========================================================================
+0      ``FORWARD``  always; move to the forward successor (``travel_time``)
+1      ``BRANCH``   at a junction J1..J4, X; enter the station spur / the cross-link
+2-5    ``LOAD1-4``  empty, and at ``LD`` with a part of that type in the warehouse, or at ``Pi``
+                    (i = the type) with an assembly waiting; takes ``load_time``
+6      ``UNLOAD``   carrying part i at ``Di`` whose input buffer has room, or carrying an
+                    assembly at ``UD``; takes ``unload_time``
+7      ``WAIT``     always; idles until the observation changes or ``wait_time`` has passed
+=====  ===========  ==========================================================================
+
+An illegal action raises :class:`~deepmaxq.errors.EnvError` and leaves the state untouched.
+Unloading into a full buffer is therefore impossible (masked); an AGV that wants to must WAIT.
+Besides the primitives, ``step`` accepts the macro action ``GOTO + t`` (``goto(t)``): drive to
+location ``t`` along a shortest path as one event. It is exactly the sequence of primitive moves
+a shortest-path Nav(t) would make (moves draw no randomness and nothing blocks a move), and it
+is what the dispatching rules use to be fast.
+
+**Timing of loads and unloads.** An unload reserves its buffer slot when it starts; the item
+enters the buffer (and the machine may start on it) when it ends. A load removes the item from
+what other AGVs can load when it starts; it is on the AGV, and its slot is free again, when the
+load ends. A machine starts a part when it is idle, its input buffer holds a part and its output
+buffer has room (counting assemblies being loaded); the assembly appears at ``Pi`` when it ends.
+AGVs are points: any number may share a cell or load at the same place (no congestion).
+
+**Observation** (a tuple of 14 small ints; indices ``OBS_*``): own location (0..102), own load
+(0 empty, 1..4 part i, 5..8 assembly i), the input buffer occupancy of machines 1..4 (parts
+in it + slots reserved by unloads in progress: what decides whether there is room), the output
+buffer contents of machines 1..4 (assemblies an AGV may still load), and for types 1..4 whether
+the warehouse has a part an AGV may load.
+
+**Events** (``Decision.events``; what the agent's finished action did): ``"arrived:<loc>"`` after
+a move or GOTO (``LD``, ``UD``, ``Di``, ``Pi``, ``Ji``, ``Ri``, ``X``, ``Y`` or ``c<n>`` for a
+plain cell), ``"loaded_part:i"``, ``"loaded_assembly:i"``, ``"unloaded_part:i"`` (part i put into
+machine i's drop-off buffer), ``"delivered_assembly:i"`` (assembly i unloaded at ``UD``),
+``"woke"`` (a WAIT cut short by a change), ``"horizon"`` (the run ended at its horizon).
+Types are numbered 1..4 as in the paper.
+
+**Reward**: +1 per assembly delivered, at the instant its unload ends. ``reward="team"``: every
+delivery counts for every agent; ``"own"``: only for the AGV that delivered. A Decision's reward
+is the sum over the deliveries in its interval (t0, t] of ``exp(-beta (t_k - t0))``, its
+``discount`` is ``exp(-beta tau)``.
+
+**WAIT** ends at the first change of the shared part of the observation (buffer levels,
+warehouse bits) strictly after the wait began, or after ``wait_time``, whichever is first.
+
+**Warehouse**: a bounded queue per type (``warehouse_capacity``, counting parts being loaded);
+a part that arrives when its type is full is lost and counted in ``sim.lost``.
+
+**Time**: the clock counts whole microseconds (``TICK``), so simultaneous events are exact and
+ordered deterministically (arrival, then machines by index, then AGVs by index); every random
+duration is rounded to the tick. ``sim.time`` is in seconds; ``sim.throughput()`` is assemblies
+delivered per simulated second.
+
+**Horizon**: ``AGVSim(..., horizon=T)`` stops at T seconds: the step that reaches it returns one
+Decision for *every* agent (time and reward up to T, the observation at T, events
+``{"horizon"}``) and sets ``sim.done``; stepping again raises EnvError until ``reset()``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from heapq import heappop, heappush
+from operator import index as _index
+from typing import Any, Callable, Mapping, NamedTuple
+
+import numpy as np
+
+from deepmaxq.envs.agv.config import N_TYPES, TICK, AGVConfig
+from deepmaxq.envs.agv.layout import LAYOUT, Layout
+from deepmaxq.errors import EnvError
+
+# ---------------------------------------------------------------------------- actions
+FORWARD, BRANCH, LOAD1, LOAD2, LOAD3, LOAD4, UNLOAD, WAIT = range(8)
+N_ACTIONS = 8
+GOTO = 8  # macro action GOTO + t: drive to location t along a shortest path
+ACTION_NAMES = ("FORWARD", "BRANCH", "LOAD1", "LOAD2", "LOAD3", "LOAD4", "UNLOAD", "WAIT")
+
+
+def goto(t: int) -> int:
+    """The macro action code that drives to location ``t`` along a shortest path."""
+    return GOTO + t
+
+
+def load_action(i: int) -> int:
+    """The primitive that loads an item of type ``i`` (1..4)."""
+    return LOAD1 + i - 1
+
+
+# ---------------------------------------------------------------------------- observation
+OBS_LOC, OBS_LOAD, OBS_IN, OBS_OUT, OBS_WH = 0, 1, 2, 2 + N_TYPES, 2 + 2 * N_TYPES
+OBS_LEN = 2 + 3 * N_TYPES
+EMPTY = 0
+
+
+def part(i: int) -> int:
+    """Load code of part type i (1..4)."""
+    return i
+
+
+def assembly(i: int) -> int:
+    """Load code of assembly type i (1..4)."""
+    return N_TYPES + i
+
+
+def load_name(code: int) -> str:
+    if code == EMPTY:
+        return "empty"
+    return f"part {code}" if code <= N_TYPES else f"assembly {code - N_TYPES}"
+
+
+def obs_nvec(config: AGVConfig, layout: Layout = LAYOUT) -> list[int]:
+    """Number of values of each observation entry (for a MultiDiscrete space)."""
+    c = config.buffer_capacity + 1
+    return [layout.n, 2 * N_TYPES + 1] + [c] * (2 * N_TYPES) + [2] * N_TYPES
+
+
+class Decision(NamedTuple):
+    """One agent asked to decide: what it sees, and what its last action brought."""
+
+    agent: int
+    obs: tuple  # the agent's local observation (see the module docstring)
+    tau: float  # simulated seconds since the agent's previous decision
+    reward: float  # reward accrued over tau, discounted to the start of the interval
+    discount: float  # exp(-beta * tau)
+    events: frozenset  # event names the finished action triggered
+    mask: np.ndarray  # int8, 1 = legal primitive now (shared, read-only: copy before writing)
+
+
+# ---------------------------------------------------------------------------- internals
+# Agent operations in progress.
+_OP_NONE, _OP_MOVE, _OP_WAIT, _OP_LOAD_WH, _OP_LOAD_P, _OP_UNLOAD_D, _OP_UNLOAD_UD = range(7)
+_OP_NAMES = ("deciding", "moving", "waiting", "loading", "loading", "unloading", "unloading")
+# Event classes; at equal times arrivals come first, then machines, then AGVs (by index).
+_EV_ARRIVAL, _EV_MACHINE, _EV_AGENT = 0, 1, 2
+# Location kinds.
+_K_PLAIN, _K_LD, _K_UD, _K_DROP, _K_PICK = range(5)
+
+_BIT_UNLOAD = 1 << UNLOAD
+_MASKS = []
+for _b in range(1 << N_ACTIONS):
+    _m = np.array([(_b >> k) & 1 for k in range(N_ACTIONS)], dtype=np.int8)
+    _m.setflags(write=False)
+    _MASKS.append(_m)
+_MASKS = tuple(_MASKS)
+_NO_EVENTS = frozenset()
+_WOKE = frozenset({"woke"})
+_HORIZON = frozenset({"horizon"})
+_LOADED_PART = tuple(frozenset({f"loaded_part:{i}"}) for i in range(1, N_TYPES + 1))
+_LOADED_ASM = tuple(frozenset({f"loaded_assembly:{i}"}) for i in range(1, N_TYPES + 1))
+_UNLOADED_PART = tuple(frozenset({f"unloaded_part:{i}"}) for i in range(1, N_TYPES + 1))
+_DELIVERED = tuple(frozenset({f"delivered_assembly:{i}"}) for i in range(1, N_TYPES + 1))
+_BLOCK = 512  # random numbers drawn per refill
+_new_decision = tuple.__new__  # builds a Decision without the namedtuple's Python-level __new__
+
+
+_PER_S = 1_000_000  # ticks per second (1 / TICK); dividing by it rounds correctly (0.1 s, not 0.0999...)
+assert _PER_S * TICK == 1.0
+
+
+def _ticks(seconds: float) -> int:
+    return int(round(seconds * _PER_S))
+
+
+class AGVSim:
+    """The discrete-event AGV simulator. See the module docstring for the exact model.
+
+    ``AGVSim(config=None, seed=None, horizon=None)``: config defaults to ``AGVConfig()`` (the
+    paper's parameters, fast regime); one ``numpy.random.Generator`` seeded with ``seed`` draws
+    everything; ``horizon`` (simulated seconds) ends a run, None runs forever.
+    """
+
+    def __init__(self, config: AGVConfig | None = None, seed: int | None = None, horizon: float | None = None):
+        if config is None:
+            config = AGVConfig()
+        if not isinstance(config, AGVConfig):
+            raise EnvError(f"AGVSim: config must be an AGVConfig, got {type(config).__name__}")
+        if horizon is not None:
+            if isinstance(horizon, bool) or not isinstance(horizon, (int, float)) or not horizon > 0 or not math.isfinite(horizon):
+                raise EnvError(f"AGVSim: horizon must be a positive number of seconds or None (got {horizon!r})")
+        self.config = config
+        self.layout = L = LAYOUT
+        self.n_agents = config.n_agvs
+        self.horizon = None if horizon is None else float(horizon)
+        self._hz = 1 << 62 if horizon is None else _ticks(horizon)
+        self.rng = np.random.default_rng(seed)
+        self._seed = seed
+        c = config
+        self._tt = _ticks(c.travel_time)
+        self._tload = _ticks(c.load_time)
+        self._tunload = _ticks(c.unload_time)
+        self._twait = _ticks(c.wait_time)
+        self._cap = c.buffer_capacity
+        self._whcap = c.warehouse_capacity
+        self._beta = c.beta / _PER_S  # discount rate per tick
+        self._team = c.reward == "team"
+        self._gap_lo, self._gap_hi = c.interarrival_bounds
+        self._mix = np.asarray(c.part_mix, dtype=float)
+        self._asm_mu = c.assembly_mean
+        self._asm_sd = tuple(math.sqrt(v) for v in c.assembly_var)
+        # Per-location tables.
+        n = L.n
+        self._fwd = L.forward
+        self._br = L.branch
+        self._dist = L.dist
+        self._LD, self._UD = L.LD, L.UD
+        self._drop, self._pick = L.drop, L.pick
+        kind = [_K_PLAIN] * n
+        station = [-1] * n
+        kind[L.LD], kind[L.UD] = _K_LD, _K_UD
+        for i in range(N_TYPES):
+            kind[L.drop[i]], station[L.drop[i]] = _K_DROP, i
+            kind[L.pick[i]], station[L.pick[i]] = _K_PICK, i
+        self._kind = tuple(kind)
+        self._station = tuple(station)
+        self._base_bits = tuple(
+            (1 << FORWARD) | (1 << WAIT) | ((1 << BRANCH) if L.branch[v] >= 0 else 0) for v in range(n)
+        )
+        self._arrived_ev = tuple(frozenset({f"arrived:{L.name(v)}"}) for v in range(n))
+        self._pending = -1  # the agent asked to decide; -1 before reset() and after the horizon
+        self.done = False
+        self._reset_state()
+
+    # ================================================================== reset / step
+    def _reset_state(self) -> None:
+        na = self.n_agents
+        self._now = 0
+        self._heap: list[tuple[int, int, int, int]] = []
+        self._tok = [0] * na
+        self._loc = [self._LD] * na
+        self._load = [EMPTY] * na
+        self._op = [_OP_NONE] * na
+        self._arg = [0] * na
+        self._tend = [0] * na
+        self._tdec = [0] * na
+        self._acc = [0.0] * na
+        self._ev = [_NO_EVENTS] * na
+        self._waiting: list[int] = []
+        self._wstart = [0] * na
+        self._ready: list[int] = []
+        # Stores. wh: warehouse per type; in: drop-off buffers; out: pick-up buffers.
+        self.wh_items = [0] * N_TYPES  # parts an AGV may load
+        self.wh_out = [0] * N_TYPES  # parts being loaded (still occupy the warehouse)
+        self.wh_times: list[deque] = [deque() for _ in range(N_TYPES)]  # arrival ticks, FIFO
+        self.in_items = [0] * N_TYPES  # parts waiting for the machine
+        self.in_inc = [0] * N_TYPES  # slots reserved by unloads in progress
+        self.out_items = [0] * N_TYPES  # assemblies an AGV may load
+        self.out_res = [0] * N_TYPES  # assemblies being loaded (still occupy the buffer)
+        self.out_times: list[deque] = [deque() for _ in range(N_TYPES)]  # completion ticks, FIFO
+        self.busy = [False] * N_TYPES  # machine i working
+        self._mend = [0] * N_TYPES  # when the current job ends
+        # Counters.
+        self.arrived = 0
+        self.arrived_by_type = [0] * N_TYPES
+        self.lost = 0
+        self.lost_by_type = [0] * N_TYPES
+        self.delivered = 0
+        self.delivered_by_type = [0] * N_TYPES
+        self.n_decisions = 0
+        self.n_events = 0
+        self.version = 0  # +1 at every change of a store (warehouse, buffers); policies may cache on it
+        # Random streams, drawn in blocks.
+        self._gaps: list[int] = []
+        self._types: list[int] = []
+        self._gk = 0
+        self._asm: list[list[int]] = [[] for _ in range(N_TYPES)]
+        self._ak = [0] * N_TYPES
+        self._glob: tuple = ()
+        self._stale = True
+        self._wake = False
+        self.done = False
+
+    def reset(self, seed: int | None = None) -> list[Decision]:
+        """Start a new run at time 0: warehouse and buffers empty, every AGV empty at ``LD``.
+
+        With ``seed`` the generator is re-seeded (same seed, same run); without, the run goes on
+        drawing from the current generator (the first reset after construction uses its seed).
+        Returns the first agent's Decision; the others follow, one per ``step``, at time 0.
+        """
+        if seed is not None:
+            self.rng = np.random.default_rng(seed)
+            self._seed = seed
+        self._reset_state()
+        heappush(self._heap, (self._next_gap(), _EV_ARRIVAL, 0, 0))
+        self._ready = list(range(self.n_agents))
+        self._pending = -1
+        return self._release()
+
+    def step(self, actions: dict[int, int]) -> list[Decision]:
+        """Start ``actions[agent]`` for the agent asked to decide, advance time to the next decision.
+
+        ``actions`` maps the agent of the last Decision to a primitive (0..7) or ``goto(t)``.
+        Returns the next Decision (a list of one; of every agent at the horizon).
+        """
+        j = self._pending
+        if j < 0:
+            if self.done:
+                raise EnvError("AGVSim.step: the run reached its horizon; call reset() to start a new one")
+            raise EnvError("AGVSim.step: call reset() before step()")
+        try:
+            a = actions[j]
+            ok = len(actions) == 1 and (type(actions) is dict or isinstance(actions, Mapping))
+        except (KeyError, TypeError, IndexError):
+            ok = False
+        if not ok:
+            raise EnvError(
+                f"AGVSim.step: actions must be {{{j}: action}} for agent {j}, the one asked to decide; got {actions!r}"
+            )
+        if type(a) is not int:
+            a = self._as_action(a, j)
+        self._start(j, a)
+        if self._wake:
+            self._wake = False
+            if self._waiting:
+                self._wake_waiting()
+        if not self._run_to_ready():
+            return self._end_at_horizon()
+        ready = self._ready  # _release, inlined: this is the learners' hot path
+        j = ready.pop() if len(ready) == 1 else ready.pop(ready.index(min(ready)))
+        self._pending = j
+        self._op[j] = _OP_NONE
+        return [self._decision(j)]
+
+    # ================================================================== actions
+    def _as_action(self, a: Any, j: int) -> int:
+        try:
+            return _index(a)
+        except TypeError:
+            raise EnvError(f"agent {j}: action must be an integer, got {a!r}") from None
+
+    def _illegal(self, j: int, a: int, why: str) -> None:
+        name = ACTION_NAMES[a] if 0 <= a < N_ACTIONS else (f"GOTO({a - GOTO})" if a >= GOTO else repr(a))
+        legal = [ACTION_NAMES[k] for k in range(N_ACTIONS) if self._mask_bits(j) >> k & 1]
+        raise EnvError(
+            f"agent {j} at {self.layout.name(self._loc[j])} carrying {load_name(self._load[j])} "
+            f"(t={self._now / _PER_S:.6f} s): {name} is illegal: {why}; legal now: {', '.join(legal)}"
+        )
+
+    def _start(self, j: int, a: int) -> None:
+        """Validate action a of agent j and start it at the current time (no change if illegal)."""
+        now = self._now
+        loc = self._loc[j]
+        if a == FORWARD:
+            self._op[j] = _OP_MOVE
+            self._arg[j] = self._fwd[loc]
+            t = now + self._tt
+        elif a >= GOTO:
+            dest = a - GOTO
+            if dest >= len(self._fwd):
+                self._illegal(j, a, f"there is no location {dest} (0..{len(self._fwd) - 1})")
+            if dest == loc:
+                self._illegal(j, a, "the AGV is already there")
+            self._op[j] = _OP_MOVE
+            self._arg[j] = dest
+            t = now + self._dist[loc][dest] * self._tt
+        elif a == WAIT:
+            self._op[j] = _OP_WAIT
+            self._waiting.append(j)
+            self._wstart[j] = now
+            t = now + self._twait
+        elif a == BRANCH:
+            b = self._br[loc]
+            if b < 0:
+                self._illegal(j, a, "not at a junction (J1..J4, X)")
+            self._op[j] = _OP_MOVE
+            self._arg[j] = b
+            t = now + self._tt
+        elif LOAD1 <= a <= LOAD4:
+            i = a - LOAD1
+            if self._load[j] != EMPTY:
+                self._illegal(j, a, "the AGV already carries an item")
+            if loc == self._LD:
+                if self.wh_items[i] == 0:
+                    self._illegal(j, a, f"no part {i + 1} in the warehouse")
+                self.wh_items[i] -= 1
+                self.wh_out[i] += 1
+                self.wh_times[i].popleft()
+                self.version += 1
+                if self.wh_items[i] == 0:
+                    self._stale = self._wake = True
+                self._op[j] = _OP_LOAD_WH
+            elif loc == self._pick[i]:
+                if self.out_items[i] == 0:
+                    self._illegal(j, a, f"no assembly waiting at P{i + 1}")
+                self.out_items[i] -= 1
+                self.out_res[i] += 1
+                self.out_times[i].popleft()
+                self.version += 1
+                self._stale = self._wake = True
+                self._op[j] = _OP_LOAD_P
+            else:
+                self._illegal(j, a, f"type {i + 1} is loaded only at LD (parts) or P{i + 1} (assemblies)")
+            self._arg[j] = i
+            t = now + self._tload
+        elif a == UNLOAD:
+            ld = self._load[j]
+            if ld == EMPTY:
+                self._illegal(j, a, "the AGV is empty")
+            if ld <= N_TYPES:
+                i = ld - 1
+                if loc != self._drop[i]:
+                    self._illegal(j, a, f"part {ld} is unloaded only at D{ld}")
+                if self.in_items[i] + self.in_inc[i] >= self._cap:
+                    self._illegal(j, a, f"the drop-off buffer of machine {ld} is full")
+                self.in_inc[i] += 1
+                self.version += 1
+                self._stale = self._wake = True
+                self._op[j] = _OP_UNLOAD_D
+            else:
+                i = ld - N_TYPES - 1
+                if loc != self._UD:
+                    self._illegal(j, a, "assemblies are unloaded only at UD")
+                self._op[j] = _OP_UNLOAD_UD
+            self._arg[j] = i
+            t = now + self._tunload
+        else:
+            self._illegal(j, a, f"unknown action code (primitives 0..{N_ACTIONS - 1}, GOTO+t for t in 0..{len(self._fwd) - 1})")
+        self._tend[j] = t
+        self._pending = -1
+        heappush(self._heap, (t, _EV_AGENT, j, self._tok[j]))
+
+    def _wake_waiting(self) -> None:
+        """End the waits that began before now (the shared observation just changed)."""
+        now = self._now
+        keep = []
+        for k in self._waiting:
+            if self._wstart[k] < now:
+                self._tok[k] += 1  # its timeout in the heap is now stale
+                self._op[k] = _OP_NONE
+                self._ev[k] = _WOKE
+                self._ready.append(k)
+            else:
+                keep.append(k)
+        self._waiting = keep
+
+    # ================================================================== the event loop
+    def _run_to_ready(self) -> bool:
+        """Process events in time order until an agent is ready and every event at that instant
+        is done; False if the horizon comes first."""
+        heap = self._heap
+        ready = self._ready
+        tok, ops, args, locs, evs = self._tok, self._op, self._arg, self._loc, self._ev
+        arrived_ev = self._arrived_ev
+        now = self._now
+        hz = self._hz
+        nev = 0
+        while True:
+            if ready:
+                if not heap or heap[0][0] != now:
+                    break
+            elif heap[0][0] > hz:
+                self._now = now
+                self.n_events += nev
+                return False
+            t, cls, ent, tk = heappop(heap)
+            if t < now:  # pragma: no cover - impossible by construction; never let it pass silently
+                raise RuntimeError(f"AGVSim: time went back from {now} to {t}")
+            self._now = now = t
+            if cls == _EV_AGENT:
+                if tk != tok[ent]:
+                    continue  # the timeout of a WAIT that was cut short
+                op = ops[ent]
+                if op == _OP_MOVE:  # the two commonest endings, inlined from _end_action
+                    dest = args[ent]
+                    locs[ent] = dest
+                    evs[ent] = arrived_ev[dest]
+                elif op == _OP_WAIT:
+                    self._waiting.remove(ent)
+                    evs[ent] = _NO_EVENTS
+                else:
+                    self._end_action(ent)
+                ready.append(ent)
+            elif cls == _EV_ARRIVAL:
+                self._arrival()
+            else:
+                self._machine_done(ent)
+            nev += 1
+            if self._wake:
+                self._wake = False
+                if self._waiting:
+                    self._wake_waiting()
+                    ready = self._ready
+        self.n_events += nev
+        return True
+
+    def _advance(self) -> list[Decision]:
+        if not self._run_to_ready():
+            return self._end_at_horizon()
+        return self._release()
+
+    def _release(self) -> list[Decision]:
+        ready = self._ready
+        j = ready.pop() if len(ready) == 1 else ready.pop(ready.index(min(ready)))
+        self._pending = j
+        self._op[j] = _OP_NONE
+        return [self._decision(j)]
+
+    def _decision(self, j: int, events: frozenset | None = None) -> Decision:
+        now = self._now
+        dt = now - self._tdec[j]
+        self._tdec[j] = now
+        r = self._acc[j]
+        self._acc[j] = 0.0
+        self.n_decisions += 1
+        if self._stale:
+            self._rebuild_glob()
+        return _new_decision(
+            Decision,
+            (
+                j,
+                (self._loc[j], self._load[j]) + self._glob,
+                dt / _PER_S,
+                r,
+                math.exp(-self._beta * dt),
+                self._ev[j] if events is None else events,
+                _MASKS[self._mask_bits(j)],
+            ),
+        )
+
+    def run_policy(self, decide: Callable[[int, int, int], int]) -> list[Decision]:
+        """Drive every agent with ``decide(agent, location, load) -> action`` until the horizon.
+
+        The fast path for heuristic policies that need no Decision objects (the dispatching
+        rules): it runs the same event loop and releases agents in the same order as
+        ``step``, so the run, the counters and ``get_state()`` are identical to calling
+        ``step({d.agent: decide(d.agent, d.obs[0], d.obs[1])})`` on every Decision (tested).
+        Call it after ``reset()`` (or mid-run, for the agent now pending); needs a horizon.
+        Returns the horizon's Decisions (one per agent).
+        """
+        if self._hz >= 1 << 62:
+            raise EnvError("AGVSim.run_policy: the sim needs a horizon (AGVSim(..., horizon=T))")
+        j = self._pending
+        if j < 0:
+            raise EnvError("AGVSim.run_policy: call reset() first (or the run is done)")
+        loc, load, tdec, acc = self._loc, self._load, self._tdec, self._acc
+        start, run = self._start, self._run_to_ready
+        while True:
+            try:
+                a = decide(j, loc[j], load[j])
+                if type(a) is not int:
+                    a = self._as_action(a, j)
+                start(j, a)
+            except BaseException:
+                self._pending = j  # the agent still awaits an action; the state is unchanged
+                raise
+            if self._wake:
+                self._wake = False
+                if self._waiting:
+                    self._wake_waiting()
+            if not run():
+                return self._end_at_horizon()
+            # Release the next agent exactly as _release / _decision do, minus the Decision.
+            ready = self._ready
+            j = ready.pop() if len(ready) == 1 else ready.pop(ready.index(min(ready)))
+            self._op[j] = _OP_NONE
+            tdec[j] = self._now
+            acc[j] = 0.0
+            self.n_decisions += 1
+
+    def _end_at_horizon(self) -> list[Decision]:
+        """Stop at the horizon: one Decision for every agent, the run is done."""
+        self._now = self._hz
+        self._waiting = []
+        self._ready = []
+        self._pending = -1
+        self.done = True
+        return [self._decision(j, _HORIZON) for j in range(self.n_agents)]
+
+    def _end_action(self, j: int) -> None:
+        op = self._op[j]
+        if op == _OP_MOVE:
+            dest = self._arg[j]
+            self._loc[j] = dest
+            self._ev[j] = self._arrived_ev[dest]
+        elif op == _OP_WAIT:
+            self._waiting.remove(j)
+            self._ev[j] = _NO_EVENTS
+        elif op == _OP_LOAD_WH:
+            i = self._arg[j]
+            self.wh_out[i] -= 1
+            self.version += 1
+            self._load[j] = i + 1
+            self._ev[j] = _LOADED_PART[i]
+        elif op == _OP_LOAD_P:
+            i = self._arg[j]
+            self.out_res[i] -= 1
+            self.version += 1
+            self._load[j] = N_TYPES + 1 + i
+            self._ev[j] = _LOADED_ASM[i]
+            if not self.busy[i]:
+                self._try_start(i)
+        elif op == _OP_UNLOAD_D:
+            i = self._arg[j]
+            self.in_inc[i] -= 1
+            self.in_items[i] += 1
+            self.version += 1
+            self._load[j] = EMPTY
+            self._ev[j] = _UNLOADED_PART[i]
+            if not self.busy[i]:
+                self._try_start(i)
+        else:  # _OP_UNLOAD_UD: an assembly leaves the system
+            i = self._arg[j]
+            self._load[j] = EMPTY
+            self.delivered += 1
+            self.delivered_by_type[i] += 1
+            self._ev[j] = _DELIVERED[i]
+            now = self._now
+            b = self._beta
+            acc = self._acc
+            if self._team:
+                td = self._tdec
+                if b == 0.0:
+                    for k in range(self.n_agents):
+                        acc[k] += 1.0
+                else:
+                    for k in range(self.n_agents):
+                        acc[k] += math.exp(-b * (now - td[k]))
+            else:
+                acc[j] += 1.0 if b == 0.0 else math.exp(-b * (now - self._tdec[j]))
+
+    def _arrival(self) -> None:
+        k = self._gk
+        if k >= len(self._types):
+            self._refill_arrivals()
+            k = 0
+        i = self._types[k]
+        self._gk = k + 1
+        self.arrived += 1
+        self.arrived_by_type[i] += 1
+        if self.wh_items[i] + self.wh_out[i] >= self._whcap:
+            self.lost += 1
+            self.lost_by_type[i] += 1
+        else:
+            self.wh_items[i] += 1
+            self.wh_times[i].append(self._now)
+            self.version += 1
+            if self.wh_items[i] == 1:
+                self._stale = self._wake = True
+        heappush(self._heap, (self._now + self._next_gap(), _EV_ARRIVAL, 0, 0))
+
+    def _next_gap(self) -> int:
+        k = self._gk
+        if k >= len(self._gaps):
+            self._refill_arrivals()
+            k = 0
+        return self._gaps[k]
+
+    def _refill_arrivals(self) -> None:
+        # A block of (gap to the next arrival, type of this arrival) pairs. _next_gap reads
+        # gap k for the arrival that _arrival will give type k, so each arrival uses one pair.
+        g = self.rng.uniform(self._gap_lo, self._gap_hi, _BLOCK)
+        self._gaps = np.rint(g * _PER_S).astype(np.int64).tolist()
+        self._types = self.rng.choice(N_TYPES, size=_BLOCK, p=self._mix).tolist()
+        self._gk = 0
+
+    def _try_start(self, i: int) -> None:
+        """Machine i starts a part if idle, its input holds a part and its output has room."""
+        if self.in_items[i] and self.out_items[i] + self.out_res[i] < self._cap:
+            self.in_items[i] -= 1
+            self.busy[i] = True
+            self.version += 1
+            k = self._ak[i]
+            blk = self._asm[i]
+            if k >= len(blk):
+                x = self.rng.normal(self._asm_mu[i], self._asm_sd[i], _BLOCK)
+                np.maximum(x, self.config.assembly_min, out=x)
+                blk = self._asm[i] = np.rint(x * _PER_S).astype(np.int64).tolist()
+                k = 0
+            self._ak[i] = k + 1
+            t = self._now + blk[k]
+            self._mend[i] = t
+            heappush(self._heap, (t, _EV_MACHINE, i, 0))
+            self._stale = self._wake = True
+
+    def _machine_done(self, i: int) -> None:
+        self.busy[i] = False
+        self.version += 1
+        self.out_items[i] += 1
+        self.out_times[i].append(self._now)
+        self._stale = self._wake = True
+        self._try_start(i)
+
+    # ================================================================== observation / mask
+    def _rebuild_glob(self) -> None:
+        ii, ic = self.in_items, self.in_inc
+        self._glob = (
+            tuple(ii[i] + ic[i] for i in range(N_TYPES))
+            + tuple(self.out_items)
+            + tuple(1 if w else 0 for w in self.wh_items)
+        )
+        self._stale = False
+
+    def _mask_bits(self, j: int) -> int:
+        loc = self._loc[j]
+        ld = self._load[j]
+        bits = self._base_bits[loc]
+        kind = self._kind[loc]
+        if ld == EMPTY:
+            if kind == _K_LD:
+                wh = self.wh_items
+                for i in range(N_TYPES):
+                    if wh[i]:
+                        bits |= 1 << (LOAD1 + i)
+            elif kind == _K_PICK:
+                i = self._station[loc]
+                if self.out_items[i]:
+                    bits |= 1 << (LOAD1 + i)
+        elif ld <= N_TYPES:
+            if kind == _K_DROP:
+                i = ld - 1
+                if self._station[loc] == i and self.in_items[i] + self.in_inc[i] < self._cap:
+                    bits |= _BIT_UNLOAD
+        elif kind == _K_UD:
+            bits |= _BIT_UNLOAD
+        return bits
+
+    def observe(self, agent: int) -> tuple:
+        """Agent's current observation (also while it is busy: its location is where it set off)."""
+        if self._stale:
+            self._rebuild_glob()
+        return (self._loc[agent], self._load[agent]) + self._glob
+
+    def action_mask(self, agent: int) -> np.ndarray:
+        """The agent's mask of legal primitives in the current state (shared, read-only)."""
+        return _MASKS[self._mask_bits(agent)]
+
+    # ================================================================== queries
+    @property
+    def time(self) -> float:
+        """Simulated time in seconds."""
+        return self._now / _PER_S
+
+    @property
+    def pending(self) -> int | None:
+        """The agent asked to decide (whose action ``step`` expects), or None."""
+        return None if self._pending < 0 else self._pending
+
+    def throughput(self) -> float:
+        """Assemblies delivered per simulated second so far (0 at time 0)."""
+        return self.delivered / (self._now / _PER_S) if self._now else 0.0
+
+    def location(self, agent: int) -> int:
+        return self._loc[agent]
+
+    def load(self, agent: int) -> int:
+        return self._load[agent]
+
+    def counts(self) -> dict[str, int]:
+        """Where every part that ever arrived is now, recounted from the state (not from counters).
+
+        The conservation law: ``arrived == waiting + carried + buffered + in_machines + delivered + lost``.
+        """
+        return {
+            "arrived": self.arrived,
+            "waiting": sum(self.wh_items) + sum(self.wh_out),
+            "carried": sum(1 for x in self._load if x != EMPTY),
+            "buffered": sum(self.in_items) + sum(self.out_items) + sum(self.out_res),
+            "in_machines": sum(1 for b in self.busy if b),
+            "delivered": self.delivered,
+            "lost": self.lost,
+        }
+
+    def invariant_violations(self) -> list[str]:
+        """Every broken invariant (conservation, capacities, counters), as messages; [] if none."""
+        out = []
+        c = self.counts()
+        total = c["waiting"] + c["carried"] + c["buffered"] + c["in_machines"] + c["delivered"] + c["lost"]
+        if total != c["arrived"]:
+            out.append(f"conservation: arrived {c['arrived']} != accounted {total} ({c})")
+        cap, wcap = self._cap, self._whcap
+        for i in range(N_TYPES):
+            if min(self.wh_items[i], self.wh_out[i], self.in_items[i], self.in_inc[i], self.out_items[i], self.out_res[i]) < 0:
+                out.append(f"type {i + 1}: a negative store count")
+            if self.wh_items[i] + self.wh_out[i] > wcap:
+                out.append(f"warehouse type {i + 1} over capacity")
+            if self.in_items[i] + self.in_inc[i] > cap:
+                out.append(f"input buffer {i + 1} over capacity")
+            if self.out_items[i] + self.out_res[i] > cap:
+                out.append(f"output buffer {i + 1} over capacity")
+            if len(self.wh_times[i]) != self.wh_items[i] or len(self.out_times[i]) != self.out_items[i]:
+                out.append(f"type {i + 1}: request time queues out of step with the stores")
+            if not self.busy[i] and self.in_items[i] and self.out_items[i] + self.out_res[i] < cap:
+                out.append(f"machine {i + 1} idle although it could start")
+            if self.arrived_by_type[i] < self.lost_by_type[i]:
+                out.append(f"type {i + 1}: more lost than arrived")
+        if sum(self.delivered_by_type) != self.delivered or sum(self.arrived_by_type) != self.arrived:
+            out.append("per-type counters do not add up")
+        loading = {i: 0 for i in range(N_TYPES)}
+        unloading = {i: 0 for i in range(N_TYPES)}
+        ended = set(self._ready)  # actions that ended at this instant; the agents await release
+        for j in range(self.n_agents):
+            if j in ended:
+                continue
+            if self._op[j] == _OP_LOAD_WH:
+                loading[self._arg[j]] += 1
+            elif self._op[j] == _OP_UNLOAD_D:
+                unloading[self._arg[j]] += 1
+        for i in range(N_TYPES):
+            if loading[i] != self.wh_out[i]:
+                out.append(f"warehouse type {i + 1}: {self.wh_out[i]} reserved but {loading[i]} AGVs loading")
+            if unloading[i] != self.in_inc[i]:
+                out.append(f"input buffer {i + 1}: {self.in_inc[i]} reserved but {unloading[i]} AGVs unloading")
+        return out
+
+    # ================================================================== checkpoints
+    _STATE_LISTS = (
+        "_tok", "_loc", "_load", "_op", "_arg", "_tend", "_tdec", "_acc", "_waiting", "_wstart", "_ready",
+        "wh_items", "wh_out", "in_items", "in_inc", "out_items", "out_res", "busy", "_mend",
+        "arrived_by_type", "lost_by_type", "delivered_by_type", "_gaps", "_types", "_ak",
+    )
+    _STATE_SCALARS = (
+        "_now", "_gk", "_pending", "done", "arrived", "lost", "delivered", "n_decisions", "n_events", "version",
+    )
+
+    def get_state(self) -> dict[str, Any]:
+        """The full simulator state as plain python (ints, floats, str, bool, lists, dicts): JSON-
+        and ``torch.load(weights_only=True)``-safe. ``set_state`` on a sim with the same config
+        resumes it exactly (same future for the same actions)."""
+        s: dict[str, Any] = {"format": "AGVSim/1", "config": self.config.to_dict(), "horizon": self.horizon}
+        for k in self._STATE_SCALARS:
+            s[k] = getattr(self, k)
+        for k in self._STATE_LISTS:
+            s[k] = list(getattr(self, k))
+        s["_heap"] = [list(e) for e in self._heap]
+        s["_ev"] = [sorted(e) for e in self._ev]
+        s["wh_times"] = [list(q) for q in self.wh_times]
+        s["out_times"] = [list(q) for q in self.out_times]
+        s["_asm"] = [list(b) for b in self._asm]
+        s["rng"] = _plain(self.rng.bit_generator.state)
+        return s
+
+    def set_state(self, state: dict[str, Any]) -> None:
+        """Restore a state from :meth:`get_state` (raises EnvError if it does not fit this sim)."""
+        if not isinstance(state, dict) or state.get("format") != "AGVSim/1":
+            raise EnvError("AGVSim.set_state: not a state from AGVSim.get_state (format AGVSim/1)")
+        if state.get("config") != self.config.to_dict():
+            raise EnvError("AGVSim.set_state: the state was saved with a different AGVConfig")
+        try:
+            for k in self._STATE_SCALARS:
+                setattr(self, k, state[k])
+            for k in self._STATE_LISTS:
+                setattr(self, k, list(state[k]))
+            self.busy = [bool(b) for b in self.busy]
+            self._heap = [tuple(e) for e in state["_heap"]]
+            self._ev = [frozenset(e) for e in state["_ev"]]
+            self.wh_times = [deque(q) for q in state["wh_times"]]
+            self.out_times = [deque(q) for q in state["out_times"]]
+            self._asm = [list(b) for b in state["_asm"]]
+            h = state["horizon"]
+            self.horizon = h
+            self._hz = 1 << 62 if h is None else _ticks(h)
+            bg = getattr(np.random, state["rng"]["bit_generator"])()
+            bg.state = state["rng"]
+            self.rng = np.random.Generator(bg)
+        except (KeyError, TypeError, ValueError, AttributeError) as e:
+            raise EnvError(f"AGVSim.set_state: malformed state ({type(e).__name__}: {e})") from None
+        self._stale = True
+        self._wake = False
+
+    # ================================================================== rendering
+    def render(self) -> str:
+        """The map with the AGVs (``@j``; ``@*`` where several share a cell), then the state."""
+        L = self.layout
+        rows = [r[:] for r in L.grid()]
+        at: dict[int, list[int]] = {}
+        for j in range(self.n_agents):
+            at.setdefault(self._loc[j], []).append(j)
+        for v, js in at.items():
+            x, y = L.coords[v]
+            rows[y][x] = f"@{js[0]}" if len(js) == 1 and js[0] < 10 else "@*"
+        lines = [" ".join(r).rstrip() for r in rows]
+        cap = self._cap
+        t = self._now / _PER_S
+        lines.append(
+            f"t = {t:.3f} s   delivered {self.delivered} ({self.throughput():.4f}/s)   "
+            f"arrived {self.arrived}   lost {self.lost}"
+        )
+        lines.append(
+            "warehouse  "
+            + "  ".join(f"part{i + 1} {self.wh_items[i] + self.wh_out[i]}/{self._whcap}" for i in range(N_TYPES))
+        )
+        for i in range(N_TYPES):
+            inn = self.in_items[i] + self.in_inc[i]
+            out = self.out_items[i] + self.out_res[i]
+            state = f"busy until {self._mend[i] / _PER_S:.3f} s" if self.busy[i] else "idle"
+            lines.append(
+                f"machine {i + 1}  in [{'#' * inn}{'.' * (cap - inn)}]  {state:<22} out [{'#' * out}{'.' * (cap - out)}]"
+            )
+        ended = set(self._ready) | {self._pending}
+        for j in range(self.n_agents):
+            op = self._op[j]
+            if op == _OP_NONE or j in ended:
+                doing = "deciding"
+            elif op == _OP_MOVE:
+                doing = f"moving to {L.name(self._arg[j])} until {self._tend[j] / _PER_S:.3f} s"
+            else:
+                doing = f"{_OP_NAMES[op]} until {self._tend[j] / _PER_S:.3f} s"
+            lines.append(f"AGV {j}  at {L.name(self._loc[j]):<4} carrying {load_name(self._load[j]):<10}  {doing}")
+        return "\n".join(lines)
+
+    def __repr__(self) -> str:
+        return f"AGVSim(t={self.time:.3f}s, agents={self.n_agents}, delivered={self.delivered})"
+
+
+def _plain(x: Any) -> Any:
+    """numpy scalars inside nested dicts/lists -> python scalars."""
+    if isinstance(x, dict):
+        return {k: _plain(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_plain(v) for v in x]
+    if isinstance(x, np.generic):
+        return x.item()
+    return x

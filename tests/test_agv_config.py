@@ -1,0 +1,98 @@
+"""AGVConfig: the paper's defaults, the regimes, dict round trips, and one clear error per bad field."""
+
+import math
+
+import pytest
+
+from deepmaxq.envs.agv.config import AGVConfig
+from deepmaxq.errors import EnvError
+
+
+def test_defaults_are_the_papers():
+    c = AGVConfig()
+    assert c.n_agvs == 4
+    assert c.interarrival_mean == 4.0 and c.interarrival_var == 1.0
+    lo, hi = c.interarrival_bounds
+    assert lo == pytest.approx(4 - math.sqrt(3)) and hi == pytest.approx(4 + math.sqrt(3))
+    # uniform on [lo, hi] has variance (hi - lo)^2 / 12
+    assert (hi - lo) ** 2 / 12 == pytest.approx(1.0)
+    assert c.part_mix == (0.20, 0.28, 0.22, 0.30)
+    assert c.assembly_mean == (15.0, 24.0, 24.0, 30.0)
+    assert c.assembly_var == (2.0, 2.0, 2.0, 2.0)
+    assert c.buffer_capacity == 3
+    assert c.regime == "fast" and c.reward == "team"
+
+
+def test_regimes_fill_times_and_explicit_values_win():
+    f, s = AGVConfig.fast(), AGVConfig.slow()
+    assert (f.travel_time, f.load_time, f.unload_time) == (0.1, 1.0, 1.0)
+    assert (s.travel_time, s.load_time, s.unload_time) == (0.5, 7.0, 7.0)
+    assert AGVConfig(regime="slow") == s
+    assert AGVConfig.slow(travel_time=0.3).travel_time == 0.3
+    # slow: a mean material trip (LD -> Di weighted by the mix) + load + unload ~ mean assembly
+    from deepmaxq.envs.agv.layout import LAYOUT
+
+    trip = sum(p * LAYOUT.dist[LAYOUT.LD][d] for p, d in zip(s.part_mix, LAYOUT.drop))
+    mean_asm = sum(p * m for p, m in zip(s.part_mix, s.assembly_mean))
+    assert mean_asm == pytest.approx(24.0)
+    assert abs(trip * s.travel_time + s.load_time + s.unload_time - mean_asm) < 0.05 * mean_asm
+    assert trip * f.travel_time + f.load_time + f.unload_time < mean_asm / 5
+
+
+def test_dict_round_trip_and_scalar_variance():
+    c = AGVConfig.slow(n_agvs=2, reward="own", assembly_var=1.5)
+    assert c.assembly_var == (1.5,) * 4
+    d = c.to_dict()
+    assert isinstance(d["part_mix"], list)
+    assert AGVConfig.from_dict(d) == c
+    assert AGVConfig.from_dict(None) == AGVConfig()
+    assert AGVConfig.from_dict({"part_mix": [0.25, 0.25, 0.25, 0.25]}).part_mix == (0.25,) * 4
+
+
+def test_from_dict_rejects_unknown_keys_and_non_mappings():
+    with pytest.raises(EnvError, match=r"unknown key\(s\) \['speed'\].*allowed keys"):
+        AGVConfig.from_dict({"speed": 3})
+    with pytest.raises(EnvError, match="expected a mapping"):
+        AGVConfig.from_dict([1, 2])
+
+
+@pytest.mark.parametrize(
+    "field,value,message",
+    [
+        ("regime", "medium", "regime must be one of"),
+        ("n_agvs", 0, "n_agvs must be an integer"),
+        ("n_agvs", 2.5, "n_agvs must be an integer"),
+        ("n_agvs", True, "n_agvs must be an integer"),
+        ("buffer_capacity", 0, "buffer_capacity must be an integer"),
+        ("warehouse_capacity", -1, "warehouse_capacity must be an integer"),
+        ("travel_time", 0.0, "travel_time must be a duration"),
+        ("load_time", -1.0, "load_time must be a duration"),
+        ("unload_time", "1", "unload_time must be a number"),
+        ("wait_time", float("inf"), "wait_time must be finite"),
+        ("assembly_min", 0.0, "assembly_min must be a duration"),
+        ("interarrival_mean", 0.0, "interarrival_mean must be > 0"),
+        ("interarrival_var", -0.1, "interarrival_var must be >= 0"),
+        ("interarrival_var", 6.0, "interarrival_var is too large"),
+        ("part_mix", (0.5, 0.5), "part_mix must be a list of 4"),
+        ("part_mix", (0.5, 0.5, 0.5, 0.5), "part_mix must sum to 1"),
+        ("part_mix", (1.2, -0.2, 0.0, 0.0), "part_mix entries must be >= 0"),
+        ("assembly_mean", (15, 24, 24, 0), "assembly_mean entries must be > 0"),
+        ("assembly_mean", "15,24,24,30", "assembly_mean must be a list of 4"),
+        ("assembly_var", (1, 1, 1, -1), "assembly_var entries must be >= 0"),
+        ("beta", -0.01, "beta must be >= 0"),
+        ("reward", "shared", "reward must be 'team' or 'own'"),
+    ],
+)
+def test_each_bad_field_is_named(field, value, message):
+    with pytest.raises(EnvError, match=f"AGVConfig.{message}"):
+        AGVConfig(**{field: value})
+
+
+def test_truncated_assembly_mean():
+    c = AGVConfig()
+    assert c.assembly_time_mean(1) == pytest.approx(15.0, abs=1e-9)  # truncation at 1 s is ~50 sd away
+    c2 = AGVConfig(assembly_mean=(1.0, 24, 24, 30), assembly_var=(1.0, 2, 2, 2), assembly_min=1.0)
+    # E[max(mu, X)] for X ~ N(mu, 1) = mu + sd * phi(0) = 1 + 0.3989
+    assert c2.assembly_time_mean(1) == pytest.approx(1 + 1 / math.sqrt(2 * math.pi))
+    c3 = AGVConfig(assembly_var=(0.0, 2, 2, 2))
+    assert c3.assembly_time_mean(1) == 15.0

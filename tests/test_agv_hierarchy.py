@@ -1,0 +1,156 @@
+"""The Fig. 5 hierarchy: structure, availability, abstractions, and that it runs the simulator.
+
+The executor below walks the compiled hierarchy the way a MAXQ agent does (a stack of tasks;
+a task is popped when it or an ancestor is terminal or its ``ends_on`` event fired) with a
+scripted choice of children, on four AGVs at once.
+"""
+
+import random
+
+import pytest
+
+from deepmaxq.envs.agv.config import AGVConfig
+from deepmaxq.envs.agv.hierarchy import NAV_TARGETS, TOP_LEVEL, agv_hierarchy, da_available, dm_available
+from deepmaxq.envs.agv.layout import LAYOUT
+from deepmaxq.envs.agv.sim import AGVSim, assembly, part
+
+
+def obs(loc=0, load=0, inn=(0, 0, 0, 0), out=(0, 0, 0, 0), wh=(0, 0, 0, 0)):
+    return (loc, load, *inn, *out, *wh)
+
+
+def test_structure_is_the_papers_figure_5():
+    h = agv_hierarchy(AGVConfig())
+    root = h.nodes[h.root]
+    assert [s.label for s in root.slots] == list(TOP_LEVEL)
+    for i in range(1, 5):
+        assert [s.label for s in h.by_name[f"DM{i}"].slots] == ["NavLoad", f"Load{i}", f"NavPut{i}", "Unload"]
+        assert [s.label for s in h.by_name[f"DA{i}"].slots] == [f"NavPick{i}", f"Load{i}", "NavUnload", "Unload"]
+    for t in NAV_TARGETS:
+        assert [s.label for s in h.by_name[f"Nav({t})"].slots] == ["Forward", "Branch"]
+    assert sorted(n.name for n in h.primitives) == sorted(
+        ["Forward", "Branch", "Unload", "Wait", "Load1", "Load2", "Load3", "Load4"]
+    )
+    assert {n.action for n in h.primitives} == set(range(8))
+
+
+def test_availability_and_event_termination():
+    h = agv_hierarchy(AGVConfig(buffer_capacity=3))
+    dm1, da2 = h.by_name["DM1"], h.by_name["DA2"]
+    assert dm1.terminal(obs())  # nothing to deliver
+    assert not dm1.terminal(obs(wh=(1, 0, 0, 0)))  # a part 1 waits, room at D1
+    assert dm1.terminal(obs(wh=(1, 0, 0, 0), inn=(3, 0, 0, 0)))  # ... but D1 is full
+    assert not dm1.terminal(obs(load=part(1)))  # carrying part 1
+    assert dm1.terminal(obs(load=part(2), wh=(1, 0, 0, 0)))  # carrying something else
+    assert dm1.terminal(obs(load=part(1), inn=(3, 0, 0, 0)))
+    assert da2.terminal(obs()) and not da2.terminal(obs(out=(0, 1, 0, 0)))
+    assert not da2.terminal(obs(load=assembly(2))) and da2.terminal(obs(load=assembly(1), out=(0, 1, 0, 0)))
+    s = obs(wh=(1, 0, 0, 0))
+    assert dm1.ends(s, frozenset({"unloaded_part:1"})) and not dm1.ends(s, frozenset({"unloaded_part:2"}))
+    assert da2.ends(obs(out=(0, 1, 0, 0)), frozenset({"delivered_assembly:2"}))
+    nav = h.by_name["Nav(D3)"]
+    assert nav.terminal(obs(loc=LAYOUT.drop[2], load=part(3))) and not nav.terminal(obs(loc=LAYOUT.LD, load=part(3)))
+    assert nav.terminal(obs(loc=LAYOUT.LD))  # NavPut3 needs part 3 on board
+    assert not h.by_name["Nav(LD)"].terminal(obs(loc=5)) and h.by_name["Nav(LD)"].terminal(obs(loc=5, load=part(1)))
+    assert not h.by_name["Nav(UD)"].terminal(obs(loc=5, load=assembly(2))) and h.by_name["Nav(UD)"].terminal(obs(loc=5))
+    assert not h.nodes[h.root].terminal(obs())
+    # the capacity of the config enters DMi's availability
+    assert agv_hierarchy(AGVConfig(buffer_capacity=1)).by_name["DM1"].terminal(obs(load=part(1), inn=(1, 0, 0, 0)))
+    assert dm_available(obs(load=part(4), inn=(0, 0, 0, 2)), 4, 3) and not da_available(obs(load=part(4)), 4)
+
+
+def test_abstractions_see_exactly_the_papers_variables():
+    h = agv_hierarchy(AGVConfig())
+    rng = random.Random(0)
+    root = h.nodes[h.root]
+    for _ in range(200):
+        s = obs(rng.randrange(103), rng.randrange(9), [rng.randrange(4) for _ in range(4)],
+                [rng.randrange(4) for _ in range(4)], [rng.randrange(2) for _ in range(4)])
+        keys = {sl.label: sl.key(s) for sl in root.slots}
+        for i in range(4):
+            assert keys[f"DM{i + 1}"] == (s[0], s[1], s[2 + i], s[10 + i])
+            assert keys[f"DA{i + 1}"] == (s[0], s[1], s[6 + i])
+        assert keys["Wait"] == (s[0], s[1])
+        nav = h.by_name["Nav(P2)"]
+        assert {sl.key(s) for sl in nav.slots} == {s[0]}
+        assert {sl.key(s) for sl in h.by_name["DM3"].slots} == {(s[0], s[1])}
+    # sizes: 103 locations x 9 loads x 4 levels x 2 bits at the top, as the paper counts (~2^13)
+    assert 103 * 9 * 4 * 2 == 7416
+
+
+def test_primitive_availability_is_the_simulators_mask():
+    """The hierarchy reads legality off the observation; it must agree with the simulator."""
+    cfg = AGVConfig(buffer_capacity=2)
+    h = agv_hierarchy(cfg)
+    prims = h.primitives
+    sim = AGVSim(cfg, seed=5)
+    rng = random.Random(5)
+    ds = sim.reset()
+    for _ in range(4000):
+        d = ds[0]
+        for n in prims:
+            assert n.can_start(d.obs) == bool(d.mask[n.action]), (n.name, d.obs)
+        legal = [a for a in range(8) if d.mask[a]]
+        work = [a for a in legal if 2 <= a <= 6]
+        ds = sim.step({d.agent: rng.choice(work) if work and rng.random() < 0.9 else rng.choice(legal)})
+
+
+def _child_available(h, slot, s, mask):
+    n = h.nodes[slot.node(s)]
+    return bool(mask[n.action]) if n.primitive else not n.terminal(s)
+
+
+def _choose(h, node, s, mask, rng):
+    """Scripted choice: Root takes a random available DM/DA (else Wait); DM/DA take the child
+    that makes progress; Nav(t) drives the shortest path."""
+    avail = [sl for sl in node.slots if _child_available(h, sl, s, mask)]
+    assert avail, f"no child of {node.name} is available in {s}"
+    if node.name == "Root":
+        work = [sl for sl in avail if sl.label != "Wait"]
+        return rng.choice(work) if work else avail[0]
+    if node.task == "Nav":
+        t = LAYOUT.loc(node.param)
+        want = "Branch" if LAYOUT.next_move[s[0]][t] else "Forward"
+        return next(sl for sl in avail if sl.label == want)
+    prim = [sl for sl in avail if h.nodes[sl.node(s)].primitive]
+    return prim[0] if prim else avail[0]
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_the_hierarchy_drives_the_simulator(seed):
+    cfg = AGVConfig(buffer_capacity=2)
+    h = agv_hierarchy(cfg)
+    sim = AGVSim(cfg, seed=seed, horizon=1500.0)
+    rng = random.Random(seed)
+    stacks = {j: [h.root] for j in range(cfg.n_agvs)}
+    ended = {"DM": 0, "DA": 0}
+    ds = sim.reset()
+    while not sim.done:
+        d = ds[0]
+        s, stack = d.obs, stacks[d.agent]
+        # pop: the first task (from the root) that is terminal or whose event fired ends, with all below it
+        for k in range(1, len(stack)):
+            node = h.nodes[stack[k]]
+            if node.ends(s, d.events):
+                if node.name[:2] in ended:
+                    i = node.name[2]
+                    want = f"unloaded_part:{i}" if node.name[:2] == "DM" else f"delivered_assembly:{i}"
+                    ended[node.name[:2]] += want in d.events
+                del stack[k:]
+                break
+        for nid in stack[1:]:  # no surviving task has just seen its own terminating event
+            n = h.nodes[nid]
+            assert not (n.name.startswith("DM") and f"unloaded_part:{n.name[2]}" in d.events)
+            assert not (n.name.startswith("DA") and f"delivered_assembly:{n.name[2]}" in d.events)
+        while True:
+            node = h.nodes[stack[-1]]
+            slot = _choose(h, node, s, d.mask, rng)
+            child = h.nodes[slot.node(s)]
+            if child.primitive:
+                a = child.action
+                break
+            stack.append(child.id)
+        assert d.mask[a]
+        ds = sim.step({d.agent: a})
+    assert sim.delivered > 5 and ended["DM"] > 5 and ended["DA"] > 5
+    assert sim.invariant_violations() == []

@@ -6,6 +6,7 @@ env:
 learner:
   name: coop
   alpha: 0.5
+  leaf_alpha: mean
   gamma: 1.0
   joint_levels: 1
   epsilon: {start: 1.0, end: 0.05, decay_steps: 300}

@@ -6,6 +6,7 @@ env:
 learner:
   name: selfish
   alpha: 0.5
+  leaf_alpha: mean
   gamma: 1.0
   epsilon: {start: 1.0, end: 0.05, decay_steps: 300}
 budget:

@@ -44,19 +44,25 @@ class LearnerConfig(_Strict):
         MAXQ), ``rule`` (a fixed dispatching rule; no learning).
     alpha: learning rate; gamma: discount per primitive step (continuous-time domains use
         ``exp(-beta tau)`` from the environment instead).
+    leaf_alpha: ``mean``: learn each primitive's V(a, s) as the sample mean of its rewards
+        (see ``MaxQQ``); default: ``alpha`` like every other table.
     init: value of a table entry never updated (optimism drives exploration).
     joint_levels: levels below the root whose completion functions are joint (coop only).
     share_tables: one table set for all homogeneous agents (not in the paper).
+    joint_context: how the others' subtasks key a joint completion value: ``multiset``
+        (sorted; exact for homogeneous agents) or ``ordered`` (the paper's Eq. 2 literally).
     rule: the dispatching rule's name when ``name: rule``.
     """
 
     name: Literal["maxq", "flat_q", "coop", "selfish", "rule"]
     alpha: float = Field(0.25, gt=0.0, le=1.0)
+    leaf_alpha: Literal["mean"] | None = None
     gamma: float = Field(1.0, ge=0.0, le=1.0)
     init: float = 0.0
     epsilon: EpsilonConfig = Field(default_factory=EpsilonConfig)
     joint_levels: int = Field(1, ge=0, le=2)
     share_tables: bool = False
+    joint_context: Literal["multiset", "ordered"] = "multiset"
     rule: str | None = None
 
 

@@ -40,14 +40,22 @@ def build_agent(cfg: RunConfig, rng: np.random.Generator):
     hierarchy = dom.hierarchy(cfg.env.kwargs)
     if lc.name in ("coop", "selfish"):
         return maxq_team(
-            hierarchy, n, kind=lc.name, joint_levels=lc.joint_levels, share_tables=lc.share_tables, rng=rng, **common
+            hierarchy,
+            n,
+            kind=lc.name,
+            joint_levels=lc.joint_levels,
+            share_tables=lc.share_tables,
+            joint_context=lc.joint_context,
+            leaf_alpha=lc.leaf_alpha,
+            rng=rng,
+            **common,
         )
     if cfg.mode == "neural":
         from deepmaxq.learners.neural_maxq import build_neural_maxq
 
         agent = build_neural_maxq(hierarchy, neural=cfg.neural, seed=cfg.seed, rng=rng, **common)
     else:
-        agent = MaxQQ(hierarchy, rng=rng, **common)
+        agent = MaxQQ(hierarchy, rng=rng, leaf_alpha=lc.leaf_alpha, **common)
     return agent if dom.name == "taxi" else Team([agent])
 
 

@@ -5,6 +5,7 @@ learner can be driven one primitive at a time (``act`` / ``observe``), which is 
 asynchronous multi-agent simulator needs. The equations, in the paper's notation:
 
 * primitive a, reward r:            ``V(a,s) <- (1-alpha) V(a,s) + alpha r``
+  (or, with ``leaf_alpha="mean"``, the sample mean of the rewards seen: alpha = 1/n)
 * child a of task i ends in s' after discount ``g = gamma^N`` (or ``exp(-beta tau)``),
   for every state s_k visited during that execution ("all-states updating"):
   ``a* = argmax_a' [V(a',s') + C~(i,s',a')]``
@@ -20,6 +21,7 @@ coordinator supplies through ``context`` (the paper's Eq. 2: C^j(i, s, a^j, a^-j
 
 from __future__ import annotations
 
+import ast
 import math
 from dataclasses import dataclass
 from typing import Any, Callable, Hashable, Sequence
@@ -28,7 +30,7 @@ import numpy as np
 
 from deepmaxq.errors import HierarchyError
 from deepmaxq.hierarchy import Hierarchy
-from deepmaxq.values.tabular import TabularValues
+from deepmaxq.values.tabular import TabularValues, plain_key
 
 
 @dataclass
@@ -66,6 +68,11 @@ class MaxQQ:
     ----------
     hierarchy: the task graph.
     alpha: learning rate of every table.
+    leaf_alpha: ``None`` (use ``alpha``) or ``"mean"``: V(a, s) is a stationary expected
+        reward, so its exact estimator is the sample mean (alpha = 1/n per entry). It matters
+        where a primitive's reward is noise it does not cause (a team reward earned by
+        other agents during the move): a constant alpha leaves V(a, s) jumping with every
+        sample and the subtasks' choices with it.
     gamma: discount per primitive step (an ``observe(discount=...)`` overrides it, e.g.
         ``exp(-beta tau)`` in continuous time).
     epsilon: exploration schedule, per task node.
@@ -84,6 +91,7 @@ class MaxQQ:
         epsilon: EpsilonSchedule | None = None,
         rng: np.random.Generator | None = None,
         init: float = 0.0,
+        leaf_alpha: str | None = None,
         joint_levels: int = 0,
         context: Callable[[int], Hashable] | None = None,
         cache_keys: bool = True,
@@ -92,6 +100,10 @@ class MaxQQ:
         self.h = hierarchy
         self.nodes = hierarchy.nodes
         self.alpha = float(alpha)
+        if leaf_alpha not in (None, "mean"):
+            raise ValueError(f"leaf_alpha must be None or 'mean', got {leaf_alpha!r}")
+        self.leaf_alpha = leaf_alpha
+        self.leaf_counts: list[dict] = [{} for _ in hierarchy.nodes]
         self.gamma = float(gamma)
         self.epsilon = epsilon or EpsilonSchedule()
         self.rng = rng if rng is not None else np.random.default_rng(0)
@@ -339,7 +351,12 @@ class MaxQQ:
         """V(a,s) <- (1-alpha) V(a,s) + alpha r."""
         table = self.values.V[prim]
         k = self._leaf_key(prim, s)
-        table[k] = (1.0 - self.alpha) * table.get(k, self.values.init) + self.alpha * reward
+        alpha = self.alpha
+        if self.leaf_alpha == "mean":
+            counts = self.leaf_counts[prim]
+            n = counts[k] = counts.get(k, 0) + 1
+            alpha = 1.0 / n
+        table[k] = (1.0 - alpha) * table.get(k, self.values.init) + alpha * reward
 
     def _update(
         self, frame: Frame, depth: int, s1, done: bool, ctx_end, events: frozenset = frozenset(), terminated: bool = False
@@ -389,8 +406,10 @@ class MaxQQ:
 
     # ================================================================= checkpoints
     def state_dict(self) -> dict:
-        return {"values": self.values.state_dict(), "decisions": list(self.decisions)}
+        counts = [[[repr(plain_key(k)), n] for k, n in c.items()] for c in self.leaf_counts]
+        return {"values": self.values.state_dict(), "decisions": list(self.decisions), "leaf_counts": counts}
 
     def load_state_dict(self, state: dict) -> None:
         self.values.load_state_dict(state["values"])
         self.decisions = list(state["decisions"])
+        self.leaf_counts = [{ast.literal_eval(k): n for k, n in c} for c in state.get("leaf_counts", [[] for _ in self.nodes])]

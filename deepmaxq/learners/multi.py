@@ -110,11 +110,20 @@ def maxq_team(
     rng: np.random.Generator | None = None,
     init: float = 0.0,
     cache_keys: bool = True,
+    joint_context: str = "multiset",
+    leaf_alpha: str | None = None,
 ) -> Team:
     """``n_agents`` MAXQ-Q learners over one hierarchy: ``coop`` (joint levels) or ``selfish``.
 
     Each agent draws its exploration from its own generator spawned from ``rng``.
+    ``joint_context``: ``"ordered"`` keys C^j by the others' subtasks in agent order, as the
+    paper writes Eq. 2; ``"multiset"`` by the sorted tuple. For homogeneous agents whose
+    observations never name the others, which agent runs which subtask carries nothing the
+    multiset does not, and the table over contexts shrinks (4 AGVs, 9 top-level subtasks:
+    from 9^3 = 729 contexts to 165).
     """
+    if joint_context not in ("ordered", "multiset"):
+        raise ValueError(f"joint_context must be 'ordered' or 'multiset', got {joint_context!r}")
     if kind not in KINDS:
         raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
     levels = joint_levels if kind == "coop" else 0
@@ -126,7 +135,8 @@ def maxq_team(
         """What agent j knows of the others: the subtask each last started at each joint level."""
 
         def context(depth: int) -> tuple:
-            return tuple(a.started[depth] for k, a in enumerate(agents) if k != j)
+            others = tuple(a.started[depth] or "" for k, a in enumerate(agents) if k != j)
+            return tuple(sorted(others)) if joint_context == "multiset" else others
 
         return context
 
@@ -139,6 +149,7 @@ def maxq_team(
                 epsilon=epsilon,
                 rng=rngs[j],
                 init=init,
+                leaf_alpha=leaf_alpha,
                 joint_levels=levels,
                 context=context_of(j) if levels else None,
                 cache_keys=cache_keys,

@@ -1,3 +1,19 @@
 """deepmaxq: hierarchical multi-agent reinforcement learning with the MAXQ value-function decomposition."""
 
 __version__ = "0.1.0"
+
+
+def load(run_dir):
+    """The trained agent of a run directory, greedy, with ``reset()`` / ``act(obs)`` (and
+    ``value`` / ``completion`` when tabular). See :func:`deepmaxq.experiments.run.load`."""
+    from deepmaxq.experiments.run import load as _load
+
+    return _load(run_dir)
+
+
+def train(config, out=None, progress=None):
+    """Train the learner a :class:`~deepmaxq.experiments.config.RunConfig` names; returns the
+    summary. See :func:`deepmaxq.experiments.run.train`."""
+    from deepmaxq.experiments.run import train as _train
+
+    return _train(config, out, progress)

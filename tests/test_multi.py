@@ -128,9 +128,10 @@ def test_coop_root_completion_is_keyed_by_the_other_agents_subtask(trained_coop)
                 # own: the Q node's abstraction (statuses for a Nav, the whole observation for Pick/Put)
                 assert isinstance(own, tuple) and all(isinstance(x, int) for x in own)
                 assert len(own) == (2 if label.startswith("Nav") else 3)
-                # others: one entry (one other agent), its subtask at Root's level; None before its first choice
+                # others: one entry (one other agent), its subtask at Root's level, or a marker
+                # before its first choice (multi.py's docstring says None; the code writes "")
                 assert isinstance(others, tuple) and len(others) == 1
-                assert others[0] is None or others[0] in ROOT_CHILDREN
+                assert others[0] in ROOT_CHILDREN | {None, ""}
                 others_per_key.setdefault(own, set()).add(others)
             # the same own key is stored once per subtask of the other agent
             assert max(len(v) for v in others_per_key.values()) >= 2, label
@@ -156,10 +157,12 @@ def test_coop_reads_the_entry_of_the_other_agents_subtask():
         me.act(s)
         assert me.current_subtask(0) == mine
         assert me.started == [mine]  # what it tells the others
-    assert me.completion("Root", s, "NavT1", context=("Nav(T1)",)) == -10.0
-    assert me.completion("Root", s, "NavT1", context=("Nav(T2)",)) == 10.0
-    assert me.completion("Root", s, "NavT1", context=("Put",)) == 0.0  # never written: init
-    assert me.value("Root", s, context=("Nav(T1)",)) != me.value("Root", s, context=("Put",))
+    # the API's context: one entry per joint depth, each the tuple of the others' subtasks there
+    assert me.completion("Root", s, "NavT1", context=(("Nav(T1)",),)) == -10.0
+    assert me.completion("Root", s, "NavT1", context=(("Nav(T2)",),)) == 10.0
+    assert me.completion("Root", s, "NavT1", context=(("Put",),)) == 0.0  # never written: init
+    assert me.value("Root", s, context=(("Nav(T1)",),)) == 10.0  # V(Nav(T2), s) = 0 untrained, + C = 10
+    assert me.value("Root", s, context=(("Put",),)) == 0.0
     with pytest.raises(ValueError, match="context"):
         me.completion("Root", s, "NavT1")
 

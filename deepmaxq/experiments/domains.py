@@ -357,6 +357,8 @@ def check_config(cfg) -> None:
         raise ConfigError(f"config key 'learner.name': {cfg.learner.name} needs at least 2 agents (this env has {n})")
     if cfg.learner.name == "maxq" and n != 1:
         raise ConfigError(f"config key 'learner.name': maxq is single-agent; use coop or selfish for {n} agents")
+    if cfg.learner.name == "coop":
+        _check_joint_levels(dom, cfg)
     if cfg.learner.name == "rule":
         if dom.run_rule is None:
             raise ConfigError(f"config key 'learner.name': {dom.name} has no dispatching rules")
@@ -366,3 +368,16 @@ def check_config(cfg) -> None:
             raise ConfigError(f"config key 'learner.rule': {cfg.learner.rule!r} is not a rule (allowed: {', '.join(RULES)})")
     if cfg.mode == "neural" and cfg.learner.name not in ("maxq", "coop", "selfish"):
         raise ConfigError("config key 'mode': neural runs MAXQ learners only (maxq, coop, selfish)")
+
+
+def _check_joint_levels(dom: Domain, cfg) -> None:
+    """Agents exchange subtasks, never primitives: every joint level must have a composite
+    subtask among its children (trash's second level is moves only)."""
+    h = dom.hierarchy(cfg.env.kwargs)
+    for d in range(cfg.learner.joint_levels):
+        tasks = [n for n in h.composites if h.depth[n.id] == d]
+        if not any(not h.nodes[c].primitive for n in tasks for slot in n.slots for c in h.slot_nodes(slot)):
+            raise ConfigError(
+                f"config key 'learner.joint_levels': {cfg.learner.joint_levels} is too many for {dom.name}: "
+                f"level {d + 1} holds only primitive actions, which agents never tell each other"
+            )

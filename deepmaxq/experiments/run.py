@@ -103,9 +103,14 @@ def default_run_dir(cfg: RunConfig) -> Path:
 
 def prepare_run_dir(out: Path) -> Path:
     out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise RunDirError(f"run directory {str(out)!r} exists and is not a directory")
     if out.exists() and any(out.iterdir()):
         raise RunDirError(f"run directory {str(out)!r} exists and is not empty")
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise RunDirError(f"cannot create run directory {str(out)!r}: {e.strerror}") from None
     return out
 
 

@@ -46,6 +46,10 @@ class FlatQ:
     def reset(self) -> None:
         self._last = None
 
+    def current_subtask(self, depth: int) -> None:
+        """A flat learner runs no subtask (the same query a MAXQ learner answers)."""
+        return None
+
     def episode_state(self):
         return self._last
 

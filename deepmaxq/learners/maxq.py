@@ -207,7 +207,13 @@ class MaxQQ:
             return ()
         if context is None:
             raise ValueError("this learner has joint levels: give the others' subtasks as context")
-        return tuple(context)
+        context = tuple(context)
+        if len(context) != self.joint_levels or not all(isinstance(c, tuple) for c in context):
+            raise ValueError(
+                f"context must hold one tuple of the others' subtasks per joint level ({self.joint_levels}), "
+                f"e.g. ((\"Nav(T1)\",),); got {context!r}"
+            )
+        return context
 
     def num_values(self) -> int:
         return self.values.num_values()

@@ -12,7 +12,7 @@
 Choice the paper leaves open: what ``a^-k`` is while agent k is between two subtasks (it has
 ended one and not yet chosen the next, e.g. when several agents decide at the same instant
 and are served in index order). We use the subtask k *last started* at that level, and a
-marker ``None`` only before k's first choice: k's last subtask is the best summary of k's
+marker ``""`` only before k's first choice: k's last subtask is the best summary of k's
 situation that costs no extra message.
 """
 

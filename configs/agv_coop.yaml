@@ -12,7 +12,7 @@ learner:
   joint_levels: 1
   epsilon: {start: 1.0, end: 0.05, decay_steps: 300}
 budget:
-  sim_time: 60000
+  sim_time: 30000
 eval:
-  every: 5000
+  every: 3000
   horizon: 2000

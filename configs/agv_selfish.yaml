@@ -10,7 +10,7 @@ learner:
   gamma: 1.0
   epsilon: {start: 1.0, end: 0.05, decay_steps: 300}
 budget:
-  sim_time: 60000
+  sim_time: 30000
 eval:
-  every: 5000
+  every: 3000
   horizon: 2000

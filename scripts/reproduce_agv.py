@@ -95,7 +95,7 @@ def main() -> None:
     table = ["| figure | learner | final throughput (mean ± std) | fraction of bound | bound | values stored |", "|---|---|---|---|---|---|"]
     for fig in args.figures:
         fig_ax = plt.figure(figsize=(7, 4.2)).gca()
-        bound = None
+        bound, bounds = None, {}
         for label, config, extra in FIGURES[fig]:
             finals, values, curves = [], [], []
             for seed in seeds:
@@ -107,12 +107,15 @@ def main() -> None:
                 curves.append(_curve(Path(jobs[i][3]), "throughput") + _curve(Path(jobs[i][3]), "online_throughput")[1:])
             t = curves[0][0]
             n = min(len(c[1]) for c in curves)
+            color = None
             for k, style in ((1, "-"), (2, ":")):
                 ys = [[c[k][j] for c in curves] for j in range(n)]
                 mean = [statistics.mean(y) for y in ys]
-                line = fig_ax.plot(t[:n], mean, style, label=f"{label} ({'greedy' if k == 1 else 'while learning'})")[0]
+                line = fig_ax.plot(t[:n], mean, style, color=color, label=f"{label} ({'greedy' if k == 1 else 'while learning'})")[0]
+                color = line.get_color()
                 if k == 1:
-                    fig_ax.fill_between(t[:n], [min(y) for y in ys], [max(y) for y in ys], alpha=0.2, color=line.get_color())
+                    fig_ax.fill_between(t[:n], [min(y) for y in ys], [max(y) for y in ys], alpha=0.2, color=color)
+            bounds.setdefault(round(bound, 6), []).append(label)
             m, sd = _mean_std(finals)
             table.append(f"| {fig} | {label} | {m:.4f} ± {sd:.4f} | {m / bound:.2f} | {bound:.4f} | {statistics.mean(values):,.0f} |")
         if fig in ("fig11_rules", "fig9_slow"):
@@ -122,9 +125,10 @@ def main() -> None:
                 fig_ax.axhline(m, ls="--", lw=1, color="gray")
                 fig_ax.annotate(rule.upper(), (fig_ax.get_xlim()[1], m), fontsize=8, ha="right", va="bottom")
                 table.append(f"| {fig} | {rule.upper()} | {m:.4f} ± {sd:.4f} | {m / bound:.2f} | {bound:.4f} | — |")
-        if bound:
-            fig_ax.axhline(bound, color="black", lw=1)
-            fig_ax.annotate("capacity bound", (0, bound), fontsize=8, va="bottom")
+        for b, labels in bounds.items():  # one line per distinct bound (fleet sizes differ)
+            fig_ax.axhline(b, color="black", lw=1)
+            who = "" if len(bounds) == 1 else f" ({', '.join(labels)})"
+            fig_ax.annotate(f"capacity bound{who}", (fig_ax.get_xlim()[0], b), fontsize=8, va="bottom")
         fig_ax.set_xlabel("simulated time (s)")
         fig_ax.set_ylabel("throughput (assemblies / s)")
         fig_ax.set_title(f"{fig}: mean over {len(seeds)} seeds, band = min..max of greedy")

@@ -17,3 +17,11 @@ def train(config, out=None, progress=None):
     from deepmaxq.experiments.run import train as _train
 
     return _train(config, out, progress)
+
+
+def resume(run_dir, progress=None):
+    """Continue a stopped run from its newest valid checkpoint; returns the summary (equal to
+    that of the run never stopped). See :func:`deepmaxq.experiments.run.resume`."""
+    from deepmaxq.experiments.run import resume as _resume
+
+    return _resume(run_dir, progress)

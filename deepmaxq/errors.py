@@ -26,3 +26,7 @@ class CheckpointError(DeepMaxQError):
 
 class EnvError(DeepMaxQError, ValueError):
     """An illegal action or an impossible environment configuration."""
+
+
+class DivergenceError(DeepMaxQError):
+    """Training produced a non-finite (NaN / inf) loss; the run stopped at its last good checkpoint."""

@@ -292,7 +292,8 @@ def test_share_tables_one_table_set_counted_once():
     assert apart.agents[0].values is not apart.agents[1].values
     assert apart.num_values() == apart.agents[0].num_values() + apart.agents[1].num_values()
     sd = team.state_dict()
-    assert set(sd) == {"shared", "decisions"} and len(sd["decisions"]) == 2
+    assert set(sd) == {"shared", "decisions", "own"} and len(sd["decisions"]) == 2
+    assert all("values" not in own for own in sd["own"])  # the tables are kept once; "own": each agent's generator, counts
 
 
 @pytest.mark.parametrize("kind,share", [("coop", False), ("selfish", False), ("coop", True)])

@@ -149,8 +149,8 @@ def test_trash_joint_level_context_equal():
     rngs = np.random.default_rng(7).spawn(2)  # as maxq_team spawns them
     agents: list[NeuralMaxQ] = []
 
-    def context_of(j):
-        return lambda depth: tuple(a.started[depth] for k, a in enumerate(agents) if k != j)
+    def context_of(j):  # as maxq_team's: the others' last-started subtasks, as a multiset
+        return lambda depth: tuple(sorted(a.started[depth] or "" for k, a in enumerate(agents) if k != j))
 
     for j in range(2):
         agents.append(NeuralMaxQ(h, features=features, config=TABULAR_EQUIVALENT, alpha=0.5, gamma=1.0, epsilon=eps,

@@ -71,15 +71,19 @@ def read(path: Path) -> dict:
         raise CheckpointError(f"checkpoint {path} cannot be loaded safely: {e}") from None
 
 
-def load_latest(run_dir: Path) -> tuple[dict, Path]:
-    """The newest checkpoint that verifies; if none does, the newest one's error."""
+def load_latest(run_dir: Path, with_skipped: bool = False):
+    """The newest checkpoint that verifies, as ``(state, path)``; if none does, the newest
+    one's error. ``with_skipped=True`` adds the newer ones that did not verify:
+    ``(state, path, [(path, CheckpointError), ...])``, newest first."""
     files = checkpoints(run_dir)
     if not files:
         raise CheckpointError(f"{run_dir} holds no checkpoint")
-    first_error = None
+    skipped: list = []
     for p in reversed(files):
         try:
-            return read(p), p
+            state = read(p)
         except CheckpointError as e:
-            first_error = first_error or e
-    raise first_error
+            skipped.append((p, e))
+            continue
+        return (state, p, skipped) if with_skipped else (state, p)
+    raise skipped[0][1]

@@ -6,6 +6,32 @@ are what the budget counts (primitive steps, or simulated seconds in continuous 
 
 from __future__ import annotations
 
+from typing import Any
+
+import numpy as np
+
+
+def plain(x: Any) -> Any:
+    """numpy scalars inside nested tuples/lists/dicts -> python ones; tuples stay tuples, so
+    the value goes through ``torch.load(weights_only=True)`` unchanged."""
+    if isinstance(x, tuple):
+        return tuple(plain(v) for v in x)
+    if isinstance(x, list):
+        return [plain(v) for v in x]
+    if isinstance(x, dict):
+        return {k: plain(v) for k, v in x.items()}
+    if isinstance(x, np.generic):
+        return x.item()
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    if isinstance(x, (frozenset, set)):
+        return sorted(plain(v) for v in x)
+    return x
+
+
+def _set_rng(rng: np.random.Generator, state: dict) -> None:
+    rng.bit_generator.state = state
+
 
 class GymDriver:
     """One learner on a gymnasium env (Taxi)."""
@@ -27,6 +53,39 @@ class GymDriver:
             return 1.0, True
         self.obs = obs
         return 1.0, False
+
+    # Checkpoints: everything the next step() depends on, as plain python.
+    def _wrappers(self):
+        w = self.env
+        while True:
+            yield w
+            if not hasattr(w, "env"):
+                return
+            w = w.env
+
+    def state_dict(self) -> dict:
+        u = self.env.unwrapped
+        env = {
+            k: plain(getattr(u, k))
+            for k in ("s", "lastaction", "fickle_step", "taxi_orientation")
+            if hasattr(u, k)
+        }
+        env["np_random"] = plain(u.np_random.bit_generator.state)
+        env["elapsed"] = [plain(getattr(w, "_elapsed_steps", None)) for w in self._wrappers()]
+        return {"kind": "gym", "obs": plain(self.obs), "env": env}
+
+    def load_state_dict(self, state: dict) -> None:
+        if state.get("kind") != "gym":
+            raise ValueError("not a GymDriver state")
+        self.env.reset(seed=0)  # passes the wrappers' order checks; everything is overwritten below
+        u, env = self.env.unwrapped, dict(state["env"])
+        _set_rng(u.np_random, env.pop("np_random"))
+        for w, n in zip(self._wrappers(), env.pop("elapsed")):
+            if n is not None:
+                w._elapsed_steps = n
+        for k, v in env.items():
+            setattr(u, k, v)
+        self.obs = state["obs"]
 
 
 class ParallelDriver:
@@ -55,6 +114,23 @@ class ParallelDriver:
                 self.reset()
             return 1.0, True
         return 1.0, False
+
+    def state_dict(self) -> dict:
+        w = self.world
+        return {
+            "kind": "parallel",
+            "obs": plain(self.obs),
+            "last": plain(self.last),
+            "world": {"state": plain(w.state), "t": w.t, "done": w._done, "rng": plain(w.rng.bit_generator.state)},
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        if state.get("kind") != "parallel":
+            raise ValueError("not a ParallelDriver state")
+        w, ws = self.world, state["world"]
+        w.state, w.t, w._done = ws["state"], ws["t"], ws["done"]
+        _set_rng(w.rng, ws["rng"])
+        self.obs, self.last = state["obs"], state["last"]
 
 
 class EventDriver:
@@ -101,6 +177,33 @@ class EventDriver:
         self.primitive_steps += len(actions)
         self.pending = self.sim.step(actions)
         return self.sim.time - t0, False
+
+    _DECISION = ("agent", "obs", "tau", "reward", "discount", "events", "mask")
+
+    def state_dict(self) -> dict:
+        pending = [{k: plain(getattr(d, k)) for k in self._DECISION} for d in self.pending]
+        return {
+            "kind": "event",
+            "sim": self.sim.get_state(),
+            "pending": pending,
+            "acted": sorted(self.acted),
+            "primitive_steps": self.primitive_steps,
+            "mark": list(self._mark),
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        if state.get("kind") != "event":
+            raise ValueError("not an EventDriver state")
+        from deepmaxq.envs.agv.sim import Decision
+
+        self.sim.set_state(state["sim"])
+        self.pending = [
+            Decision(**{**d, "events": frozenset(d["events"]), "mask": np.asarray(d["mask"], dtype=np.int8)})
+            for d in state["pending"]
+        ]
+        self.acted = set(state["acted"])
+        self.primitive_steps = int(state["primitive_steps"])
+        self._mark = tuple(state["mark"])
 
 
 def _takes_mask(agent) -> bool:

@@ -3,23 +3,33 @@
 A run directory holds ``config.yaml`` (resolved), ``metrics.jsonl`` (one line per greedy
 evaluation: the learning curve), TensorBoard events (``tb/``), checkpoints and
 ``summary.json``. The CLI, the scripts and the sweep runners all call :func:`train`.
+
+Every checkpoint holds what the next step depends on (learner, episode in progress, env via
+its driver's ``state_dict``, loop counters, the metrics.jsonl offset), so :func:`resume`
+after SIGINT/SIGTERM (saved at that step) or SIGKILL (the last periodic checkpoint) ends
+with the same summary and metrics rows as a run never stopped.
 """
 
 from __future__ import annotations
 
 import json
+import math
+import os
 import shutil
+import signal
 import sys
+import threading
 import time
 from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
 
-from deepmaxq.errors import RunDirError
+from deepmaxq.errors import CheckpointError, DivergenceError, RunDirError
 from deepmaxq.experiments import checkpoint
 from deepmaxq.experiments.config import RunConfig, dump_config, load_config
 from deepmaxq.experiments.domains import get_domain
+from deepmaxq.experiments.drivers import plain
 from deepmaxq.learners.flat_q import FlatQ
 from deepmaxq.learners.maxq import EpsilonSchedule, MaxQQ
 from deepmaxq.learners.multi import Team, maxq_team
@@ -74,13 +84,13 @@ def greedy(agent):
 class _Logger:
     """metrics.jsonl plus TensorBoard scalars under stable tags (charts/, eval/)."""
 
-    def __init__(self, run_dir: Path, tensorboard: bool):
+    def __init__(self, run_dir: Path, tensorboard: bool, purge_step: int | None = None):
         self.metrics = open(run_dir / "metrics.jsonl", "a")
         self.tb = None
         if tensorboard:
             from torch.utils.tensorboard import SummaryWriter
 
-            self.tb = SummaryWriter(str(run_dir / "tb"))
+            self.tb = SummaryWriter(str(run_dir / "tb"), purge_step=purge_step)
 
     def log(self, step: int, row: dict) -> None:
         self.metrics.write(json.dumps(row) + "\n")
@@ -114,69 +124,192 @@ def prepare_run_dir(out: Path) -> Path:
     return out
 
 
-def train(cfg: RunConfig, out: Path | None = None, progress: bool | None = None) -> dict:
-    """Train the learner a config names and write its run directory; returns the summary."""
+class Interrupted(KeyboardInterrupt):
+    """SIGINT / SIGTERM during :func:`train`: a checkpoint was saved at ``path``; the run
+    continues with ``deepmaxq train --resume RUN_DIR``."""
+
+    def __init__(self, signum: int, path: Path, run_dir: Path):
+        super().__init__(f"interrupted by signal {signum}; checkpoint saved to {path}")
+        self.signum, self.path, self.run_dir = signum, path, run_dir
+
+
+#: Fault injection for the resume tests: ``"KIND@UNITS"`` (KIND: sigint, sigterm, sigkill or
+#: crash) fires once the run has spent UNITS budget units. Also read from $DEEPMAXQ_FAULT.
+FAULT_ENV = "DEEPMAXQ_FAULT"
+
+
+def _parse_fault(fault: str | None):
+    fault = fault if fault is not None else os.environ.get(FAULT_ENV)
+    if not fault:
+        return None
+    kind, _, at = fault.partition("@")
+    if kind not in ("sigint", "sigterm", "sigkill", "crash"):
+        raise ValueError(f"{FAULT_ENV}: unknown fault {kind!r}")
+    return kind, float(at)
+
+
+def _fire(kind: str) -> None:
+    if kind == "crash":
+        raise RuntimeError("injected crash (DEEPMAXQ_FAULT)")
+    os.kill(os.getpid(), {"sigint": signal.SIGINT, "sigterm": signal.SIGTERM, "sigkill": signal.SIGKILL}[kind])
+
+
+def train(cfg: RunConfig, out: Path | None = None, progress: bool | None = None, *, fault: str | None = None) -> dict:
+    """Train the learner a config names and write its run directory; returns the summary.
+
+    SIGINT / SIGTERM save a checkpoint and raise :class:`Interrupted`; :func:`resume`
+    continues from the newest valid checkpoint to the same result as a run never stopped.
+    """
     run_dir = prepare_run_dir(out or default_run_dir(cfg))
     try:
-        return _train(cfg, run_dir, progress)
+        (run_dir / "config.yaml").write_text(dump_config(cfg))
+        return _train(cfg, run_dir, progress, None, _parse_fault(fault))
     except BaseException:
         if not (run_dir / "summary.json").exists() and not checkpoint.checkpoints(run_dir):
             shutil.rmtree(run_dir, ignore_errors=True)  # nothing worth keeping was written
         raise
 
 
-def _train(cfg: RunConfig, run_dir: Path, progress: bool | None) -> dict:
+def resume(run_dir: str | Path, progress: bool | None = None, *, fault: str | None = None, report=None) -> dict:
+    """Continue a run from its newest checkpoint that verifies (a corrupt or truncated newer
+    one is reported through ``report(message)``, default stderr, and set aside as
+    ``*.corrupt``); the summary equals that of the run never stopped."""
+    run_dir = Path(run_dir)
+    cfg = read_run_config(run_dir)
+    if (run_dir / "summary.json").exists():
+        raise RunDirError(f"run {str(run_dir)!r} is already complete (summary.json exists)")
+    if cfg.learner.name == "rule":
+        raise RunDirError(f"run {str(run_dir)!r} evaluates a fixed rule: there is nothing to resume; train it again")
+    state, path, skipped = checkpoint.load_latest(run_dir, with_skipped=True)
+    report = report or (lambda msg: print(f"deepmaxq: warning: {msg}", file=sys.stderr))
+    for bad, err in skipped:
+        bad.replace(bad.with_name(bad.name + ".corrupt"))
+        report(f"{err}; set aside as {bad.name}.corrupt, resuming from {path.name}")
+    if "resume" not in state:
+        raise CheckpointError(f"checkpoint {path} holds no resume state (written by an older deepmaxq)")
+    return _train(cfg, run_dir, progress, state, _parse_fault(fault))
+
+
+def _train(cfg: RunConfig, run_dir: Path, progress: bool | None, resumed: dict | None = None, fault=None) -> dict:
     from tqdm import tqdm
 
-    (run_dir / "config.yaml").write_text(dump_config(cfg))
     dom = get_domain(cfg.env.id)
     if cfg.learner.name == "rule":
         return _write_summary(run_dir, cfg, {"primitive_steps": 0, "wall_s": 0.0, "eval": dom.run_rule(cfg)})
     rng = np.random.default_rng(cfg.seed)
     agent = build_agent(cfg, rng)
     driver = dom.make_driver(cfg.env.kwargs, agent, cfg.seed)
-    logger = _Logger(run_dir, cfg.logger.tensorboard)
     budget = float(getattr(cfg.budget, dom.budget_key))
     every = float(cfg.eval.every)
     ckpt_every = float(cfg.checkpoint.every) if cfg.checkpoint.every else None
+    if resumed is None:
+        driver.reset(seed=cfg.seed)
+        # budget units spent (primitive steps or simulated seconds), decision rounds, episodes
+        loop = {"done": 0.0, "steps": 0, "episodes": 0, "next_eval": every, "next_ckpt": ckpt_every, "last_eval": None}
+        wall0 = eval_wall = 0.0
+        purge = None
+    else:
+        r = resumed["resume"]
+        agent.load_state_dict(resumed["agent"])
+        agent.set_episode_state(r["episode"])
+        driver.load_state_dict(r["driver"])
+        loop = dict(r["loop"])
+        wall0, eval_wall = float(r["wall_s"]), float(r["eval_wall_s"])
+        metrics = run_dir / "metrics.jsonl"
+        if metrics.exists() and metrics.stat().st_size > r["metrics_bytes"]:
+            os.truncate(metrics, r["metrics_bytes"])  # rows written after the checkpoint
+        purge = int(loop["done"]) + 1  # TensorBoard drops events logged after the checkpoint
+    logger = _Logger(run_dir, cfg.logger.tensorboard, purge_step=purge)
     show = sys.stderr.isatty() if progress is None else progress
-    bar = tqdm(total=budget, disable=not show, unit=dom.budget_key, desc=f"{cfg.env.id}/{cfg.learner.name}")
+    bar = tqdm(
+        total=budget, initial=loop["done"], disable=not show, unit=dom.budget_key, desc=f"{cfg.env.id}/{cfg.learner.name}"
+    )
     t0 = time.perf_counter()
-    eval_wall = 0.0
-    driver.reset(seed=cfg.seed)
-    done = 0.0  # budget units spent (primitive steps or simulated seconds)
-    steps = episodes = 0
-    next_eval, next_ckpt = every, ckpt_every
-    last_eval = None
-    while done < budget:
-        units, ended = driver.step()
-        done += units
-        steps += 1
-        episodes += ended
-        if done >= next_eval or done >= budget:
-            next_eval += every
-            te = time.perf_counter()
-            with greedy(agent):
-                last_eval = dom.evaluate(agent, cfg.env.kwargs, cfg)
-            eval_wall += time.perf_counter() - te
-            row = {dom.budget_key: done, "episodes": episodes, "wall_s": time.perf_counter() - t0, **last_eval}
-            row["charts/values_stored"] = agent.num_values()
-            if hasattr(driver, "online"):
-                row.update(driver.online())
-            if hasattr(agent, "metrics"):
-                row.update(agent.metrics())
-            logger.log(int(done), row)
-            bar.set_postfix({k: round(v, 3) for k, v in last_eval.items() if isinstance(v, float)})
-        if next_ckpt is not None and done >= next_ckpt and done < budget:
-            next_ckpt += ckpt_every
-            checkpoint.save(run_dir, int(done), {"done": done, "agent": agent.state_dict()}, cfg.checkpoint.keep)
-        if steps % 1000 == 0:
-            bar.update(done - bar.n)
-    bar.update(budget - bar.n)
-    bar.close()
-    logger.close()
-    wall = time.perf_counter() - t0
-    checkpoint.save(run_dir, int(done), {"done": done, "agent": agent.state_dict()}, cfg.checkpoint.keep)
+    done, steps, episodes = loop["done"], loop["steps"], loop["episodes"]
+    next_eval, next_ckpt, last_eval = loop["next_eval"], loop["next_ckpt"], loop["last_eval"]
+
+    def save() -> Path:
+        """Everything the next step depends on: learner, episode in progress, env, counters."""
+        check_finite()
+        state = {
+            "done": done,
+            "agent": agent.state_dict(),
+            "resume": {
+                "episode": plain(agent.episode_state()),
+                "driver": driver.state_dict(),
+                "loop": {
+                    "done": done,
+                    "steps": steps,
+                    "episodes": episodes,
+                    "next_eval": next_eval,
+                    "next_ckpt": next_ckpt,
+                    "last_eval": last_eval,
+                },
+                "metrics_bytes": logger.metrics.tell(),
+                "wall_s": wall0 + time.perf_counter() - t0,
+                "eval_wall_s": eval_wall,
+            },
+        }
+        return checkpoint.save(run_dir, int(done), state, cfg.checkpoint.keep)
+
+    def check_finite() -> None:
+        """A neural learner's losses (``losses/*`` in its metrics) must be finite: a NaN / inf
+        stops the run before it reaches a checkpoint, so the newest one on disk is good."""
+        if not hasattr(agent, "metrics"):
+            return
+        bad = sorted(k for k, v in agent.metrics().items() if k.startswith("losses/") and not math.isfinite(v))
+        if bad:
+            good = checkpoint.checkpoints(run_dir)
+            raise DivergenceError(
+                f"non-finite loss ({', '.join(bad)}) at {dom.budget_key} {done:g}; the last good checkpoint is "
+                + (f"{good[-1]}" if good else "none (the run diverged before its first checkpoint)")
+            )
+
+    stop: list[int] = []
+    handlers = {}
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            handlers[sig] = signal.signal(sig, lambda signum, frame: stop.append(signum))
+    try:
+        while done < budget:
+            units, ended = driver.step()
+            done += units
+            steps += 1
+            episodes += ended
+            if done >= next_eval or done >= budget:
+                next_eval += every
+                te = time.perf_counter()
+                check_finite()
+                with greedy(agent):
+                    last_eval = dom.evaluate(agent, cfg.env.kwargs, cfg)
+                eval_wall += time.perf_counter() - te
+                row = {dom.budget_key: done, "episodes": episodes, "wall_s": wall0 + time.perf_counter() - t0, **last_eval}
+                row["charts/values_stored"] = agent.num_values()
+                if hasattr(driver, "online"):
+                    row.update(driver.online())
+                if hasattr(agent, "metrics"):
+                    row.update(agent.metrics())
+                logger.log(int(done), row)
+                bar.set_postfix({k: round(v, 3) for k, v in last_eval.items() if isinstance(v, float)})
+            if next_ckpt is not None and done >= next_ckpt and done < budget:
+                next_ckpt += ckpt_every
+                save()
+            if steps % 1000 == 0:
+                bar.update(done - bar.n)
+            if fault is not None and done >= fault[1]:
+                kind, fault = fault[0], None
+                _fire(kind)
+            if stop:
+                path = save()
+                raise Interrupted(stop[0], path, run_dir)
+        bar.update(budget - bar.n)
+        bar.close()
+        wall = wall0 + time.perf_counter() - t0
+        save()
+    finally:
+        for sig, h in handlers.items():
+            signal.signal(sig, h)
+        logger.close()
     return _write_summary(
         run_dir,
         cfg,

@@ -96,8 +96,14 @@ class FlatQ:
         return len(self.Q) * len(self.actions)
 
     def state_dict(self) -> dict:
-        return {"Q": [[repr(plain_key(s)), row] for s, row in self.Q.items()], "decisions": self.decisions}
+        return {
+            "Q": [[repr(plain_key(s)), row] for s, row in self.Q.items()],
+            "decisions": self.decisions,
+            "rng": self.rng.bit_generator.state,
+        }
 
     def load_state_dict(self, state: dict) -> None:
         self.Q = {ast.literal_eval(s): list(row) for s, row in state["Q"]}
         self.decisions = int(state["decisions"])
+        if state.get("rng") is not None:
+            self.rng.bit_generator.state = state["rng"]

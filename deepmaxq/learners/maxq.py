@@ -413,9 +413,16 @@ class MaxQQ:
     # ================================================================= checkpoints
     def state_dict(self) -> dict:
         counts = [[[repr(plain_key(k)), n] for k, n in c.items()] for c in self.leaf_counts]
-        return {"values": self.values.state_dict(), "decisions": list(self.decisions), "leaf_counts": counts}
+        return {
+            "values": self.values.state_dict(),
+            "decisions": list(self.decisions),
+            "leaf_counts": counts,
+            "rng": self.rng.bit_generator.state,  # exploration draws continue where they stopped
+        }
 
     def load_state_dict(self, state: dict) -> None:
         self.values.load_state_dict(state["values"])
         self.decisions = list(state["decisions"])
         self.leaf_counts = [{ast.literal_eval(k): n for k, n in c} for c in state.get("leaf_counts", [[] for _ in self.nodes])]
+        if state.get("rng") is not None:
+            self.rng.bit_generator.state = state["rng"]

@@ -18,6 +18,7 @@ situation that costs no extra message.
 
 from __future__ import annotations
 
+import ast
 from typing import Sequence
 
 import numpy as np
@@ -83,14 +84,20 @@ class Team:
 
     def state_dict(self) -> dict:
         if self.share_tables:
-            return {"shared": self.agents[0].state_dict(), "decisions": [a.decisions for a in self.agents]}
+            own = [{k: v for k, v in a.state_dict().items() if k != "values"} for a in self.agents]
+            return {"shared": self.agents[0].state_dict(), "decisions": [a.decisions for a in self.agents], "own": own}
         return {"agents": [a.state_dict() for a in self.agents]}
 
     def load_state_dict(self, state: dict) -> None:
         if self.share_tables:
             self.agents[0].load_state_dict(state["shared"])
-            for a, d in zip(self.agents, state["decisions"]):
+            for k, (a, d) in enumerate(zip(self.agents, state["decisions"])):
                 a.values = self.agents[0].values
+                if "own" in state:  # each agent's counters, leaf counts and generator
+                    own = state["own"][k]
+                    a.leaf_counts = [{ast.literal_eval(key): n for key, n in c} for c in own["leaf_counts"]]
+                    if own.get("rng") is not None:
+                        a.rng.bit_generator.state = own["rng"]
                 a.decisions = list(d)
             return
         for a, s in zip(self.agents, state["agents"]):

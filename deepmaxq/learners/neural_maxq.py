@@ -12,13 +12,17 @@ what changes is where the values come from and how the SMDP updates are applied:
   per-step discounts from ``s_k`` to ``s'`` (``gamma^N``, or ``exp(-beta tau)`` in
   continuous time); ``view(s')`` is the graph view of the end state (the key rows of every
   Q node reachable from i, with the joint context at the end, see
-  :mod:`deepmaxq.values.neural`);
+  :mod:`deepmaxq.values.neural`). At joint levels the key of ``s_k`` is ``(key, context at
+  s_k)`` and the view of ``s'`` is built with the context at the end, so both contexts
+  travel with the sample as interned key rows (``values.q_keys[row]`` decodes them);
 * a gradient step samples a minibatch from every task's buffer and computes the targets
   with the target networks, exactly the tabular equations::
 
       a*  = argmax_a' [V(a', s') + C~(i, s', a')]
       y   = g * (0                      if terminal else V(a*, s') + C (i, s', a*))
       y~  = g * (R~_i(s')               if terminal else V(a*, s') + C~(i, s', a*))
+
+  (R~ is 0 where the episode itself ended: an absorbing state, as in ``MaxQQ._update``),
 
   where ``V(a', s')`` of a composite child is evaluated through the graph for the whole
   minibatch at once (``NeuralValues.evaluate``), then regresses ``C(i, s_k, a)`` on ``y``
@@ -34,10 +38,9 @@ and the learner reproduces the tabular MAXQ-Q values (``tests/test_neural_equiva
 from __future__ import annotations
 
 import logging
-import math
 import time
-from dataclasses import asdict, dataclass, field
-from typing import Callable, Hashable
+from dataclasses import asdict, dataclass, fields
+from typing import Any, Callable, Hashable, Mapping
 
 import numpy as np
 import torch
@@ -48,7 +51,7 @@ from torchrl.data import LazyTensorStorage, RandomSampler, TensorDictReplayBuffe
 from deepmaxq.errors import ConfigError, HierarchyError
 from deepmaxq.hierarchy import Hierarchy
 from deepmaxq.learners.maxq import EpsilonSchedule, Frame, MaxQQ
-from deepmaxq.values.features import FeatureMap, factored_one_hot
+from deepmaxq.values.features import Encoder, FeatureMap, factored_one_hot
 from deepmaxq.values.neural import NeuralValues
 
 logging.getLogger("torchrl").setLevel(logging.WARNING)  # LazyTensorStorage logs every init at INFO
@@ -58,7 +61,12 @@ _DTYPES = {"float32": torch.float32, "float64": torch.float64}
 
 @dataclass
 class NeuralConfig:
-    """Hyperparameters of the neural mode (the ``neural:`` section of a config)."""
+    """Hyperparameters of the neural mode (the ``neural:`` section of a config).
+
+    The defaults were chosen on Taxi-v4 (gamma = 1, epsilon per node ``(1.0, 0.05, 100)``):
+    15,000 primitive steps bring the greedy policy within 0.15 of the optimum 7.93
+    (``scripts/ablate_tabular_neural.py``).
+    """
 
     # ---- model
     hidden: tuple[int, ...] = (64,)
@@ -82,13 +90,19 @@ class NeuralConfig:
     # ---- optimisation
     optimizer: str = "adam"
     """``adam`` or ``sgd`` (plain SGD, no momentum)."""
-    lr: float | None = 1e-3
+    lr: float | None = 2e-3
     """Learning rate; None = the learner's tabular ``alpha``."""
+    lr_end: float | None = None
+    """Anneal the learning rate linearly to this value over ``lr_decay_steps`` gradient
+    steps (then keep it); None = constant. Late in training this damps the noise that makes
+    a greedy policy flip between near-equal moves."""
+    lr_decay_steps: int = 10_000
+    """Gradient steps of the linear learning-rate anneal."""
     loss: str = "huber"
     """``huber`` (smooth L1 with ``huber_delta``) or ``mse`` (``0.5 (y - pred)^2``)."""
     huber_delta: float = 1.0
     """Huber threshold."""
-    max_grad_norm: float | None = 10.0
+    max_grad_norm: float | None = None
     """Clip each Q node's / primitive's gradient norm separately; None = no clipping."""
     # ---- replay and schedule
     replay: bool = True
@@ -104,7 +118,7 @@ class NeuralConfig:
     """Primitive steps between gradient steps."""
     updates_per_step: int = 1
     """Gradient steps each time training is due."""
-    target_every: int = 200
+    target_every: int = 100
     """Gradient steps between target-network updates; 0 = no target networks (targets from
     the online networks)."""
     tau: float = 1.0
@@ -112,8 +126,22 @@ class NeuralConfig:
     all_states: bool = True
     """All-states updating: a completed child execution yields one sample per state it
     visited (Dietterich's MAXQ-Q), not only for the state it started in."""
+    # ---- process
+    num_threads: int | None = 1
+    """torch intra-op threads, set for the process when the learner is built. The per-node
+    networks are tiny: one thread is fastest, and on a busy machine several threads
+    spin-waiting on each other made a training step up to 30x slower. None = leave as is."""
 
     def validate(self) -> None:
+        """Raise :class:`ConfigError` (one clear line) on a bad value."""
+        try:
+            self._validate()
+        except (TypeError, ValueError) as e:
+            if isinstance(e, ConfigError):
+                raise
+            raise ConfigError(f"neural: bad value ({e})") from None
+
+    def _validate(self) -> None:
         def bad(msg: str):
             raise ConfigError(f"neural: {msg}")
 
@@ -132,8 +160,12 @@ class NeuralConfig:
             bad("learning_starts and target_every must be >= 0")
         if not 0.0 < self.tau <= 1.0:
             bad("tau must be in (0, 1]")
+        if self.num_threads is not None and int(self.num_threads) < 1:
+            bad("num_threads must be >= 1 or None")
         if self.lr is not None and self.lr <= 0:
             bad("lr must be > 0")
+        if self.lr_end is not None and (self.lr_end <= 0 or int(self.lr_decay_steps) < 1):
+            bad("lr_end must be > 0 and lr_decay_steps >= 1")
         if any(int(w) < 1 for w in self.hidden) or any(int(w) < 1 for w in (self.leaf_hidden or ())):
             bad("hidden widths must be >= 1")
 
@@ -175,6 +207,8 @@ class NeuralMaxQ(MaxQQ):
         cfg = config or NeuralConfig()
         cfg.validate()
         self.cfg = cfg
+        if cfg.num_threads is not None and torch.get_num_threads() != cfg.num_threads:
+            torch.set_num_threads(cfg.num_threads)
         self.seed = int(seed)
         self.generator = torch.Generator().manual_seed(self.seed)
         self.dtype = _DTYPES[cfg.dtype]
@@ -207,9 +241,12 @@ class NeuralMaxQ(MaxQQ):
         self._check_joint_depths()
         v = self.values
         self._qslots = {nid: [v.qidx[(nid, s.index)] for s in self.nodes[nid].slots] for nid in range(len(self.nodes))}
-        lr = self.alpha if cfg.lr is None else cfg.lr
+        lr = self._lr = self.alpha if cfg.lr is None else cfg.lr
         params = list(v.net.parameters())
-        self.optimizer = torch.optim.SGD(params, lr=lr) if cfg.optimizer == "sgd" else torch.optim.Adam(params, lr=lr)
+        if cfg.optimizer == "sgd":
+            self.optimizer = torch.optim.SGD(params, lr=lr)
+        else:  # the fused kernel is ~3x faster than the per-tensor loop on CPU
+            self.optimizer = torch.optim.Adam(params, lr=lr, fused=True)
         self.buffers: dict[int, TensorDictReplayBuffer] = {}
         if cfg.replay:
             for n in hierarchy.composites:
@@ -222,7 +259,7 @@ class NeuralMaxQ(MaxQQ):
         self.train_time = 0.0
         self.version = 0  # bumped on every parameter change (invalidates the value caches)
         self._last_loss: dict[str, float] = {}
-        self._loss_acc: torch.Tensor | None = None
+        self._loss_acc: tuple | None = None  # (per-task losses, per-primitive losses) of the last step
         self._views: dict = {}
         self._ev_cache: dict = {}
         self._ev_version = -1
@@ -253,10 +290,11 @@ class NeuralMaxQ(MaxQQ):
                 )
 
     # ================================================================= graph views
-    def _view(self, s, ctx: tuple, nid: int, depth: int) -> np.ndarray:
+    def _view(self, s, ctx: tuple, nid: int, depth: int) -> tuple[np.ndarray, set]:
         """The graph view of ``s`` covering every node reachable from ``nid`` (at stack depth
         ``depth``) through children that may start in ``s`` -- the nodes the tabular
-        ``_evaluate(nid, s)`` would visit. Memoised per (state, context) with ``cache_keys``."""
+        ``_evaluate(nid, s)`` would visit, and the set of nodes it covers. Memoised per
+        (state, context) with ``cache_keys``; a later request extends the same view."""
         v = self.values
         entry = self._views.get((s, ctx)) if self.cache_keys else None
         if entry is None:
@@ -265,7 +303,7 @@ class NeuralMaxQ(MaxQQ):
                 self._views[(s, ctx)] = entry
         arr, done = entry
         if nid in done:
-            return arr
+            return entry
         Q, nodes = v.Q, self.nodes
         todo = [(nid, depth)]
         while todo:
@@ -282,7 +320,7 @@ class NeuralMaxQ(MaxQQ):
                 arr[q] = v.q_row(q, self._qkey(key, d, ctx))
                 arr[Q + q] = child
                 todo.append((child, d + 1))
-        return arr
+        return entry
 
     def _evaluation(self, s, ctx: tuple, nid: int, depth: int):
         """(view, evaluate(view)) for one state under the online networks, cached until the
@@ -290,33 +328,34 @@ class NeuralMaxQ(MaxQQ):
         if self._ev_version != self.version:
             self._ev_cache.clear()
             self._ev_version = self.version
-        view = self._view(s, ctx, nid, depth)
+        view, covered = self._view(s, ctx, nid, depth)
         hit = self._ev_cache.get((s, ctx))
-        if hit is not None and hit[0] is view and view.sum() == hit[1]:
-            return view, hit[2]
-        ev = self.values.evaluate(torch.from_numpy(view).unsqueeze(0))
-        ev = {k: t[0] for k, t in ev.items()}
+        if hit is not None and hit[0] == len(covered):
+            return view, hit[1]
+        with torch.inference_mode():
+            ev = self.values.evaluate(torch.from_numpy(view).unsqueeze(0), best=True)
+            ev = {"V": ev["V"][0].tolist(), "C": ev["CC"][0, :, 0].tolist(), "best": ev["best"][0].tolist()}
         if self.cache_keys:
-            self._ev_cache[(s, ctx)] = (view, int(view.sum()), ev)
+            self._ev_cache[(s, ctx)] = (len(covered), ev)
         return view, ev
 
     # ================================================================= values (overrides)
     def _evaluate(self, nid: int, s, depth: int, ctx) -> float:
         """V(i, s) through the graph, batched (see ``NeuralValues.evaluate``)."""
         _, ev = self._evaluation(s, ctx, nid, depth)
-        return float(ev["V"][nid])
+        return ev["V"][nid]
 
     def _greedy(self, nid: int, s, depth: int, ctx):
         """argmax_j [V(j,s) + C~(i,s,j)] -> (slot, child, key, V(j,s), C(i,s,j)) or None."""
         view, ev = self._evaluation(s, ctx, nid, depth)
-        j = int(ev["best"][nid])
+        j = ev["best"][nid]
         if j < 0:
             return None
         v = self.values
         q = v.qidx[(nid, j)]
         child = int(view[v.Q + q])
         key = next(k for sl, _, k in self._info(nid, s) if sl == j)
-        return j, child, self._qkey(key, depth, ctx), float(ev["V"][child]), float(ev["C"][q])
+        return j, child, self._qkey(key, depth, ctx), ev["V"][child], ev["C"][q]
 
     # ================================================================= transitions
     def _update_leaf(self, prim: int, s, reward: float) -> None:
@@ -333,15 +372,19 @@ class NeuralMaxQ(MaxQQ):
         else:
             self._learn_online_leaf(td.unsqueeze(0))
 
-    def _update(self, frame: Frame, depth: int, s1, done: bool, ctx_end) -> None:
-        """Frame's child ended in s1: one sample per state it visited (its own discount)."""
+    def _update(
+        self, frame: Frame, depth: int, s1, done: bool, ctx_end, events: frozenset = frozenset(), terminated: bool = False
+    ) -> None:
+        """Frame's child ended in s1: one sample per state it visited (its own discount).
+        Mirrors ``MaxQQ._update``: terminal for the task -> targets 0 (C) and R~_i(s') (C~),
+        except at the episode's end (an absorbing state: no pseudo-reward)."""
         nid, slot = frame.node, frame.slot
         v = self.values
         if done:
             view1 = np.zeros(v.W, dtype=np.int64)
-            pseudo = self.nodes[nid].pseudo_reward(s1)
+            pseudo = 0.0 if terminated else self.nodes[nid].pseudo_reward(s1, events)
         else:
-            view1 = self._view(s1, ctx_end, nid, depth)
+            view1 = self._view(s1, ctx_end, nid, depth)[0]
             if not view1[self._qslots[nid]].any():  # nothing can run in s1 under this task
                 return
             pseudo = 0.0
@@ -395,8 +438,8 @@ class NeuralMaxQ(MaxQQ):
         q, rows = td["start"][:, 0], td["start"][:, 1]
         pred = v.q_values(rows, q)
         loss = _loss(self.cfg, pred[:, 0], y)
-        has_ct = v.ct_col[q] == 1
-        if bool(has_ct.any()):
+        if v.pseudo:  # C~ is learned only at the Q nodes of tasks with a pseudo-reward
+            has_ct = v.ct_col[q] == 1
             loss = loss + torch.where(has_ct, _loss(self.cfg, pred[:, 1], yt), torch.zeros_like(loss))
         return loss
 
@@ -417,7 +460,7 @@ class NeuralMaxQ(MaxQQ):
     def _learn_online_leaf(self, td: TensorDict) -> None:
         loss = self._leaf_loss(td).sum()
         self._step(loss)
-        self._last_loss[self.nodes[self.values.prims[int(td["start"][0, 0])]].name] = float(loss)
+        self._last_loss[self.nodes[self.values.prims[int(td["start"][0, 0])]].name] = float(loss.detach())
 
     def _learn_online(self, td: TensorDict) -> None:
         """The samples of one completed execution, in order, batch size 1. Their common
@@ -428,7 +471,7 @@ class NeuralMaxQ(MaxQQ):
         for b in range(td.shape[0]):
             loss = self._q_loss(td[b : b + 1], y[b : b + 1], yt[b : b + 1]).sum()
             self._step(loss)
-            self._last_loss[name] = float(loss)
+            self._last_loss[name] = float(loss.detach())
 
     # ================================================================= replay training
     def observe(self, reward, obs, terminated, truncated=False, *, discount=None, events=frozenset()) -> None:
@@ -453,6 +496,10 @@ class NeuralMaxQ(MaxQQ):
         self.grad_steps += 1
         if self.cfg.target_every and self.grad_steps % self.cfg.target_every == 0:
             self.values.update_target(self.cfg.tau)
+        if self.cfg.lr_end is not None:
+            frac = min(1.0, self.grad_steps / max(1, self.cfg.lr_decay_steps))
+            for group in self.optimizer.param_groups:
+                group["lr"] = self._lr + frac * (self.cfg.lr_end - self._lr)
         self.train_time += time.perf_counter() - t0
 
     def _sample(self, buf: TensorDictReplayBuffer, keys) -> dict[str, torch.Tensor]:
@@ -592,11 +639,31 @@ class NeuralMaxQ(MaxQQ):
         self._views.clear()
 
 
+def neural_config(neural: NeuralConfig | Mapping[str, Any] | None, **defaults) -> NeuralConfig:
+    """A :class:`NeuralConfig` from a config section (``dict``; unknown keys are an error)
+    or an instance; ``defaults`` fill keys the section does not set."""
+    if isinstance(neural, NeuralConfig):
+        cfg = neural
+    else:
+        raw = dict(defaults)
+        raw.update(dict(neural or {}))
+        names = {f.name for f in fields(NeuralConfig)}
+        unknown = sorted(set(raw) - names)
+        if unknown:
+            raise ConfigError(f"unknown config key 'neural.{unknown[0]}' (known: {', '.join(sorted(names))})")
+        for k in ("hidden", "leaf_hidden"):
+            if isinstance(raw.get(k), list):
+                raw[k] = tuple(raw[k])
+        cfg = NeuralConfig(**raw)
+    cfg.validate()
+    return cfg
+
+
 def build_neural_maxq(
     hierarchy: Hierarchy,
     *,
-    encoder: FeatureMap | dict,
-    neural: NeuralConfig,
+    encoder: FeatureMap | Mapping[str, Any] | None,
+    neural: NeuralConfig | Mapping[str, Any] | None,
     alpha: float,
     gamma: float,
     epsilon: EpsilonSchedule | None,
@@ -604,22 +671,28 @@ def build_neural_maxq(
     seed: int,
     joint_levels: int = 0,
     context: Callable[[int], Hashable] | None = None,
-    context_encoder=None,
+    context_encoder: Encoder | None = None,
+    init: float | None = None,
     cache_keys: bool = True,
 ) -> NeuralMaxQ:
     """The neural MAXQ-Q learner for ``hierarchy``.
 
-    ``encoder``: a :class:`FeatureMap`, or a cardinality table for
-    :func:`~deepmaxq.values.features.factored_one_hot` (then ``context_encoder`` encodes the
-    others' subtasks at joint levels). ``neural``: the :class:`NeuralConfig`. The rest as
-    for :class:`MaxQQ`; ``seed`` seeds the learner's torch generator.
+    encoder: a :class:`FeatureMap`, or a cardinality table for
+        :func:`~deepmaxq.values.features.factored_one_hot` (then ``context_encoder``
+        encodes the others' subtasks at joint levels).
+    neural: a :class:`NeuralConfig` or the config's ``neural:`` section as a dict.
+    init: the tabular init; used as ``output_init`` where a dict section does not set it.
+    The rest as for :class:`MaxQQ`; ``seed`` seeds the learner's torch generator.
     """
+    if encoder is None:
+        raise ConfigError("neural mode needs feature encoders for this hierarchy (encoder=...)")
+    cfg = neural_config(neural, **({} if init is None else {"output_init": float(init)}))
     if not isinstance(encoder, FeatureMap):
         encoder = factored_one_hot(hierarchy, encoder, joint_levels=joint_levels, context=context_encoder)
     return NeuralMaxQ(
         hierarchy,
         features=encoder,
-        config=neural,
+        config=cfg,
         alpha=alpha,
         gamma=gamma,
         epsilon=epsilon,

@@ -109,8 +109,9 @@ class KeyIndex(Encoder):
 
 
 class Values(Encoder):
-    """One-hot of hashable values from ``vocab``; with ``n`` > 1 the input is a tuple of
-    ``n`` values (one per other agent), one block each."""
+    """One-hot of hashable values from ``vocab``: the input is one value or a tuple of
+    ``n`` values (the subtask of each other agent, as ``deepmaxq.learners.multi`` gives
+    it), one block each."""
 
     def __init__(self, vocab: Sequence[Hashable], n: int = 1):
         self.vocab = list(vocab)
@@ -119,7 +120,7 @@ class Values(Encoder):
         self.dim = len(self.vocab) * self.n
 
     def __call__(self, value) -> np.ndarray:
-        vals = (value,) if self.n == 1 else tuple(value)
+        vals = tuple(value) if isinstance(value, tuple) else (value,)
         if len(vals) != self.n:
             raise ValueError(f"context {value!r}: expected {self.n} values")
         out = np.zeros(self.dim)
@@ -182,6 +183,19 @@ class FeatureMap:
 # --------------------------------------------------------------------------- builders
 
 
+def context_vocab(hierarchy: Hierarchy, depth: int, nothing: Hashable = "") -> list:
+    """What another agent can be running below stack depth ``depth``: ``nothing`` (the
+    marker for "has not started one yet"; ``deepmaxq.learners.multi`` uses ``""``) and the
+    name of every node a depth-``depth`` task can run."""
+    names: dict = {nothing: None}
+    for n in hierarchy.composites:
+        if hierarchy.depth[n.id] == depth:
+            for s in n.slots:
+                for c in hierarchy.slot_nodes(s):
+                    names.setdefault(hierarchy.nodes[c].name, None)
+    return list(names)
+
+
 def joint_nodes(hierarchy: Hierarchy, joint_levels: int) -> set[int]:
     """Composite nodes whose Q nodes are joint (their depth is < ``joint_levels``)."""
     return {n.id for n in hierarchy.composites if hierarchy.depth[n.id] < joint_levels}
@@ -224,7 +238,7 @@ def enumerate_keys(hierarchy: Hierarchy, states: Iterable) -> tuple[dict, dict]:
     """Every key each Q node and primitive can see over ``states``, in first-seen order.
 
     A Q node's key is taken where the learner takes it: in states where its parent is not
-    terminal and the child it runs may start (a primitive, or a composite whose T is false).
+    terminal and the child it runs may start there (``Node.can_start``).
     """
     qkeys: dict[tuple[int, int], dict] = {(n.id, s.index): {} for n in hierarchy.composites for s in n.slots}
     lkeys: dict[int, dict] = {n.id: {} for n in hierarchy.primitives}
@@ -234,8 +248,7 @@ def enumerate_keys(hierarchy: Hierarchy, states: Iterable) -> tuple[dict, dict]:
             if n.terminal(st):
                 continue
             for s in n.slots:
-                c = nodes[s.node(st)]
-                if c.primitive or not c.terminal(st):
+                if nodes[s.node(st)].can_start(st):
                     qkeys[(n.id, s.index)].setdefault(s.key(st), None)
         for n in hierarchy.primitives:
             lkeys[n.id].setdefault(n.key(st), None)

@@ -10,10 +10,11 @@ own small MLP over its own abstracted key, with output ``C(i, s, a)`` and, where
 has a pseudo-reward, a second output ``C~(i, s, a)``. A task's "heads" are its Q nodes' MLPs.
 
 To keep that fast, the MLPs of *all* Q nodes are one :class:`StackedMLP`: parameters of
-shape ``(members, in, out)``, inputs zero-padded to the widest Q node, so evaluating every
-Q node of the graph on a minibatch is one batched matmul per layer. :class:`LoopMLP` holds
-the same members as separate ``nn.Linear`` stacks and loops over them (same initial
-weights, same numbers; it exists to measure what stacking buys).
+shape ``(members, in, out)``, inputs zero-padded to the widest Q node. A minibatch's
+(sample, Q node) pairs are grouped by member into one padded block, so evaluating every Q
+node a minibatch needs -- across all tasks -- is one batched matmul per layer.
+:class:`LoopMLP` holds the same members as separate ``nn.Linear`` stacks and loops over
+them (same initial weights, same numbers; it exists to measure what stacking buys).
 
 Keys are interned: each distinct (Q node, key) pair seen gets a *row* (>= 1) in a feature
 bank holding its encoded vector; row 0 is the all-zero "absent" row. Replay buffers and
@@ -72,8 +73,8 @@ class StackedMLP(nn.Module):
     """``M`` independent MLPs as stacked parameters ``W_l: (M, in_l, out_l)``.
 
     Member m reads the first ``in_dims[m]`` input columns (the rest are zero padding) and
-    writes the first ``out_dims[m]`` outputs. ``forward_all`` evaluates every member on every
-    sample; ``forward_members`` evaluates member ``m[b]`` on sample ``b`` (gathered weights).
+    writes the first ``out_dims[m]`` outputs; ``forward(x, m)`` evaluates member ``m[b]`` on
+    row ``b``.
     """
 
     def __init__(self, in_dims: Sequence[int], out_dims: Sequence[int], hidden: Sequence[int], *,
@@ -94,9 +95,8 @@ class StackedMLP(nn.Module):
         self.weights = nn.ParameterList([nn.Parameter(W) for W in Ws])
         self.biases = nn.ParameterList([nn.Parameter(B) for B in Bs]) if bias else None
 
-    def forward_all(self, x: torch.Tensor) -> torch.Tensor:
-        """``x: (B, M, in) -> (B, M, out)``."""
-        h = x.transpose(0, 1)  # (M, B, in)
+    def _forward(self, h: torch.Tensor) -> torch.Tensor:
+        """Every member on its own rows: ``h: (M, rows, in) -> (M, rows, out)``."""
         n = len(self.weights)
         for li in range(n):
             h = torch.bmm(h, self.weights[li])
@@ -104,10 +104,10 @@ class StackedMLP(nn.Module):
                 h = h + self.biases[li].unsqueeze(1)
             if li < n - 1:
                 h = self.act(h)
-        return h.transpose(0, 1)
+        return h
 
-    def forward_members(self, x: torch.Tensor, m: torch.Tensor) -> torch.Tensor:
-        """``x: (B, in)``, ``m: (B,)`` member of each sample ``-> (B, out)``."""
+    def _forward_rows(self, x: torch.Tensor, m: torch.Tensor) -> torch.Tensor:
+        """Gathered weights, one row per sample: ``(B, in) -> (B, out)``."""
         h = x.unsqueeze(1)
         n = len(self.weights)
         for li in range(n):
@@ -117,6 +117,26 @@ class StackedMLP(nn.Module):
             if li < n - 1:
                 h = self.act(h)
         return h.squeeze(1)
+
+    def forward(self, x: torch.Tensor, m: torch.Tensor, distinct: bool = False) -> torch.Tensor:
+        """Member ``m[b]`` on input ``x[b]``: ``x: (B, in)``, ``m: (B,) -> (B, out)``.
+
+        The rows are grouped by member into a zero-padded ``(M, k, in)`` block (k = the
+        most rows any member gets), so the whole batch is one ``bmm`` per layer however
+        the rows are spread over members. ``distinct``: the caller knows no member repeats
+        (one state's view), so k = 1."""
+        if x.shape[0] <= 1:  # one row (online updates): no grouping needed
+            return self._forward_rows(x, m) if x.shape[0] else x.new_zeros((0, self.out_dim))
+        if distinct:
+            X = x.new_zeros((self.M, 1, x.shape[1]))
+            X[m, 0] = x
+            return self._forward(X)[m, 0]
+        onehot = torch.nn.functional.one_hot(m, self.M)  # (B, M)
+        pos = (onehot.cumsum(0) * onehot).sum(1) - 1  # rank of each row within its member
+        k = int(pos.max()) + 1
+        X = x.new_zeros((self.M, k, x.shape[1]))
+        X[m, pos] = x
+        return self._forward(X)[m, pos]
 
     @torch.no_grad()
     def clip_grad_norm_(self, max_norm: float) -> None:
@@ -170,10 +190,8 @@ class LoopMLP(nn.Module):
     def _pad(self, y: torch.Tensor) -> torch.Tensor:
         return y if y.shape[-1] == self.out_dim else torch.nn.functional.pad(y, (0, self.out_dim - y.shape[-1]))
 
-    def forward_all(self, x: torch.Tensor) -> torch.Tensor:
-        return torch.stack([self._pad(self._member(m, x[:, m])) for m in range(self.M)], dim=1)
-
-    def forward_members(self, x: torch.Tensor, m: torch.Tensor) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, m: torch.Tensor, distinct: bool = False) -> torch.Tensor:
+        """Member ``m[b]`` on input ``x[b]``, one member at a time."""
         out = x.new_zeros((x.shape[0], self.out_dim))
         for u in torch.unique(m).tolist():
             idx = (m == u).nonzero().squeeze(1)
@@ -237,6 +255,7 @@ class NeuralValues:
         self.Q = len(self.qnodes)
         self.prims = [n.id for n in hierarchy.primitives]
         self.pidx = {nid: p for p, nid in enumerate(self.prims)}
+        self.prim_ids = torch.tensor(self.prims, dtype=torch.long)
         self.P = len(self.prims)
         self.W = 2 * self.Q + self.P  # width of a graph view
         self.pseudo = {n.id for n in hierarchy.composites if n.has_pseudo_reward}
@@ -247,12 +266,10 @@ class NeuralValues:
         self.net = Nets(q_in, q_out, leaf_in, hidden=tuple(hidden),
                         leaf_hidden=tuple(hidden if leaf_hidden is None else leaf_hidden), activation=activation,
                         bias=bias, output_init=output_init, batched=batched, generator=g, dtype=dtype)
-        self.target = copy.deepcopy(self.net) if target else self.net
-        for p in self.target.parameters():
-            if self.target is not self.net:
-                p.requires_grad_(False)
+        self.target = copy.deepcopy(self.net).requires_grad_(False) if target else self.net
         # column of C~ in each Q node's output (C~ aliases C where there is no pseudo-reward)
         self.ct_col = torch.tensor([1 if o == 2 else 0 for o in q_out], dtype=torch.long)
+        self.cc_cols = torch.stack([torch.zeros_like(self.ct_col), self.ct_col], dim=1)  # [C, C~] columns
         self.q_node = torch.tensor([qs[0] for qs in self.qnodes], dtype=torch.long)  # parent node of each Q node
         # ---- interned keys: row 0 is "absent"
         self.q_rows: dict[tuple[int, Hashable], int] = {}
@@ -284,7 +301,7 @@ class NeuralValues:
                 for s in h.nodes[i].slots:
                     qtab[r, s.index] = self.qidx[(i, s.index)]
                     valid[r, s.index] = True
-            self.levels.append((torch.tensor(ids, dtype=torch.long), qtab, valid))
+            self.levels.append((torch.tensor(ids, dtype=torch.long), qtab.reshape(-1), valid, len(ids), k))
 
     # ------------------------------------------------------------------ interning
     def q_row(self, q: int, qkey: Hashable) -> int:
@@ -316,23 +333,22 @@ class NeuralValues:
     def q_values(self, rows: torch.Tensor, q: torch.Tensor, net: Nets | None = None) -> torch.Tensor:
         """``[C, C~]`` of Q node ``q[b]`` at key row ``rows[b]``: shape (B, 2). Differentiable."""
         net = self.net if net is None else net
-        out = net.q.forward_members(self.q_bank[rows], q)
-        return torch.stack([out[:, 0], out.gather(1, self.ct_col[q].unsqueeze(1)).squeeze(1)], dim=1)
+        return net.q(self.q_bank.index_select(0, rows), q).gather(1, self.cc_cols.index_select(0, q))
 
     def leaf_values(self, rows: torch.Tensor, p: torch.Tensor, net: Nets | None = None) -> torch.Tensor:
         """V(a, s) of primitive index ``p[b]`` at key row ``rows[b]``: shape (B,). Differentiable."""
         net = self.net if net is None else net
-        return net.leaf.forward_members(self.leaf_bank[rows], p)[:, 0]
+        return net.leaf(self.leaf_bank.index_select(0, rows), p)[:, 0]
 
-    @torch.no_grad()
-    def evaluate(self, view: torch.Tensor, net: Nets | None = None) -> dict[str, torch.Tensor]:
-        """Batched MAXQ graph evaluation on views ``(B, W)``.
+    def evaluate(self, view: torch.Tensor, net: Nets | None = None, best: bool = False) -> dict[str, torch.Tensor]:
+        """Batched MAXQ graph evaluation on views ``(B, W)`` (call under ``no_grad`` or
+        ``inference_mode``).
 
         Returns ``V`` (B, N): ``V(n, s)`` for every node n reached in the view (0 elsewhere,
         and 0 for a composite with no child available, as in the tabular learner);
         ``Vt`` (B, N): ``max_j [V(j,s) + C~(n,s,j)]`` for composites (the value driving n's
-        own policy); ``best`` (B, N): the greedy slot of each composite (-1 if none);
-        ``C``/``Ct`` (B, Q): every Q node's completion values.
+        own policy); ``CC`` (B, Q, 2): every Q node's ``[C, C~]``; with ``best``, also
+        ``best`` (B, N): the greedy slot of each composite (-1 if none).
 
         Level by level, children first: ``j* = argmax_j [V(j,s) + C~(n,s,j)]`` over the
         available slots (first index on ties, as the tabular ``_greedy``), then
@@ -341,31 +357,36 @@ class NeuralValues:
         net = self.net if net is None else net
         Q = self.Q
         B = view.shape[0]
+        one = B == 1  # one state: no Q node appears twice
         kid, child, lrow = view[:, :Q], view[:, Q : 2 * Q], view[:, 2 * Q :]
-        out = net.q.forward_all(self.q_bank[kid])  # (B, Q, out)
-        C = out[:, :, 0]
-        Ct = out.gather(2, self.ct_col.expand(B, Q).unsqueeze(2)).squeeze(2)
-        L = net.leaf.forward_all(self.leaf_bank[lrow])[:, :, 0]  # (B, P)
+        present = kid > 0
+        # Only the (sample, Q node) pairs present in the views are evaluated.
+        b, q = present.nonzero(as_tuple=True)
+        out = net.q(self.q_bank.index_select(0, kid.masked_select(present)), q, distinct=one)
+        CC = torch.zeros((B, Q, 2), dtype=self.dtype)
+        CC[b, q] = out.gather(1, self.cc_cols.index_select(0, q))
         V = torch.zeros((B, self.N), dtype=self.dtype)
-        V[:, self.prims] = L
-        Vt = V.clone()
-        best = torch.full((B, self.N), -1, dtype=torch.long)
-        neg_inf = torch.tensor(-math.inf, dtype=self.dtype)
-        for ids, qtab, valid in self.levels:
-            n, k = qtab.shape
-            flat = qtab.reshape(-1)
-            ch = child[:, flat]  # (B, n*k)
-            vch = V.gather(1, ch).view(B, n, k)
-            avail = (kid[:, flat] > 0).view(B, n, k) & valid
-            qt = torch.where(avail, vch + Ct[:, flat].view(B, n, k), neg_inf)
-            j = qt.argmax(dim=2, keepdim=True)  # first max
-            some = avail.any(dim=2)
-            v = vch.gather(2, j).squeeze(2) + C[:, flat].view(B, n, k).gather(2, j).squeeze(2)
-            zero = torch.zeros((), dtype=self.dtype)
-            V[:, ids] = torch.where(some, v, zero)
-            Vt[:, ids] = torch.where(some, qt.gather(2, j).squeeze(2), zero)
-            best[:, ids] = torch.where(some, j.squeeze(2), torch.tensor(-1))
-        return {"V": V, "Vt": Vt, "best": best, "C": C, "Ct": Ct}
+        lpresent = lrow > 0
+        b, p = lpresent.nonzero(as_tuple=True)
+        rows = lrow.masked_select(lpresent)
+        V[b, self.prim_ids[p]] = net.leaf(self.leaf_bank.index_select(0, rows), p, distinct=one)[:, 0]
+        Vt = torch.zeros((B, self.N), dtype=self.dtype)
+        Best = torch.full((B, self.N), -1, dtype=torch.long) if best else None
+        for ids, flat, valid, n, k in self.levels:
+            vch = V.gather(1, child.index_select(1, flat)).view(B, n, k)
+            cc = CC.index_select(1, flat).view(B, n, k, 2)
+            avail = present.index_select(1, flat).view(B, n, k) & valid
+            none = ~avail.any(2)
+            qt = (vch + cc[..., 1]).masked_fill(~avail, -math.inf)
+            j = qt.argmax(2, keepdim=True)  # first max
+            V[:, ids] = (vch + cc[..., 0]).gather(2, j).squeeze(2).masked_fill(none, 0.0)
+            Vt[:, ids] = qt.gather(2, j).squeeze(2).masked_fill(none, 0.0)
+            if best:
+                Best[:, ids] = j.squeeze(2).masked_fill(none, -1)
+        out = {"V": V, "Vt": Vt, "CC": CC}
+        if best:
+            out["best"] = Best
+        return out
 
     # ------------------------------------------------------------------ reads (tabular interface)
     @torch.no_grad()
@@ -378,8 +399,7 @@ class NeuralValues:
             vec = self.features.qnodes[(node, slot)](key)
             x = torch.zeros((1, self.q_bank.shape[1]), dtype=self.dtype)
             x[0, : len(vec)] = torch.as_tensor(vec, dtype=self.dtype)
-        out = self.net.q.forward_members(x, torch.tensor([q]))
-        return out[0]
+        return self.net.q(x, torch.tensor([q]))[0]
 
     def completion(self, node: int, slot: int, key: Hashable) -> float:
         """C(node, s, slot) at the Q node's (abstracted) key."""
@@ -396,7 +416,7 @@ class NeuralValues:
         vec = self.features.leaves[node](key)
         x = torch.zeros((1, self.leaf_bank.shape[1]), dtype=self.dtype)
         x[0, : len(vec)] = torch.as_tensor(vec, dtype=self.dtype)
-        return float(self.net.leaf.forward_members(x, torch.tensor([p]))[0, 0])
+        return float(self.net.leaf(x, torch.tensor([p]))[0, 0])
 
     # ------------------------------------------------------------------ counting
     def counts(self) -> dict[str, int]:

@@ -1,0 +1,203 @@
+"""Compare the runs of a sweep: a table over seeds and learning-curve plots.
+
+    deepmaxq compare runs/sweep__taxi_maxq+taxi_flat_q
+
+Runs are grouped by config + overrides (the run-directory name without ``__seed<k>``). For
+every numeric field of ``summary["eval"]`` a group gets mean ± std (sample std, ``ddof=1``)
+and a 95 % percentile-bootstrap interval of the mean over its seeds (a seeded numpy
+Generator, 10,000 resamples); throughput also as a fraction of ``capacity_bound`` where the
+summary has one. Written as ``compare.md`` and ``compare.csv`` in the sweep directory and
+printed; learning curves (mean line, min-max band over seeds, x = ``steps`` or ``sim_time``
+of ``metrics.jsonl``) go to ``plots/<metric>.png``.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from deepmaxq.errors import RunDirError
+
+SEED_RE = re.compile(r"__seed(\d+)$")
+BOOT_SEED = 0
+BOOT_RESAMPLES = 10_000
+NOT_CURVES = {"wall_s", "episodes", "steps", "sim_time"}
+
+
+@dataclass
+class Row:
+    group: str
+    metric: str
+    n: int
+    mean: float
+    std: float
+    ci_low: float
+    ci_high: float
+
+
+def bootstrap_ci(xs, resamples: int = BOOT_RESAMPLES, seed: int = BOOT_SEED, level: float = 0.95) -> tuple[float, float]:
+    """Percentile bootstrap interval of the mean (the same numbers every call for the same data)."""
+    x = np.asarray(xs, dtype=float)
+    if len(x) == 1:
+        return float(x[0]), float(x[0])
+    rng = np.random.default_rng(seed)
+    means = x[rng.integers(0, len(x), size=(resamples, len(x)))].mean(axis=1)
+    lo, hi = np.percentile(means, [100 * (1 - level) / 2, 100 * (1 + level) / 2])
+    return float(lo), float(hi)
+
+
+def _num(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def load_runs(sweep_dir: Path) -> dict[str, list[tuple[int, Path, dict]]]:
+    """group -> [(seed, run dir, summary)] of the finished runs, in the sweep's order."""
+    sweep_dir = Path(sweep_dir)
+    if not sweep_dir.is_dir():
+        raise RunDirError(f"{str(sweep_dir)!r} is not a directory")
+    order = None
+    if (sweep_dir / "sweep.json").is_file():
+        order = json.loads((sweep_dir / "sweep.json").read_text()).get("runs")
+    dirs = [d for d in sweep_dir.iterdir() if d.is_dir() and (d / "summary.json").is_file() and SEED_RE.search(d.name)]
+    if not dirs:
+        raise RunDirError(f"{str(sweep_dir)!r} holds no finished runs (no <name>__seed<k>/summary.json)")
+    rank = {n: i for i, n in enumerate(order or [])}
+    dirs.sort(key=lambda d: (rank.get(d.name, len(rank)), d.name))
+    groups: dict[str, list] = {}
+    for d in dirs:
+        try:
+            summary = json.loads((d / "summary.json").read_text())
+        except json.JSONDecodeError:
+            raise RunDirError(f"{str(d / 'summary.json')!r} is not valid JSON") from None
+        groups.setdefault(SEED_RE.sub("", d.name), []).append((int(SEED_RE.search(d.name).group(1)), d, summary))
+    return groups
+
+
+def table(groups: dict[str, list]) -> list[Row]:
+    rows = []
+    for group, runs in groups.items():
+        evals = [r[2].get("eval") or {} for r in runs]
+        metrics = []
+        for ev in evals:
+            metrics += [k for k, v in ev.items() if _num(v) and k not in metrics]
+        series = {m: [ev[m] for ev in evals if _num(ev.get(m))] for m in metrics}
+        if "throughput" in metrics and "capacity_bound" in metrics:
+            series["throughput/bound"] = [
+                ev["throughput"] / ev["capacity_bound"] for ev in evals
+                if _num(ev.get("throughput")) and _num(ev.get("capacity_bound")) and ev["capacity_bound"] > 0
+            ]
+        for m, xs in series.items():
+            if not xs:
+                continue
+            x = np.asarray(xs, dtype=float)
+            lo, hi = bootstrap_ci(x)
+            rows.append(Row(group, m, len(x), float(x.mean()), float(x.std(ddof=1)) if len(x) > 1 else 0.0, lo, hi))
+    return rows
+
+
+def _fmt(v: float) -> str:
+    return f"{v:.4g}" if abs(v) < 1e5 else f"{v:.4e}"
+
+
+def markdown(rows: list[Row]) -> str:
+    lines = ["| group | metric | seeds | mean ± std | 95 % bootstrap CI |", "|---|---|---:|---|---|"]
+    for r in rows:
+        lines.append(f"| {r.group} | {r.metric} | {r.n} | {_fmt(r.mean)} ± {_fmt(r.std)} | [{_fmt(r.ci_low)}, {_fmt(r.ci_high)}] |")
+    return "\n".join(lines) + "\n"
+
+
+def text_table(rows: list[Row]) -> str:
+    cells = [["group", "metric", "seeds", "mean ± std", "95% CI"]]
+    cells += [[r.group, r.metric, str(r.n), f"{_fmt(r.mean)} ± {_fmt(r.std)}", f"[{_fmt(r.ci_low)}, {_fmt(r.ci_high)}]"] for r in rows]
+    w = [max(len(c[i]) for c in cells) for i in range(5)]
+    out = []
+    for j, c in enumerate(cells):
+        out.append("  ".join(s.ljust(w[i]) if i != 2 else s.rjust(w[i]) for i, s in enumerate(c)).rstrip())
+        if j == 0:
+            out.append("  ".join("-" * x for x in w))
+    return "\n".join(out)
+
+
+def write_csv(rows: list[Row], path: Path) -> None:
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["group", "metric", "n", "mean", "std", "ci_low", "ci_high"])
+        for r in rows:
+            w.writerow([r.group, r.metric, r.n, repr(r.mean), repr(r.std), repr(r.ci_low), repr(r.ci_high)])
+
+
+def _curves(run_dir: Path) -> list[dict]:
+    p = run_dir / "metrics.jsonl"
+    if not p.is_file():
+        return []
+    return [json.loads(x) for x in p.read_text().splitlines() if x.strip()]
+
+
+def plot(groups: dict[str, list], out_dir: Path) -> list[Path]:
+    """One PNG per metric of metrics.jsonl: per group the mean over seeds and a min-max band."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    data = {g: [_curves(d) for _, d, _ in runs] for g, runs in groups.items()}
+    xkey = None
+    for curves in data.values():
+        for rows in curves:
+            if rows:
+                xkey = "steps" if "steps" in rows[0] else "sim_time" if "sim_time" in rows[0] else None
+                break
+        if xkey:
+            break
+    if xkey is None:
+        return []
+    metrics: list[str] = []
+    for curves in data.values():
+        for rows in curves:
+            for r in rows:
+                metrics += [k for k, v in r.items() if _num(v) and k not in NOT_CURVES and k not in metrics]
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written = []
+    for m in metrics:
+        ax = plt.figure(figsize=(7, 4.2)).gca()
+        any_line = False
+        for g, curves in data.items():
+            curves = [[r for r in rows if _num(r.get(m)) and _num(r.get(xkey))] for rows in curves]
+            curves = [c for c in curves if c]
+            if not curves:
+                continue
+            n = min(len(c) for c in curves)  # align on the shortest curve
+            x = np.array([r[xkey] for r in curves[0][:n]], dtype=float)
+            y = np.array([[r[m] for r in c[:n]] for c in curves], dtype=float)
+            line = ax.plot(x, y.mean(axis=0), label=f"{g} (n={len(curves)})")[0]
+            ax.fill_between(x, y.min(axis=0), y.max(axis=0), alpha=0.2, color=line.get_color())
+            any_line = True
+        if any_line:
+            ax.set_xlabel(xkey)
+            ax.set_ylabel(m)
+            ax.set_title(f"{m}: mean over seeds, band = min..max")
+            ax.legend(fontsize=7)
+            ax.figure.tight_layout()
+            path = out_dir / (re.sub(r"[^A-Za-z0-9._-]", "_", m) + ".png")
+            ax.figure.savefig(path, dpi=100)
+            written.append(path)
+        plt.close(ax.figure)
+    return written
+
+
+def compare(sweep_dir: str | Path, plots: bool = True) -> dict:
+    """Write compare.md, compare.csv (and plots/) in the sweep dir; returns the rows and paths."""
+    sweep_dir = Path(sweep_dir)
+    groups = load_runs(sweep_dir)
+    rows = table(groups)
+    md, cs = sweep_dir / "compare.md", sweep_dir / "compare.csv"
+    md.write_text(f"# {sweep_dir.name}\n\n" + markdown(rows))
+    write_csv(rows, cs)
+    pngs = plot(groups, sweep_dir / "plots") if plots else []
+    return {"rows": rows, "text": text_table(rows), "markdown": md, "csv": cs, "plots": pngs}

@@ -1,0 +1,368 @@
+"""Sweeps: the grid configs x override values x seeds, each point one :func:`run.train` run.
+
+    deepmaxq sweep configs/taxi_maxq.yaml configs/taxi_flat_q.yaml --seeds 5 learner.alpha=0.5,1.0
+
+Every run gets its own directory ``<sweep>/<config>__<overrides>__seed<k>/`` (only override
+keys with more than one value go into the name; single values apply to every run). The
+whole grid is resolved and validated before anything starts. A run whose ``summary.json``
+exists is skipped (its ``config.yaml`` must be the config it would run now, else the sweep
+refuses to start); a directory without one is an unfinished run: it is removed and run
+again. So a sweep that was killed and is started again finishes every run exactly once.
+
+A run is fully described by its resolved config (seed included), which is what the workers
+receive: the summaries are the same whichever backend or worker runs them.
+
+Backends: ``process`` (a local ``ProcessPoolExecutor``, spawn start method; ``workers=1``
+runs in this process, one run after another) and ``ray`` (one Ray task per run, 1 CPU each,
+on a local instance or the cluster at ``address``).
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import re
+import shutil
+import sys
+import time
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+from deepmaxq.errors import ConfigError, DeepMaxQError, RunDirError
+from deepmaxq.experiments.config import dump_config, load_config, validate
+
+SEED_RE = re.compile(r"__seed(\d+)$")
+
+
+class SweepError(DeepMaxQError):
+    """Some runs of a sweep failed (the others finished and were written)."""
+
+
+@dataclass(frozen=True)
+class Job:
+    """One point of the grid: its run-directory name and its resolved config (a dict)."""
+
+    name: str
+    config: dict  # RunConfig.model_dump(mode="json"): the run is fully described by it
+    out: str
+
+    @property
+    def group(self) -> str:
+        return SEED_RE.sub("", self.name)
+
+
+@dataclass
+class SweepResult:
+    out: Path
+    summaries: dict[str, dict] = field(default_factory=dict)  # run name -> summary
+    skipped: list[str] = field(default_factory=list)
+    ran: list[str] = field(default_factory=list)
+    failed: dict[str, str] = field(default_factory=dict)  # run name -> error line
+    wall_s: float = 0.0
+
+
+# --------------------------------------------------------------------------- the grid
+
+
+def parse_grid(items: list[str]) -> list[tuple[str, list[str]]]:
+    """``["learner.alpha=0.5,1.0", "budget.steps=1000"]`` -> ``[(key, [values...]), ...]``.
+
+    Values split on commas, except a value that is a YAML flow list or mapping (``[1,2]``).
+    """
+    grid: list[tuple[str, list[str]]] = []
+    seen = set()
+    for item in items:
+        if "=" not in item:
+            raise ConfigError(f"override {item!r} is not key=value[,value...]")
+        key, raw = item.split("=", 1)
+        if not key or any(not p for p in key.split(".")):
+            raise ConfigError(f"override {item!r}: empty key")
+        if key == "seed":
+            raise ConfigError("give the seeds with --seeds N [--seed-start S], not a seed= override")
+        if key in seen:
+            raise ConfigError(f"override key {key!r} given twice")
+        seen.add(key)
+        values = [raw] if raw.strip().startswith(("[", "{")) else raw.split(",")
+        if any(v == "" for v in values):
+            raise ConfigError(f"override {item!r}: empty value")
+        grid.append((key, values))
+    return grid
+
+
+def _safe(s: str) -> str:
+    return re.sub(r"[^A-Za-z0-9._+-]", "-", s)
+
+
+def plan(
+    configs: list[str | Path | tuple[str | Path, list[str]]],
+    seeds: int | list[int],
+    grid: list[str] | None = None,
+    out: str | Path | None = None,
+) -> tuple[Path, list[Job]]:
+    """Resolve and validate every run of the sweep (raises ConfigError before anything runs).
+
+    A config is a path, or ``(path, ["key=value", ...])``: that config with its own fixed
+    overrides (applied before the grid's; they name its runs: ``agv_flat__env.kwargs.n_agvs-1``).
+    """
+    if not configs:
+        raise ConfigError("a sweep needs at least one config")
+    seed_list = list(range(seeds)) if isinstance(seeds, int) else list(seeds)
+    if not seed_list or any(s < 0 for s in seed_list):
+        raise ConfigError("--seeds must be at least 1 (and seeds non-negative)")
+    axes = parse_grid(list(grid or []))
+    entries = [(c[0], list(c[1])) if isinstance(c, (tuple, list)) else (c, []) for c in configs]
+    for _, extra in entries:
+        for x in extra:
+            if "=" not in x:
+                raise ConfigError(f"override {x!r} is not key=value")
+    stems = ["__".join([Path(c).stem, *[_safe(x.replace("=", "-", 1)) for x in extra]]) for c, extra in entries]
+    if len(set(stems)) != len(stems):
+        raise ConfigError(f"two configs of the sweep have the same name: {stems}")
+    out = Path(out) if out else Path("runs") / ("sweep__" + "+".join(Path(c).stem for c, _ in entries))
+    named = [k for k, vs in axes if len(vs) > 1]  # only varying keys name the run
+    jobs = []
+    for (path, extra), stem in zip(entries, stems):
+        for combo in itertools.product(*[vs for _, vs in axes]):
+            overrides = extra + [f"{k}={v}" for (k, _), v in zip(axes, combo)]
+            tag = [_safe(f"{k}-{v}") for (k, _), v in zip(axes, combo) if k in named]
+            for seed in seed_list:
+                cfg = load_config(path, overrides + [f"seed={seed}"])
+                name = "__".join([stem, *tag, f"seed{seed}"])
+                jobs.append(Job(name, cfg.model_dump(mode="json"), str(out / name)))
+    return out, jobs
+
+
+def _check_existing(jobs: list[Job]) -> tuple[list[Job], list[Job], list[Path]]:
+    """(finished, to run, unfinished dirs to remove); a finished run of another config is an error."""
+    done, todo, stale = [], [], []
+    for job in jobs:
+        d = Path(job.out)
+        if (d / "summary.json").is_file():
+            have = (d / "config.yaml").read_text() if (d / "config.yaml").is_file() else None
+            if have != dump_config(validate(job.config)):
+                raise RunDirError(
+                    f"run {str(d)!r} was made with a different config than this sweep's; "
+                    "give the sweep another --out (or remove that run)"
+                )
+            done.append(job)
+        else:
+            if d.exists():
+                stale.append(d)
+            todo.append(job)
+    return done, todo, stale
+
+
+# --------------------------------------------------------------------------- running one job
+
+
+@contextmanager
+def _one_thread():
+    """Every run single-threaded in torch, wherever it runs (same numbers in-process and in a worker)."""
+    import torch
+
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(n)
+
+
+def run_job(job: Job) -> tuple[str, dict, float]:
+    """Train one grid point into its run directory: (name, summary, wall seconds)."""
+    from deepmaxq.experiments.run import train
+
+    t0 = time.perf_counter()
+    with _one_thread():
+        summary = train(validate(job.config), Path(job.out), progress=False)
+    return job.name, summary, time.perf_counter() - t0
+
+
+def _pack_run(job: Job) -> tuple[str, dict, float, bytes]:
+    """Ray task body: train in a scratch directory on whatever node, ship the run dir back as a tar."""
+    import io
+    import tarfile
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        local = Job(job.name, job.config, str(Path(tmp) / job.name))
+        name, summary, wall = run_job(local)
+        buf = io.BytesIO()
+        with tarfile.open(fileobj=buf, mode="w:gz") as tar:
+            tar.add(local.out, arcname=job.name)
+    return name, summary, wall, buf.getvalue()
+
+
+def _unpack_run(out: Path, blob: bytes) -> None:
+    import io
+    import tarfile
+
+    with tarfile.open(fileobj=io.BytesIO(blob), mode="r:gz") as tar:
+        tar.extractall(out, filter="data")
+
+
+# --------------------------------------------------------------------------- backends
+
+
+def _status_line(name: str, summary: dict, wall: float) -> str:
+    ev = summary.get("eval") or {}
+    nums = [f"{k}={v:.4g}" for k, v in ev.items() if isinstance(v, (int, float)) and not isinstance(v, bool)][:4]
+    return f"done {name} in {wall:.1f}s  " + " ".join(nums)
+
+
+def _worker_init() -> None:
+    """Runs in each fresh (spawned) worker before numpy or torch load: one BLAS/OpenMP thread
+    per worker, so W workers use W cores and do not oversubscribe them."""
+    import os
+
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
+
+
+def _run_process(jobs, workers, on_done, on_fail):
+    workers = min(workers, len(jobs))
+    if workers <= 1:
+        for job in jobs:
+            try:
+                on_done(*run_job(job))
+            except Exception as e:  # as in the pool: report it, go on with the others
+                on_fail(job, e)
+        return
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures.process import BrokenProcessPool
+
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"), initializer=_worker_init)
+    try:
+        futures = {pool.submit(run_job, job): job for job in jobs}
+        for fut in as_completed(futures):
+            try:
+                on_done(*fut.result())
+            except BrokenProcessPool:  # a worker was killed (Ctrl-C, kill, out of memory)
+                raise SweepError(
+                    "a worker process died (interrupted, killed or out of memory); "
+                    "run the same sweep again to finish the runs that did not"
+                ) from None
+            except Exception as e:  # a run's own error: report it, go on with the others
+                on_fail(futures[fut], e)
+    except BaseException:
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    pool.shutdown()
+
+
+def ray_available() -> bool:
+    try:
+        import ray  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def _run_ray(jobs, workers, address, out, on_done, on_fail):
+    try:
+        import ray
+    except ImportError:
+        raise ConfigError("the ray backend needs Ray: pip install 'deepmaxq[ray]'") from None
+    started = False
+    if not ray.is_initialized():
+        if address:
+            ray.init(address=address, log_to_driver=False)
+        else:
+            ray.init(num_cpus=max(workers, 1), include_dashboard=False, log_to_driver=False)
+        started = True
+    try:
+        task = ray.remote(num_cpus=1, max_retries=0)(_pack_run)
+        refs = {task.remote(job): job for job in jobs}
+        while refs:
+            ready, _ = ray.wait(list(refs), num_returns=1)
+            job = refs.pop(ready[0])
+            try:
+                name, summary, wall, blob = ray.get(ready[0])
+            except Exception as e:
+                on_fail(job, getattr(e, "cause", None) or e)
+                continue
+            shutil.rmtree(job.out, ignore_errors=True)
+            _unpack_run(out, blob)
+            on_done(name, summary, wall)
+    finally:
+        if started:
+            ray.shutdown()
+
+
+# --------------------------------------------------------------------------- the sweep
+
+
+def sweep(
+    configs: list[str | Path | tuple[str | Path, list[str]]],
+    seeds: int | list[int] = 1,
+    grid: list[str] | None = None,
+    out: str | Path | None = None,
+    workers: int = 1,
+    backend: str = "process",
+    address: str | None = None,
+    progress: bool | None = None,
+    log: Callable[[str], None] | None = None,
+) -> SweepResult:
+    """Run (or finish) a sweep; returns every run's summary, finished earlier or now."""
+    if backend not in ("process", "ray"):
+        raise ConfigError(f"unknown backend {backend!r} (process or ray)")
+    if workers < 1:
+        raise ConfigError("--workers must be at least 1")
+    if backend == "ray" and not ray_available():
+        raise ConfigError("the ray backend needs Ray: pip install 'deepmaxq[ray]'")
+    out, jobs = plan(configs, seeds, grid, out)
+    done, todo, stale = _check_existing(jobs)
+    from tqdm import tqdm
+
+    res = SweepResult(out=out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "sweep.json").write_text(
+        json.dumps({"configs": [c if isinstance(c, str) else str(c) if isinstance(c, Path) else [str(c[0]), list(c[1])] for c in configs], "seeds": seeds if isinstance(seeds, int) else list(seeds),
+                    "grid": list(grid or []), "runs": [j.name for j in jobs]}, indent=2) + "\n"
+    )
+    for job in done:
+        res.summaries[job.name] = json.loads((Path(job.out) / "summary.json").read_text())
+        res.skipped.append(job.name)
+    for d in stale:  # killed half-way: start it again from nothing
+        shutil.rmtree(d)
+    show = sys.stderr.isatty() if progress is None else progress
+    bar = tqdm(total=len(jobs), initial=len(done), disable=not show, unit="run", desc=f"sweep {out.name}", file=sys.stderr)
+
+    def say(msg: str) -> None:
+        if log is not None:
+            log(msg)
+        elif show:
+            bar.write(msg, file=sys.stderr)
+        else:
+            print(msg, file=sys.stderr, flush=True)
+
+    if done:
+        say(f"{len(done)} of {len(jobs)} runs finished earlier: skipped" + (f"; {len(stale)} unfinished restarted" if stale else ""))
+    k = itertools.count(len(done) + 1)
+
+    def on_done(name, summary, wall):
+        res.summaries[name] = summary
+        res.ran.append(name)
+        say(f"[{next(k)}/{len(jobs)}] " + _status_line(name, summary, wall))
+        bar.update(1)
+
+    def on_fail(job, e):
+        res.failed[job.name] = f"{type(e).__name__}: {e}".splitlines()[0]
+        say(f"[{next(k)}/{len(jobs)}] FAILED {job.name}: {res.failed[job.name]}")
+        bar.update(1)
+
+    t0 = time.perf_counter()
+    try:
+        if backend == "process":
+            _run_process(todo, workers, on_done, on_fail)
+        else:
+            _run_ray(todo, workers, address, out, on_done, on_fail)
+    finally:
+        bar.close()
+    res.wall_s = time.perf_counter() - t0
+    # the grid's order, not the finishing order
+    res.summaries = {j.name: res.summaries[j.name] for j in jobs if j.name in res.summaries}
+    return res

@@ -1,0 +1,160 @@
+"""Sweeps and comparisons (``deepmaxq.experiments.sweep`` / ``compare``), on tiny Taxi runs.
+
+* a 2-config x 2-seed sweep on a 2-worker process pool gives the same summaries, bit for
+  bit, as the same runs one after another in this process (seeding comes from the config);
+* a sweep interrupted half-way (a run directory without summary.json) finishes every run
+  exactly once when started again;
+* ``compare`` writes compare.md / compare.csv with the right numbers, and plots;
+* the Ray backend (local instance, 2 CPUs) gives the process pool's summaries (skipped when
+  Ray is not installed: ``pip install 'deepmaxq[ray]'``).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from deepmaxq.cli import main as cli_main
+from deepmaxq.experiments import sweep as sw
+from deepmaxq.experiments.compare import bootstrap_ci, compare
+from deepmaxq.experiments.config import load_config
+from deepmaxq.experiments.run import train
+
+ROOT = Path(__file__).resolve().parent.parent
+CONFIGS = [ROOT / "configs" / "taxi_maxq.yaml", ROOT / "configs" / "taxi_flat_q.yaml"]
+TINY = ["budget.steps=1000", "eval.every=500", "logger.tensorboard=false"]
+NAMES = ["taxi_maxq__seed0", "taxi_maxq__seed1", "taxi_flat_q__seed0", "taxi_flat_q__seed1"]
+WALL = ("wall_s", "train_steps_per_s")  # the only fields allowed to differ between runs
+
+
+def _strip(s: dict) -> dict:
+    return {k: v for k, v in s.items() if k not in WALL}
+
+
+@pytest.fixture(scope="module")
+def pool_sweep(tmp_path_factory):
+    out = tmp_path_factory.mktemp("sweep") / "pool"
+    res = sw.sweep(CONFIGS, 2, TINY, out=out, workers=2, progress=False, log=lambda m: None)
+    assert not res.failed
+    return res
+
+
+def test_pool_equals_sequential_bit_for_bit(pool_sweep, tmp_path):
+    assert list(pool_sweep.summaries) == NAMES
+    assert sorted(pool_sweep.ran) == sorted(NAMES) and not pool_sweep.skipped
+    for name in NAMES:
+        config, seed = name.rsplit("__seed", 1)
+        cfg = load_config(ROOT / "configs" / f"{config}.yaml", TINY + [f"seed={seed}"])
+        seq = train(cfg, tmp_path / name, progress=False)
+        assert _strip(seq) == _strip(pool_sweep.summaries[name])  # == on floats: bit for bit
+        on_disk = json.loads((pool_sweep.out / name / "summary.json").read_text())
+        assert _strip(on_disk) == _strip(seq)
+        assert (pool_sweep.out / name / "config.yaml").read_text() == (tmp_path / name / "config.yaml").read_text()
+    # the two configs and the two seeds really are different runs
+    s = pool_sweep.summaries
+    assert s["taxi_maxq__seed0"]["eval"] != s["taxi_maxq__seed1"]["eval"]
+    assert s["taxi_maxq__seed0"]["learner"] == "maxq" and s["taxi_flat_q__seed0"]["learner"] == "flat_q"
+
+
+def test_interrupted_sweep_finishes_every_run_once(pool_sweep, tmp_path):
+    out = tmp_path / "resumed"
+    shutil.copytree(pool_sweep.out, out)
+    victim = out / "taxi_flat_q__seed0"
+    (victim / "summary.json").unlink()  # killed before it finished ...
+    (victim / "metrics.jsonl").write_text('{"steps": 500.0, "trunc')  # ... half-way through a line
+    kept = {n: (out / n / "summary.json").stat().st_mtime_ns for n in NAMES if n != victim.name}
+    res = sw.sweep(CONFIGS, 2, TINY, out=out, workers=2, progress=False, log=lambda m: None)
+    assert res.ran == [victim.name]
+    assert sorted(res.skipped) == sorted(kept)
+    assert {n: (out / n / "summary.json").stat().st_mtime_ns for n in kept} == kept  # not rerun
+    assert {n: _strip(s) for n, s in res.summaries.items()} == {n: _strip(s) for n, s in pool_sweep.summaries.items()}
+    rows = (victim / "metrics.jsonl").read_text().splitlines()
+    assert [json.loads(r)["steps"] for r in rows] == [500.0, 1000.0]  # started again from nothing
+    again = sw.sweep(CONFIGS, 2, TINY, out=out, workers=2, progress=False, log=lambda m: None)
+    assert again.ran == [] and len(again.skipped) == 4
+
+
+def test_compare_writes_the_right_numbers(pool_sweep):
+    res = compare(pool_sweep.out)
+    with open(pool_sweep.out / "compare.csv") as f:
+        rows = {(r["group"], r["metric"]): r for r in csv.DictReader(f)}
+    returns = [pool_sweep.summaries[f"taxi_maxq__seed{k}"]["eval"]["mean_return"] for k in (0, 1)]
+    r = rows[("taxi_maxq", "mean_return")]
+    assert int(r["n"]) == 2
+    assert float(r["mean"]) == pytest.approx((returns[0] + returns[1]) / 2, abs=1e-12)
+    assert float(r["std"]) == pytest.approx(abs(returns[0] - returns[1]) / np.sqrt(2), abs=1e-12)
+    lo, hi = float(r["ci_low"]), float(r["ci_high"])
+    assert min(returns) <= lo <= hi <= max(returns)
+    assert (lo, hi) == bootstrap_ci(returns)  # seeded: the same interval every time
+    assert {g for g, _ in rows} == {"taxi_maxq", "taxi_flat_q"}
+    md = (pool_sweep.out / "compare.md").read_text()
+    assert "| taxi_maxq | mean_return | 2 |" in md
+    assert (pool_sweep.out / "plots" / "mean_return.png").stat().st_size > 1000
+    assert res["plots"]
+
+
+def test_bootstrap_and_capacity_fraction(tmp_path):
+    lo, hi = bootstrap_ci([1.0, 2.0, 3.0, 4.0])
+    assert 1.0 <= lo < 2.5 < hi <= 4.0
+    assert bootstrap_ci([5.0]) == (5.0, 5.0)
+    for seed, tp in enumerate([0.2, 0.3]):  # AGV-like summaries: throughput over the bound
+        d = tmp_path / f"agv_coop__seed{seed}"
+        d.mkdir()
+        (d / "summary.json").write_text(json.dumps({"eval": {"throughput": tp, "capacity_bound": 0.4, "ok": True}}))
+    rows = {r.metric: r for r in compare(tmp_path)["rows"]}
+    assert rows["throughput/bound"].mean == pytest.approx(0.625)
+    assert "ok" not in rows  # booleans are not numbers here
+
+
+def test_plan_names_and_validation(tmp_path):
+    out, jobs = sw.plan(CONFIGS[:1], [3, 4], ["learner.alpha=0.5,1.0", "budget.steps=1000"], out=tmp_path)
+    assert [j.name for j in jobs] == [
+        "taxi_maxq__learner.alpha-0.5__seed3", "taxi_maxq__learner.alpha-0.5__seed4",
+        "taxi_maxq__learner.alpha-1.0__seed3", "taxi_maxq__learner.alpha-1.0__seed4",
+    ]
+    assert jobs[0].config["learner"]["alpha"] == 0.5 and jobs[0].config["budget"]["steps"] == 1000
+    assert jobs[3].config["seed"] == 4 and jobs[3].group == "taxi_maxq__learner.alpha-1.0"
+    # a config with its own fixed overrides (as scripts/reproduce_agv.py needs), next to a plain one
+    _, jobs = sw.plan([(CONFIGS[0], ["learner.alpha=0.5"]), CONFIGS[0]], 1, ["budget.steps=1000"], out=tmp_path)
+    assert [j.name for j in jobs] == ["taxi_maxq__learner.alpha-0.5__seed0", "taxi_maxq__seed0"]
+    assert [j.config["learner"]["alpha"] for j in jobs] == [0.5, 1.0]
+    with pytest.raises(sw.ConfigError, match="same name"):
+        sw.plan([CONFIGS[0], CONFIGS[0]], 1)
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["learner.alpha=0.5,2"], "learner.alpha"),
+        (["nope.key=1"], "unknown config key"),
+        (["seed=1,2"], "--seeds"),
+    ],
+)
+def test_bad_grid_is_one_line_exit_2_before_anything_runs(tmp_path, capsys, args, message):
+    out = tmp_path / "sw"
+    rc = cli_main(["sweep", *map(str, CONFIGS), *args, "--out", str(out), "--no-progress"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and message in err[0], err
+    assert not out.exists()
+
+
+def test_changed_config_refuses_to_mix_runs(pool_sweep, capsys):
+    rc = cli_main(["sweep", str(CONFIGS[0]), "--seeds", "2", "budget.steps=2000", "eval.every=500",
+                   "logger.tensorboard=false", "--out", str(pool_sweep.out), "--no-progress"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and "different config" in err[-1]
+
+
+@pytest.mark.skipif(not sw.ray_available(), reason="Ray not installed (pip install 'deepmaxq[ray]')")
+def test_ray_backend_equals_process_pool(pool_sweep, tmp_path):
+    # one config x 2 seeds (Ray's start-up is most of the time): the pool's runs of it, exactly
+    res = sw.sweep(CONFIGS[:1], 2, TINY, out=tmp_path / "ray", workers=2, backend="ray", progress=False, log=lambda m: None)
+    assert not res.failed and list(res.summaries) == NAMES[:2]
+    assert {n: _strip(s) for n, s in res.summaries.items()} == {n: _strip(pool_sweep.summaries[n]) for n in NAMES[:2]}
+    for n in NAMES[:2]:
+        assert {p.name for p in (tmp_path / "ray" / n).iterdir()} >= {"config.yaml", "metrics.jsonl", "summary.json"}

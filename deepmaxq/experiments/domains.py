@@ -37,6 +37,7 @@ class Domain:
     budget_key: str = "steps"
     kwargs_allowed: frozenset = field(default_factory=frozenset)
     run_rule: Callable | None = None  # fixed policies: evaluate the rule a config names
+    features: Callable | None = None  # features(hierarchy, kwargs) -> FeatureMap, for mode=neural
 
 
 def format_trace(events: list, indent: int = 0) -> list[str]:
@@ -108,6 +109,12 @@ def _taxi_evaluate(agent, kwargs: dict, cfg) -> dict:
     env.close()
     returns = np.asarray(returns)
     return {"mean_return": float(returns.mean()), "min_return": float(returns.min()), "start_states": len(returns)}
+
+
+def _taxi_features(hierarchy):
+    from deepmaxq.values.features import taxi_features
+
+    return taxi_features(hierarchy)
 
 
 def _taxi_trace(agent, kwargs: dict, seed: int) -> list[str]:
@@ -302,6 +309,7 @@ DOMAINS: dict[str, Domain] = {
         _taxi_trace,
         learners=("maxq", "flat_q"),
         kwargs_allowed=frozenset({"is_rainy", "fickle_passenger"}),
+        features=lambda h, kw: _taxi_features(h),
     ),
     "trash": Domain(
         "trash",
@@ -366,8 +374,10 @@ def check_config(cfg) -> None:
 
         if cfg.learner.rule not in RULES:
             raise ConfigError(f"config key 'learner.rule': {cfg.learner.rule!r} is not a rule (allowed: {', '.join(RULES)})")
-    if cfg.mode == "neural" and cfg.learner.name not in ("maxq", "coop", "selfish"):
-        raise ConfigError("config key 'mode': neural runs MAXQ learners only (maxq, coop, selfish)")
+    if cfg.mode == "neural" and cfg.learner.name != "maxq":
+        raise ConfigError("config key 'mode': neural mode runs the single-agent maxq learner so far")
+    if cfg.mode == "neural" and dom.features is None:
+        raise ConfigError(f"config key 'mode': {dom.name} has no feature encoders for neural mode yet")
 
 
 def _check_joint_levels(dom: Domain, cfg) -> None:

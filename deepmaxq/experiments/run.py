@@ -63,7 +63,8 @@ def build_agent(cfg: RunConfig, rng: np.random.Generator):
     if cfg.mode == "neural":
         from deepmaxq.learners.neural_maxq import build_neural_maxq
 
-        agent = build_neural_maxq(hierarchy, neural=cfg.neural, seed=cfg.seed, rng=rng, **common)
+        encoder = dom.features(hierarchy, cfg.env.kwargs)
+        agent = build_neural_maxq(hierarchy, encoder=encoder, neural=cfg.neural, seed=cfg.seed, rng=rng, **common)
     else:
         agent = MaxQQ(hierarchy, rng=rng, leaf_alpha=lc.leaf_alpha, **common)
     return agent if dom.name == "taxi" else Team([agent])

@@ -78,7 +78,7 @@ def main() -> None:
             ray = sweep(CONFIGS, args.seeds, grid, out=tmp / "ray", workers=args.workers, backend="ray", **quiet)
             rows.append((f"{args.workers} workers (local Ray, incl. start-up)", ray))
         n = len(seq.summaries)
-        print(f"\n| backend | runs | wall (s) | speed-up | summaries == 1 worker |\n|---|---:|---:|---:|---|")
+        print("\n| backend | runs | wall (s) | speed-up | summaries == 1 worker |\n|---|---:|---:|---:|---|")
         for label, r in rows:
             same = _strip(r.summaries) == _strip(seq.summaries)
             print(f"| {label} | {len(r.summaries)} | {r.wall_s:.1f} | {seq.wall_s / r.wall_s:.2f}x | {'identical' if same else 'DIFFER'} |")

@@ -29,7 +29,6 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import functools
 import json
 import shutil
 import statistics
@@ -37,7 +36,6 @@ import sys
 import tempfile
 import time
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -98,34 +96,9 @@ def exact_single_robot_steps() -> float:
     from deepmaxq.experiments.domains import _trash_starts
 
     world = TrashWorld(n_robots=1)
-    sol = solve(decoded_hierarchy(trash_hierarchy(world), world.decode_state), transition_model(world), world.n_states)
+    sol = solve(trash_hierarchy(world).read_through(world.decode_state), transition_model(world), world.n_states)
     starts = _trash_starts({"n_robots": 1})
     return float(np.mean([-sol.value("Root", s) for s in starts]))
-
-
-def decoded_hierarchy(h, decode):
-    """The same task graph with every callable reading ``decode(s)``: the trash hierarchy reads
-    observation tuples, the exact solver's model is over ``encode_state`` ints."""
-    from deepmaxq.hierarchy import Child, Hierarchy, Primitive
-
-    def wrap(f):
-        return None if f is None or not callable(f) else functools.wraps(f)(lambda s, *p, _f=f: _f(decode(s), *p))
-
-    defs = []
-    for d in h.definitions.values():
-        if isinstance(d, Primitive):
-            defs.append(replace(d, abstraction=wrap(d.abstraction), available=wrap(d.available)))
-            continue
-        kids = [
-            replace(c, abstraction=wrap(c.abstraction), param=wrap(c.param) if callable(c.param) else c.param)
-            if isinstance(c, Child)
-            else c
-            for c in d.children
-        ]
-        defs.append(
-            replace(d, children=kids, terminal=wrap(d.terminal), abstraction=wrap(d.abstraction), pseudo_reward=wrap(d.pseudo_reward))
-        )
-    return Hierarchy(h.root_name, defs)
 
 
 def picks_per_robot(agent, start) -> list[set[str]]:

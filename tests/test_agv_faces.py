@@ -59,7 +59,7 @@ def test_gym_single_agv_face():
         env.step(LOAD1)
     with pytest.raises(EnvError, match="action must be an integer in 0..7"):
         env.step(9)
-    total, trunc, n = 0.0, False, 0
+    trunc, n = False, 0
     while not trunc:
         obs, r, term, trunc, info = env.step(WAIT if n % 3 else FORWARD)
         assert not term and info["tau"] > 0

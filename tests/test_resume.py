@@ -366,8 +366,6 @@ def test_non_finite_loss_stops_the_run_at_the_last_good_checkpoint(tmp_path, mon
     steps, so the run stops at the evaluation at 3000 with checkpoint-2000 as the last."""
     import math
 
-    from deepmaxq.errors import DivergenceError
-
     real = run.build_agent
     count = {"n": 0}
 

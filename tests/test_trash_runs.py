@@ -17,10 +17,8 @@ library changes.
 
 from __future__ import annotations
 
-import functools
 import subprocess
 import sys
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -30,7 +28,7 @@ from deepmaxq.envs.trash import TrashWorld, trash_hierarchy, transition_model
 from deepmaxq.exact.solver import solve, value_iteration
 from deepmaxq.experiments.config import load_config
 from deepmaxq.experiments.run import load, train
-from deepmaxq.hierarchy import Child, Hierarchy, Primitive
+from deepmaxq.hierarchy import Hierarchy
 
 ROOT = Path(__file__).resolve().parent.parent
 CONFIGS = ROOT / "configs"
@@ -39,27 +37,7 @@ OPTIMAL_ONE_ROBOT = 89  # from the standard start (the route of test_trash_hiera
 
 def decoded(h: Hierarchy, decode) -> Hierarchy:
     """``h`` with every callable reading ``decode(s)`` instead of ``s``."""
-
-    def wrap(f):
-        return None if f is None or not callable(f) else functools.wraps(f)(lambda s, *p, _f=f: _f(decode(s), *p))
-
-    defs = []
-    for d in h.definitions.values():
-        if isinstance(d, Primitive):
-            defs.append(replace(d, abstraction=wrap(d.abstraction), available=wrap(d.available)))
-        else:
-            kids = [
-                replace(c, abstraction=wrap(c.abstraction), param=wrap(c.param) if callable(c.param) else c.param)
-                if isinstance(c, Child)
-                else c
-                for c in d.children
-            ]
-            defs.append(
-                replace(
-                    d, children=kids, terminal=wrap(d.terminal), abstraction=wrap(d.abstraction), pseudo_reward=wrap(d.pseudo_reward)
-                )
-            )
-    return Hierarchy(h.root_name, defs)
+    return h.read_through(decode)
 
 
 def greedy_episode(team, world: TrashWorld, start="standard"):

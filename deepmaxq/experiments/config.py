@@ -123,15 +123,21 @@ def _format_error(e: ValidationError) -> str:
     return f"config key {where!r}: {msg}" + (f" (got {got!r})" if not isinstance(got, dict) else "")
 
 
+def split_override(item: str, what: str = "key=value") -> tuple[str, str]:
+    """``"learner.alpha=0.5"`` -> ``("learner.alpha", "0.5")``, or a ConfigError."""
+    if "=" not in item:
+        raise ConfigError(f"override {item!r} is not {what}")
+    key, raw = item.split("=", 1)
+    if not key or any(not p for p in key.split(".")):
+        raise ConfigError(f"override {item!r}: empty key")
+    return key, raw
+
+
 def parse_overrides(overrides: list[str]) -> dict:
     """``["learner.alpha=0.5", "seed=3"]`` -> nested dict; values parsed as YAML scalars."""
     out: dict = {}
     for item in overrides:
-        if "=" not in item:
-            raise ConfigError(f"override {item!r} is not key=value")
-        key, raw = item.split("=", 1)
-        if not key or any(not p for p in key.split(".")):
-            raise ConfigError(f"override {item!r}: empty key")
+        key, raw = split_override(item)
         try:
             value = yaml.safe_load(raw) if raw != "" else ""
         except yaml.YAMLError:

@@ -31,7 +31,7 @@ from pathlib import Path
 from typing import Callable
 
 from deepmaxq.errors import ConfigError, DeepMaxQError, RunDirError
-from deepmaxq.experiments.config import dump_config, load_config, validate
+from deepmaxq.experiments.config import dump_config, load_config, split_override, validate
 
 SEED_RE = re.compile(r"__seed(\d+)$")
 
@@ -74,11 +74,7 @@ def parse_grid(items: list[str]) -> list[tuple[str, list[str]]]:
     grid: list[tuple[str, list[str]]] = []
     seen = set()
     for item in items:
-        if "=" not in item:
-            raise ConfigError(f"override {item!r} is not key=value[,value...]")
-        key, raw = item.split("=", 1)
-        if not key or any(not p for p in key.split(".")):
-            raise ConfigError(f"override {item!r}: empty key")
+        key, raw = split_override(item, "key=value[,value...]")
         if key == "seed":
             raise ConfigError("give the seeds with --seeds N [--seed-start S], not a seed= override")
         if key in seen:

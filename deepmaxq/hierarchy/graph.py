@@ -18,7 +18,8 @@ parameterised task (``params=`` given, e.g. ``Navigate(t)``) they receive ``(s, 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import functools
+from dataclasses import dataclass, field, replace
 from typing import Any, Callable, Hashable, Iterable, Sequence
 
 from deepmaxq.errors import HierarchyError
@@ -380,6 +381,32 @@ class Hierarchy:
 
     def primitive_actions(self) -> list:
         return [n.action for n in self.primitives]
+
+    def read_through(self, decode: Callable[[State], State]) -> "Hierarchy":
+        """The same task graph with every state callable reading ``decode(s)`` instead of ``s``.
+
+        Lets a hierarchy written over observation tuples run where states are encoded ints,
+        e.g. through the exact solver's model (``P`` over ``encode_state`` indices).
+        """
+
+        def wrap(f):
+            return f if f is None else functools.wraps(f)(lambda s, *p, _f=f: _f(decode(s), *p))
+
+        defs: list = []
+        for d in self.definitions.values():
+            if isinstance(d, Primitive):
+                defs.append(replace(d, abstraction=wrap(d.abstraction), available=wrap(d.available)))
+                continue
+            kids = [
+                replace(c, abstraction=wrap(c.abstraction), param=wrap(c.param) if callable(c.param) else c.param)
+                if isinstance(c, Child)
+                else c
+                for c in d.children
+            ]
+            defs.append(
+                replace(d, children=kids, terminal=wrap(d.terminal), abstraction=wrap(d.abstraction), pseudo_reward=wrap(d.pseudo_reward))
+            )
+        return Hierarchy(self.root_name, defs)
 
     def __repr__(self) -> str:
         return f"Hierarchy(root={self.root_name!r}, nodes={len(self.nodes)})"

@@ -13,9 +13,10 @@ from deepmaxq.values.features import taxi_features
 from taxi_util import STARTS, rollout, taxi_P, train_on_gym
 
 OPTIMUM = 7.93
-# The neural default budget for Taxi (see the closing note of issue 5).
+# The neural default budget for Taxi: with the default NeuralConfig all of 5 seeds were
+# exactly optimal (7.93) from 8,000 primitive steps on (scripts/ablate_tabular_neural.py).
 EPSILON = (1.0, 0.05, 100)
-BUDGET = 15_000
+BUDGET = 10_000
 
 
 def make(seed: int, **cfg) -> NeuralMaxQ:

@@ -64,8 +64,8 @@ class NeuralConfig:
     """Hyperparameters of the neural mode (the ``neural:`` section of a config).
 
     The defaults were chosen on Taxi-v4 (gamma = 1, epsilon per node ``(1.0, 0.05, 100)``):
-    15,000 primitive steps bring the greedy policy within 0.15 of the optimum 7.93
-    (``scripts/ablate_tabular_neural.py``).
+    all of 5 seeds had an exactly optimal greedy policy (7.93) from 8,000 primitive steps
+    on; 10,000 is the budget we recommend (``scripts/ablate_tabular_neural.py``).
     """
 
     # ---- model
@@ -74,10 +74,16 @@ class NeuralConfig:
     leaf_hidden: tuple[int, ...] | None = ()
     """Hidden widths of each primitive's MLP for V(a, s); None = same as ``hidden``.
     Default linear: V(a, s) is an expected one-step reward over a small abstracted key."""
-    activation: str = "relu"
-    """Hidden-layer nonlinearity: ``relu`` or ``tanh``."""
-    bias: bool = True
-    """Biases in every layer (False for the tabular-equivalence setting)."""
+    activation: str = "tanh"
+    """Hidden-layer nonlinearity: ``tanh`` or ``relu``. See ``bias`` for why tanh."""
+    bias: bool = False
+    """Biases in every layer. Default off, with tanh: over one-hot features the hidden
+    vectors of two keys with no component in common are then uncorrelated (tanh is odd, and
+    no bias is shared), so a key the network has never been trained on keeps an output near
+    its init 0 -- optimistic, like the table's unvisited entries, so the greedy policy
+    still tries it. With ReLU or biases an untried key inherits the average of the trained
+    ones, and on Taxi 2 of 5 seeds got stuck: a never-tried direct move looked worse than a
+    detour, or a never-tried move into a wall looked good and the taxi bumped forever."""
     output_init: float | None = 0.0
     """Every network starts out constant at this value (last layer W = 0, b = value; without
     biases, W = value) -- 0 is the tabular init (optimistic for negative rewards).
@@ -662,8 +668,8 @@ def neural_config(neural: NeuralConfig | Mapping[str, Any] | None, **defaults) -
 def build_neural_maxq(
     hierarchy: Hierarchy,
     *,
-    encoder: FeatureMap | Mapping[str, Any] | None,
-    neural: NeuralConfig | Mapping[str, Any] | None,
+    encoder: FeatureMap | Mapping[str, Any] | None = None,
+    neural: NeuralConfig | Mapping[str, Any] | None = None,
     alpha: float,
     gamma: float,
     epsilon: EpsilonSchedule | None,

@@ -97,11 +97,7 @@ class TrashEnv(gym.Env):
         return {"state": info["state"], "t": info["t"], "events": info["events"][0]}
 
     def render(self):
-        text = self.world.render()
-        if self.render_mode == "human":
-            print(text)
-            return None
-        return text
+        return _render(self.world, self.render_mode)
 
 
 class TrashParallelEnv(ParallelEnv):
@@ -187,11 +183,16 @@ class TrashParallelEnv(ParallelEnv):
         return np.asarray(self.world.state, dtype=np.int64)
 
     def render(self):
-        text = self.world.render()
-        if self.render_mode == "human":
-            print(text)
-            return None
-        return text
+        return _render(self.world, self.render_mode)
 
     def close(self):
         pass
+
+
+def _render(world, render_mode):
+    """The text map: printed for ``render_mode="human"``, returned for ``"ansi"``."""
+    text = world.render()
+    if render_mode == "human":
+        print(text)
+        return None
+    return text

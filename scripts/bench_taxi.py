@@ -163,6 +163,16 @@ def flat_return(agent: FlatQ, P):
     return ret
 
 
+
+def learn_step(env, agent, obs):
+    """One primitive step of training; returns the next observation (a new episode's after an end)."""
+    obs1, r, term, trunc, _ = env.step(agent.act(obs))
+    agent.observe(r, obs1, term, trunc)
+    if term or trunc:
+        agent.reset()
+        return env.reset()[0]
+    return obs1
+
 def steps_to_optimal(agent, policy_return, check: GreedyCheck, args, seed: int) -> dict:
     """Train on a seeded env; ``first``: the first check that is optimal from all starts;
     ``stable``: the first check from which every check for ``--hold`` more steps is too."""
@@ -172,14 +182,7 @@ def steps_to_optimal(agent, policy_return, check: GreedyCheck, args, seed: int) 
     out = {"first": None, "first_values": None, "stable": None, "stable_values": None}
     candidate = None
     for step in range(1, args.budget + 1):
-        a = agent.act(obs)
-        obs1, r, term, trunc, _ = env.step(a)
-        agent.observe(r, obs1, term, trunc)
-        if term or trunc:
-            obs, _ = env.reset()
-            agent.reset()
-        else:
-            obs = obs1
+        obs = learn_step(env, agent, obs)
         if step % args.every:
             continue
         if check(policy_return):
@@ -216,14 +219,7 @@ def time_learner(agent, steps: int, seed: int) -> float:
     agent.reset()
     t0 = time.process_time()
     for _ in range(steps):
-        a = agent.act(obs)
-        obs1, r, term, trunc, _ = env.step(a)
-        agent.observe(r, obs1, term, trunc)
-        if term or trunc:
-            obs, _ = env.reset()
-            agent.reset()
-        else:
-            obs = obs1
+        obs = learn_step(env, agent, obs)
     return (time.process_time() - t0) / steps
 
 

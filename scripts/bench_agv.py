@@ -3,31 +3,46 @@
     python scripts/bench_agv.py                 # speed: ours vs SimPy under FCFS, + a 10^6 s run
     python scripts/bench_agv.py --rules         # each rule's throughput, fast and slow, 5 seeds
     python scripts/bench_agv.py --quick         # a smaller speed run (smoke test)
+    git show 6587330:envs/agv/sim.py > /tmp/sim_6587330.py
+    python scripts/bench_agv.py --against /tmp/sim_6587330.py   # this sim.py vs that one
 
-Speed is measured side by side in one process: for each engine and each driving mode, the
-median over ``--repeats`` runs of ``--horizon`` simulated seconds under FCFS (same config, same
-seeds). Two driving modes:
+**Speed** is measured side by side in one process: for each seed 0..``--repeats``-1 the engines
+run ``--horizon`` simulated seconds under FCFS back to back (same config, same seed), ``--inner``
+times interleaved, and the fastest run of each engine counts (robust to load from other jobs);
+the speed-up is SimPy's CPU time over ours on the same seed, reported as the median over the
+seeds (min-max), with medians of the rates. Two driving modes:
 
 - ``macro``: each trip is one event (``goto`` in AGVSim, one ``timeout`` in SimPy) -- how a SimPy
   modeller would write it, and how the rules and the 10^6 s target run;
-- ``primitive``: one event per cell moved (the learners' path through ``AGVSim.step``).
+- ``primitive``: one event per cell moved (the learners' moves).
 
-"Decisions" are AGV action starts (moves/trips, loads, unloads, waits) in both engines. Our
-simulator does strictly more work per decision than the SimPy model (it builds the agent's
-observation tuple, its action mask, tau, the discount and the reward for every Decision),
-so the comparison is conservative.
+Two ways to drive ours: ``AGVSim.run_policy`` (the policy gets agent, location, load; no
+Decision objects) and ``AGVSim.step`` (a full Decision per decision: observation tuple, mask,
+tau, discount, reward), which the SimPy model does not build.
 
-The SimPy model below is the model of ``envs/agv/sim.py``: the same layout, distributions
-(drawn in blocks from one seeded numpy Generator), buffer/claim/wait semantics, and the same
-FCFS ``select`` function from ``envs/agv/rules.py``. Its throughput is printed next to ours
-as a check that it is the same model: with the same seed the two runs deliver the same number
-of assemblies to within one or two in 20,000 s (they differ only in that our clock rounds every
-random duration to the microsecond; tests/test_agv_bench.py checks it).
+**The same model.** ``SimpyShop`` below is the model of ``envs/agv/sim.py`` rendered as SimPy
+processes: one arrival process, one process per machine, one per AGV; the same layout,
+distributions (drawn in the same blocks from one seeded numpy Generator), stores, buffer,
+claim and wait semantics, and the same decision points -- an AGV decides at time 0, after each
+trip, load and unload, and when a wait ends (a change of the shared observation, or
+``wait_time``), so "decisions" (AGV action starts: trips or cell moves, loads, unloads, waits)
+are the same events in both engines. The policy is the same code: ``rules.select`` with the
+same claims and the same "nothing to do until a store changes" cache (``version``) that
+``RuleDriver`` keeps. The runs agree to within one or two assemblies per 2,000 s
+(tests/test_agv_bench.py); they differ only in that our clock rounds every random duration to
+the microsecond, and in the order of simultaneous events (SimPy: scheduling order, and a change
+ends even a wait begun at that instant; ours: the arrival, machines, then AGVs by index, and a
+change ends only waits begun earlier), which gives SimPy ~1 % more decisions.
+
+"Where the time goes" splits our run into the simulator and the FCFS policy (the run replayed
+with the rule's recorded actions), and times a bare event loop of each engine (no model).
 """
 
 from __future__ import annotations
 
 import argparse
+import heapq
+import importlib.util
 import math
 import statistics
 import sys
@@ -74,6 +89,8 @@ class SimpyShop:
         self.delivered = 0
         self.lost = 0
         self.decisions = 0
+        self.version = 0  # +1 at every store change, as AGVSim.version
+        self.nothing_at = -1  # version at which select found nothing (RuleDriver's cache)
         self.claims = Claims()
         self.changed = env.event()
         self.machine_wake = [env.event() for _ in range(N_TYPES)]
@@ -128,6 +145,7 @@ class SimpyShop:
                 continue
             self.wh_items[i] += 1
             self.wh_times[i].append(env.now)
+            self.version += 1
             if self.wh_items[i] == 1:
                 self.notify()
 
@@ -138,10 +156,12 @@ class SimpyShop:
                 self.machine_wake[i] = env.event()
                 yield self.machine_wake[i]
             self.in_items[i] -= 1
+            self.version += 1
             self.notify()
             yield env.timeout(self._assembly(i))
             self.out_items[i] += 1
             self.out_times[i].append(env.now)
+            self.version += 1
             self.notify()
 
     def drive(self, loc, dest):
@@ -161,7 +181,12 @@ class SimpyShop:
         LD, UD, drop, pick, dist = LAYOUT.LD, LAYOUT.UD, LAYOUT.drop, LAYOUT.pick, LAYOUT.dist
         loc = LD
         while True:
-            p = select(self.code, self, self.cap, loc, cl, dist, LD, pick)
+            if self.version == self.nothing_at:
+                p = -1
+            else:
+                p = select(self.code, self, self.cap, loc, cl, dist, LD, pick)
+                if p < 0:
+                    self.nothing_at = self.version
             if p < 0:
                 self.decisions += 1
                 yield self.changed | env.timeout(c.wait_time)
@@ -177,20 +202,24 @@ class SimpyShop:
                 self.wh_items[i] -= 1
                 self.wh_out[i] += 1
                 self.wh_times[i].popleft()
+                self.version += 1
                 if self.wh_items[i] == 0:
                     self.notify()
                 self.decisions += 1
                 yield env.timeout(c.load_time)
                 self.wh_out[i] -= 1
+                self.version += 1
                 yield from self.drive(loc, drop[i])
                 loc = drop[i]
                 cl.slot[i] -= 1
                 self.in_inc[i] += 1
+                self.version += 1
                 self.notify()
                 self.decisions += 1
                 yield env.timeout(c.unload_time)
                 self.in_inc[i] -= 1
                 self.in_items[i] += 1
+                self.version += 1
                 self.poke(i)
             else:
                 i = p - N_TYPES
@@ -202,10 +231,12 @@ class SimpyShop:
                 self.out_items[i] -= 1
                 self.out_res[i] += 1
                 self.out_times[i].popleft()
+                self.version += 1
                 self.notify()
                 self.decisions += 1
                 yield env.timeout(c.load_time)
                 self.out_res[i] -= 1
+                self.version += 1
                 self.poke(i)
                 yield from self.drive(loc, UD)
                 loc = UD
@@ -220,7 +251,8 @@ class SimpyShop:
 
 # ----------------------------------------------------------------------------- measurements
 def run_ours(cfg, seed, horizon, macro, fast=True):
-    """Our simulator under FCFS: ``fast`` = AGVSim.run_policy, else Decision by Decision via step()."""
+    """Our simulator under FCFS: ``fast`` = AGVSim.run_policy, else Decision by Decision via step().
+    Returns (wall s, CPU s, decisions, throughput)."""
     sim = AGVSim(cfg, seed, horizon=horizon)
     drv = RuleDriver(sim, "fcfs", macro)
     w0, c0 = time.perf_counter(), time.process_time()
@@ -242,39 +274,151 @@ ENGINES = (
 )
 
 
+def policy_share(cfg, seed, horizon, macro, repeats=3):
+    """CPU µs per decision of (simulator, FCFS policy) in AGVSim.run_policy: the run timed
+    with the rule, then again replaying the rule's recorded actions (the simulator alone)."""
+    sim = AGVSim(cfg, seed, horizon=horizon)
+    sim.reset()
+    drv = RuleDriver(sim, "fcfs", macro)
+    actions = []
+
+    def recording(j, loc, ld):
+        a = drv.decide(j, loc, ld)
+        actions.append(a)
+        return a
+
+    sim.run_policy(recording)
+
+    def timed(make_decide):
+        s = AGVSim(cfg, seed, horizon=horizon)
+        s.reset()
+        decide = make_decide(s)
+        c0 = time.process_time()
+        s.run_policy(decide)
+        return time.process_time() - c0
+
+    def replay(_sim):
+        nxt = iter(actions).__next__
+        return lambda j, loc, ld: nxt()
+
+    rule = bare = math.inf
+    for _ in range(repeats):  # interleaved, the fastest of each
+        rule = min(rule, timed(lambda s: RuleDriver(s, "fcfs", macro).decide))
+        bare = min(bare, timed(replay))
+    nxt = iter(actions).__next__  # the replay's own cost: one lambda call and next() per decision
+    f = lambda j, loc, ld: nxt()  # noqa: E731
+    c0 = time.process_time()
+    for _ in range(len(actions)):
+        f(0, 0, 0)
+    own = time.process_time() - c0
+    n = len(actions)
+    return (bare - own) / n * 1e6, (rule - bare + own) / n * 1e6
+
+
+def engine_floor(n_events=200_000, n_timers=8):
+    """CPU µs per event of a bare event loop: heapq (what AGVSim is built on) vs SimPy processes
+    that only wait on timeouts. No model code: the most any model on top can gain."""
+    gaps = [0.1 + 0.07 * k for k in range(n_timers)]
+    heap = [(g, k) for k, g in enumerate(gaps)]
+    heapq.heapify(heap)
+    c0 = time.process_time()
+    for _ in range(n_events):
+        t, k = heapq.heappop(heap)
+        heapq.heappush(heap, (t + gaps[k], k))
+    ours = time.process_time() - c0
+    env = simpy.Environment()
+
+    def ticker(g):
+        while True:
+            yield env.timeout(g)
+
+    for g in gaps:
+        env.process(ticker(g))
+    c0 = time.process_time()
+    for _ in range(n_events):
+        env.step()
+    theirs = time.process_time() - c0
+    return ours / n_events * 1e6, theirs / n_events * 1e6
+
+
 def speed(args) -> None:
     cfg = AGVConfig(regime=args.regime)
-    print(f"# AGV simulator speed: FCFS, regime {args.regime!r}, {cfg.n_agvs} AGVs, horizon {args.horizon:g} s, "
-          f"median of {args.repeats} runs (seeds 0..{args.repeats - 1}, engines interleaved per seed), one core\n")
+    print(f"# AGV simulator speed: FCFS, regime {args.regime!r}, {cfg.n_agvs} AGVs, horizon {args.horizon:g} s per run, "
+          f"seeds 0..{args.repeats - 1}, one process\n")
     print(f"python {sys.version.split()[0]}, numpy {np.__version__}, simpy {getattr(simpy, '__version__', '?')}\n")
-    print("| trips | engine | sim s / wall s | decisions / wall s | sim s / CPU s | throughput (/s) "
-          "| speed-up vs SimPy (wall, CPU) |")
+    print(f"Speed-up = SimPy's time / ours on the same seed (each the fastest of {args.inner} interleaved runs); "
+          "the median over the seeds (min-max in brackets). Rates are medians over the seeds.\n")
+    print("| trips | engine | sim s / CPU s | decisions / CPU s | throughput (/s) "
+          "| speed-up vs SimPy, CPU | speed-up, wall |")
     print("|---|---|---|---|---|---|---|")
     for macro in (True, False):
         mode = "macro" if macro else "primitive"
         raw = {name: [] for name, _ in ENGINES}
         for s in range(args.repeats):
-            for name, fn in ENGINES:
-                raw[name].append(fn(cfg, s, args.horizon, macro))
-        med = {}
+            runs = {name: [] for name, _ in ENGINES}
+            for _ in range(args.inner):  # interleaved; the fastest run of each resists load spikes
+                for name, fn in ENGINES:
+                    runs[name].append(fn(cfg, s, args.horizon, macro))
+            for name, rs in runs.items():
+                raw[name].append(min(rs, key=lambda r: r[1]))
+        simpy_rows = raw["SimPy"]
         for name, rows in raw.items():
-            wall = statistics.median(r[0] for r in rows)
             cpu = statistics.median(r[1] for r in rows)
-            dec = statistics.median(r[2] / r[0] for r in rows)
+            dec = statistics.median(r[2] / r[1] for r in rows)
             tp = statistics.mean(r[3] for r in rows)
-            med[name] = (wall, cpu, dec, tp)
-        sw, sc = med["SimPy"][0], med["SimPy"][1]
-        for name, (wall, cpu, dec, tp) in med.items():
-            up = "1x" if name == "SimPy" else f"**{sw / wall:.1f}x**, {sc / cpu:.1f}x"
-            print(f"| {mode} | {name} | {args.horizon / wall:,.0f} | {dec:,.0f} | {args.horizon / cpu:,.0f} | {tp:.4f} | {up} |")
+            if name == "SimPy":
+                up_cpu = up_wall = "1x"
+            else:
+                rc = [p[1] / r[1] for p, r in zip(simpy_rows, rows)]
+                rw = [p[0] / r[0] for p, r in zip(simpy_rows, rows)]
+                up_cpu = f"**{statistics.median(rc):.2f}x** ({min(rc):.2f}-{max(rc):.2f})"
+                up_wall = f"{statistics.median(rw):.2f}x"
+            print(f"| {mode} | {name} | {args.horizon / cpu:,.0f} | {dec:,.0f} | {tp:.4f} | {up_cpu} | {up_wall} |")
     print()
+    print("Where the time goes (CPU µs per decision, seed 0; the policy is RuleDriver.decide + rules.select):")
+    for macro in (True, False):
+        sim_us, pol_us = policy_share(cfg, 0, args.horizon / 2, macro, repeats=2 * args.inner)
+        print(f"- {'macro' if macro else 'primitive'}: AGVSim.run_policy {sim_us:.2f} + FCFS policy {pol_us:.2f}")
+    ours, theirs = engine_floor()
+    print(f"- a bare event loop, no model: heapq {ours:.2f} µs per event, SimPy {theirs:.2f} µs per event "
+          f"({theirs / ours:.1f}x)\n")
     if args.long > 0:
         w, c, n, tp = run_ours(cfg, 0, args.long, True)
-        print(f"{args.long:g} simulated seconds under FCFS (AGVSim.run_policy, macro trips, regime {args.regime!r}): "
+        print(f"{args.long:g} simulated seconds under FCFS (AGVSim.run_policy, macro trips, regime {args.regime!r}, seed 0): "
               f"{w:.1f} s wall ({c:.1f} s CPU), {n:,} decisions, throughput {tp:.4f}/s (bound {capacity_bound(cfg):.4f}/s)")
         w, c, n, tp = run_ours(cfg, 0, args.long / 10, True, fast=False)
         print(f"{args.long / 10:g} simulated seconds through AGVSim.step (Decisions built): {w:.1f} s wall ({c:.1f} s CPU), "
-              f"{n / w:,.0f} decisions/s")
+              f"{n / c:,.0f} decisions / CPU s")
+
+
+def against(args) -> None:
+    """Time this AGVSim against another version of sim.py (e.g. an older commit's), same seeds,
+    both driven by this RuleDriver; checks the two runs end in the identical state."""
+    spec = importlib.util.spec_from_file_location("agv_sim_other", args.against)
+    other = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(other)
+    cfg = AGVConfig(regime=args.regime)
+    print(f"# AGVSim vs {args.against}: FCFS, regime {args.regime!r}, horizon {args.horizon:g} s, seeds 0..{args.repeats - 1}, "
+          f"the fastest of {args.inner} interleaved runs each\n")
+    print("| trips | path | speed-up (median over seeds, min-max) | final states identical |")
+    print("|---|---|---|---|")
+    for macro in (True, False):
+        for fast in (True, False):
+            ratios, same = [], True
+            for s in range(args.repeats):
+                best = {}
+                for _ in range(args.inner):
+                    for cls in (other.AGVSim, AGVSim):
+                        sim = cls(cfg, s, horizon=args.horizon)
+                        c0 = time.process_time()
+                        run_rule(sim, "fcfs", macro, fast=fast)
+                        c = time.process_time() - c0
+                        best[cls] = min(best.get(cls, (math.inf,)), (c, sim.get_state()), key=lambda r: r[0])
+                ratios.append(best[other.AGVSim][0] / best[AGVSim][0])
+                same &= best[other.AGVSim][1] == best[AGVSim][1]
+            path = "run_policy" if fast else "step"
+            print(f"| {'macro' if macro else 'primitive'} | {path} | **{statistics.median(ratios):.2f}x** "
+                  f"({min(ratios):.2f}-{max(ratios):.2f}) | {'yes' if same else 'NO'} |")
 
 
 def rules(args) -> None:
@@ -289,19 +433,26 @@ def main(argv=None) -> None:
     ap.add_argument("--quick", action="store_true", help="short speed run (smoke test)")
     ap.add_argument("--regime", default="fast", choices=["fast", "slow"])
     ap.add_argument("--horizon", type=float, default=None, help="simulated seconds per run")
-    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--repeats", type=int, default=5, help="seeds timed (speed)")
+    ap.add_argument("--inner", type=int, default=3, help="interleaved runs per seed and engine; the fastest counts")
     ap.add_argument("--seeds", type=int, default=5, help="seeds per rule and regime (--rules)")
     ap.add_argument("--long", type=float, default=1e6, help="length of the single long FCFS run (0: skip)")
+    ap.add_argument("--against", metavar="SIM_PY", help="time AGVSim against another version of envs/agv/sim.py")
     args = ap.parse_args(argv)
     if args.rules:
         args.horizon = args.horizon or 20_000.0
         rules(args)
+        return
+    if args.against:
+        args.horizon = args.horizon or 20_000.0
+        against(args)
         return
     if simpy is None:
         raise SystemExit("bench_agv.py needs simpy (pip install simpy, or the project's dev extra)")
     if args.quick:
         args.horizon = args.horizon or 2_000.0
         args.repeats = min(args.repeats, 3)
+        args.inner = 1
         args.long = 0
     args.horizon = args.horizon or 20_000.0
     speed(args)

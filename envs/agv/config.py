@@ -126,7 +126,7 @@ class AGVConfig:
             _bad("interarrival_mean", "must be > 0", m)
         if not var >= 0:
             _bad("interarrival_var", "must be >= 0", var)
-        if m - math.sqrt(3 * var) < 0:
+        if var > m * m / 3 * (1 + 1e-12):  # not m - sqrt(3 var) < 0: rounding refuses var = m^2/3 itself
             _bad(
                 "interarrival_var",
                 f"is too large for interarrival_mean={m}: the uniform gap mean -+ sqrt(3 var) "
@@ -160,8 +160,9 @@ class AGVConfig:
 
     @property
     def interarrival_bounds(self) -> tuple[float, float]:
+        """The interval ``[mean - sqrt(3 var), mean + sqrt(3 var)]`` the uniform inter-arrival gap is drawn from."""
         h = math.sqrt(3.0 * self.interarrival_var)
-        return self.interarrival_mean - h, self.interarrival_mean + h
+        return max(0.0, self.interarrival_mean - h), self.interarrival_mean + h
 
     def assembly_time_mean(self, i: int) -> float:
         """E[max(assembly_min, N(mu_i, var_i))] for machine i = 1..4 (the truncated mean)."""

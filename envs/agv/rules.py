@@ -63,6 +63,7 @@ class Claims:
 
 
 def rule_code(rule: str) -> int:
+    """The internal code of a rule name (``fcfs``, ``hqf``, ``nsf``); EnvError for an unknown one."""
     try:
         return _RULE_CODE[rule]
     except (KeyError, TypeError):
@@ -151,12 +152,13 @@ class RuleDriver:
 
     def decide(self, j: int, loc: int, ld: int) -> int:
         """The action for agent j at location loc with load ld (the ``AGVSim.run_policy`` form)."""
-        g = self._goal[j]
-        if g != loc and g >= 0:  # driving cell by cell towards g: the next move on a shortest path
-            return self._next[loc][g]
         p = self.plan[j]
-        c = self.claims
-        if p < 0:
+        if p >= 0:
+            g = self._goal[j]
+            if g != loc and g >= 0:  # driving cell by cell towards g: the next move on a shortest path
+                return self._next[loc][g]
+            c = self.claims
+        else:  # idle; not driving either (a plan ends with the Unload at its goal)
             if ld != EMPTY:  # cannot happen under the rule; be safe rather than stuck
                 raise EnvError(f"RuleDriver: agent {j} is idle but carries load {ld}")
             # Serviceability does not depend on the AGV's location and only grows when a store
@@ -165,11 +167,12 @@ class RuleDriver:
             v = self.sim.version
             if v == self._nothing_at:
                 return WAIT
-            p = select(self.code, self.sim, self._cap, loc, c, self._dist, self._LD, self._pick)
+            p = select(self.code, self.sim, self._cap, loc, self.claims, self._dist, self._LD, self._pick)
             if p < 0:
                 self._nothing_at = v
                 return WAIT
             self.plan[j] = p
+            c = self.claims
             if p < N_TYPES:
                 c.part[p] += 1
                 c.slot[p] += 1
@@ -277,6 +280,7 @@ def compare_rules(
 
 
 def markdown_table(rows: list[dict], horizon: float, n_seeds: int) -> str:
+    """The rules table of :func:`compare_rules` rows as markdown (what ``scripts/bench_agv.py --rules`` prints)."""
     out = [
         f"| regime | rule | throughput (assemblies/s), mean ± std over {n_seeds} seeds | capacity bound | % of bound |",
         "|---|---|---|---|---|",

@@ -186,6 +186,7 @@ _UNLOADED_PART = tuple(frozenset({f"unloaded_part:{i}"}) for i in range(1, N_TYP
 _DELIVERED = tuple(frozenset({f"delivered_assembly:{i}"}) for i in range(1, N_TYPES + 1))
 _BLOCK = 512  # random numbers drawn per refill
 _new_decision = tuple.__new__  # builds a Decision without the namedtuple's Python-level __new__
+_exp = math.exp
 
 
 _PER_S = 1_000_000  # ticks per second (1 / TICK); dividing by it rounds correctly (0.1 s, not 0.0999...)
@@ -250,6 +251,8 @@ class AGVSim:
         self._base_bits = tuple(
             (1 << FORWARD) | (1 << WAIT) | ((1 << BRANCH) if L.branch[v] >= 0 else 0) for v in range(n)
         )
+        # The mask where it depends on the location alone (None at a deck or station: _mask_bits).
+        self._fixed_mask = tuple(_MASKS[self._base_bits[v]] if kind[v] == _K_PLAIN else None for v in range(n))
         self._arrived_ev = tuple(frozenset({f"arrived:{L.name(v)}"}) for v in range(n))
         self._pending = -1  # the agent asked to decide; -1 before reset() and after the horizon
         self.done = False
@@ -303,6 +306,16 @@ class AGVSim:
         self._stale = True
         self._wake = False
         self.done = False
+        self._bind()
+
+    def _bind(self) -> None:
+        """Drop the event loop (``_events``, which holds the state lists as local names); the next
+        step starts a fresh one. Called wherever one of those lists is replaced; elsewhere they
+        change in place."""
+        self._loop = None
+
+    def __getstate__(self) -> dict:
+        return {**self.__dict__, "_loop": None}  # a generator does not pickle; it restarts
 
     def reset(self, seed: int | None = None) -> list[Decision]:
         """Start a new run at time 0: warehouse and buffers empty, every AGV empty at ``LD``.
@@ -316,7 +329,7 @@ class AGVSim:
             self._seed = seed
         self._reset_state()
         heappush(self._heap, (self._next_gap(), _EV_ARRIVAL, 0, 0))
-        self._ready = list(range(self.n_agents))
+        self._ready.extend(range(self.n_agents))
         self._pending = -1
         return self._release()
 
@@ -340,20 +353,9 @@ class AGVSim:
             raise EnvError(
                 f"AGVSim.step: actions must be {{{j}: action}} for agent {j}, the one asked to decide; got {actions!r}"
             )
-        if type(a) is not int:
-            a = self._as_action(a, j)
-        self._start(j, a)
-        if self._wake:
-            self._wake = False
-            if self._waiting:
-                self._wake_waiting()
-        if not self._run_to_ready():
+        if self._drive(j, a, None) < 0:
             return self._end_at_horizon()
-        ready = self._ready  # _release, inlined: this is the learners' hot path
-        j = ready.pop() if len(ready) == 1 else ready.pop(ready.index(min(ready)))
-        self._pending = j
-        self._op[j] = _OP_NONE
-        return [self._decision(j)]
+        return [self._decision(self._pending)]
 
     # ================================================================== actions
     def _as_action(self, a: Any, j: int) -> int:
@@ -370,88 +372,32 @@ class AGVSim:
             f"(t={self._now / _PER_S:.6f} s): {name} is illegal: {why}; legal now: {', '.join(legal)}"
         )
 
-    def _start(self, j: int, a: int) -> None:
-        """Validate action a of agent j and start it at the current time (no change if illegal)."""
-        now = self._now
-        loc = self._loc[j]
-        if a == FORWARD:
-            self._op[j] = _OP_MOVE
-            self._arg[j] = self._fwd[loc]
-            t = now + self._tt
-        elif a >= GOTO:
-            dest = a - GOTO
-            if dest >= len(self._fwd):
-                self._illegal(j, a, f"there is no location {dest} (0..{len(self._fwd) - 1})")
-            if dest == loc:
-                self._illegal(j, a, "the AGV is already there")
-            self._op[j] = _OP_MOVE
-            self._arg[j] = dest
-            t = now + self._dist[loc][dest] * self._tt
-        elif a == WAIT:
-            self._op[j] = _OP_WAIT
-            self._waiting.append(j)
-            self._wstart[j] = now
-            t = now + self._twait
-        elif a == BRANCH:
-            b = self._br[loc]
-            if b < 0:
-                self._illegal(j, a, "not at a junction (J1..J4, X)")
-            self._op[j] = _OP_MOVE
-            self._arg[j] = b
-            t = now + self._tt
-        elif LOAD1 <= a <= LOAD4:
+    def _reject(self, j: int, a: int) -> None:
+        """Raise the EnvError that says why action a of agent j is illegal now (``_drive`` has
+        started every legal action itself, so a is illegal)."""
+        loc, ld, n = self._loc[j], self._load[j], len(self._fwd)
+        if a >= GOTO:
+            self._illegal(j, a, f"there is no location {a - GOTO} (0..{n - 1})" if a - GOTO >= n else "the AGV is already there")
+        if a == BRANCH:
+            self._illegal(j, a, "not at a junction (J1..J4, X)")
+        if LOAD1 <= a <= LOAD4:
             i = a - LOAD1
-            if self._load[j] != EMPTY:
+            if ld != EMPTY:
                 self._illegal(j, a, "the AGV already carries an item")
             if loc == self._LD:
-                if self.wh_items[i] == 0:
-                    self._illegal(j, a, f"no part {i + 1} in the warehouse")
-                self.wh_items[i] -= 1
-                self.wh_out[i] += 1
-                self.wh_times[i].popleft()
-                self.version += 1
-                if self.wh_items[i] == 0:
-                    self._stale = self._wake = True
-                self._op[j] = _OP_LOAD_WH
-            elif loc == self._pick[i]:
-                if self.out_items[i] == 0:
-                    self._illegal(j, a, f"no assembly waiting at P{i + 1}")
-                self.out_items[i] -= 1
-                self.out_res[i] += 1
-                self.out_times[i].popleft()
-                self.version += 1
-                self._stale = self._wake = True
-                self._op[j] = _OP_LOAD_P
-            else:
-                self._illegal(j, a, f"type {i + 1} is loaded only at LD (parts) or P{i + 1} (assemblies)")
-            self._arg[j] = i
-            t = now + self._tload
-        elif a == UNLOAD:
-            ld = self._load[j]
+                self._illegal(j, a, f"no part {i + 1} in the warehouse")
+            if loc == self._pick[i]:
+                self._illegal(j, a, f"no assembly waiting at P{i + 1}")
+            self._illegal(j, a, f"type {i + 1} is loaded only at LD (parts) or P{i + 1} (assemblies)")
+        if a == UNLOAD:
             if ld == EMPTY:
                 self._illegal(j, a, "the AGV is empty")
             if ld <= N_TYPES:
-                i = ld - 1
-                if loc != self._drop[i]:
+                if loc != self._drop[ld - 1]:
                     self._illegal(j, a, f"part {ld} is unloaded only at D{ld}")
-                if self.in_items[i] + self.in_inc[i] >= self._cap:
-                    self._illegal(j, a, f"the drop-off buffer of machine {ld} is full")
-                self.in_inc[i] += 1
-                self.version += 1
-                self._stale = self._wake = True
-                self._op[j] = _OP_UNLOAD_D
-            else:
-                i = ld - N_TYPES - 1
-                if loc != self._UD:
-                    self._illegal(j, a, "assemblies are unloaded only at UD")
-                self._op[j] = _OP_UNLOAD_UD
-            self._arg[j] = i
-            t = now + self._tunload
-        else:
-            self._illegal(j, a, f"unknown action code (primitives 0..{N_ACTIONS - 1}, GOTO+t for t in 0..{len(self._fwd) - 1})")
-        self._tend[j] = t
-        self._pending = -1
-        heappush(self._heap, (t, _EV_AGENT, j, self._tok[j]))
+                self._illegal(j, a, f"the drop-off buffer of machine {ld} is full")
+            self._illegal(j, a, "assemblies are unloaded only at UD")
+        self._illegal(j, a, f"unknown action code (primitives 0..{N_ACTIONS - 1}, GOTO+t for t in 0..{n - 1})")
 
     def _wake_waiting(self) -> None:
         """End the waits that began before now (the shared observation just changed)."""
@@ -465,62 +411,209 @@ class AGVSim:
                 self._ready.append(k)
             else:
                 keep.append(k)
-        self._waiting = keep
+        self._waiting[:] = keep
 
     # ================================================================== the event loop
-    def _run_to_ready(self) -> bool:
-        """Process events in time order until an agent is ready and every event at that instant
-        is done; False if the horizon comes first."""
-        heap = self._heap
-        ready = self._ready
-        tok, ops, args, locs, evs = self._tok, self._op, self._arg, self._loc, self._ev
-        arrived_ev = self._arrived_ev
-        now = self._now
-        hz = self._hz
-        nev = 0
-        while True:
-            if ready:
-                if not heap or heap[0][0] != now:
-                    break
-            elif heap[0][0] > hz:
-                self._now = now
-                self.n_events += nev
-                return False
-            t, cls, ent, tk = heappop(heap)
-            if t < now:  # pragma: no cover - impossible by construction; never let it pass silently
-                raise RuntimeError(f"AGVSim: time went back from {now} to {t}")
-            self._now = now = t
-            if cls == _EV_AGENT:
-                if tk != tok[ent]:
-                    continue  # the timeout of a WAIT that was cut short
-                op = ops[ent]
-                if op == _OP_MOVE:  # the two commonest endings, inlined from _end_action
-                    dest = args[ent]
-                    locs[ent] = dest
-                    evs[ent] = arrived_ev[dest]
-                elif op == _OP_WAIT:
-                    self._waiting.remove(ent)
-                    evs[ent] = _NO_EVENTS
-                else:
-                    self._end_action(ent)
-                ready.append(ent)
-            elif cls == _EV_ARRIVAL:
-                self._arrival()
-            else:
-                self._machine_done(ent)
-            nev += 1
-            if self._wake:
-                self._wake = False
-                if self._waiting:
-                    self._wake_waiting()
-                    ready = self._ready
-        self.n_events += nev
-        return True
+    def _drive(self, j: int, a: int, decide: Callable[[int, int, int], int] | None) -> int:
+        """Start action ``a`` of agent ``j``, run to the next release (see ``_events``), return the
+        released agent (-1 at the horizon)."""
+        loop = self._loop
+        if loop is None:
+            loop = self._loop = self._events()
+            next(loop)
+        try:
+            return loop.send((j, a, decide))
+        except BaseException:
+            self._loop = None  # the generator has finished; the next call starts a fresh one
+            raise
 
-    def _advance(self) -> list[Decision]:
-        if not self._run_to_ready():
-            return self._end_at_horizon()
-        return self._release()
+    def _events(self):
+        """The simulator's hot loop, shared by ``step`` and ``run_policy``; a generator, so that its
+        forty local names stay bound from one ``step`` to the next (``_bind`` drops it when the
+        state lists are replaced).
+
+        Each ``send((j, a, decide))`` starts action ``a`` of agent ``j``; processes events in time
+        order until some agent's action has ended and every event at that instant is done;
+        releases the lowest such agent. Without ``decide`` it yields that agent (``step`` builds
+        its Decision); with ``decide``, it does the Decision's bookkeeping without building it and
+        goes on with ``decide(agent, location, load)``'s action. It yields -1 when the horizon
+        comes first. Every action starts and ends here, on local names; arrivals, machines,
+        deliveries and the error messages are methods.
+        """
+        heap, ready, waiting, tok, ops, args = self._heap, self._ready, self._waiting, self._tok, self._op, self._arg
+        locs, loads, evs, tend, tdec, acc, wstart = self._loc, self._load, self._ev, self._tend, self._tdec, self._acc, self._wstart
+        wh_items, wh_out, wh_times, busy = self.wh_items, self.wh_out, self.wh_times, self.busy
+        in_items, in_inc, out_items, out_res, out_times = self.in_items, self.in_inc, self.out_items, self.out_res, self.out_times
+        fwd, br, dist, arrived_ev, pick, drop, LD, UD = self._fwd, self._br, self._dist, self._arrived_ev, self._pick, self._drop, self._LD, self._UD
+        n_loc, cap, tt, tload, tunload, twait, hz = len(self._fwd), self._cap, self._tt, self._tload, self._tunload, self._twait, self._hz
+        MOVE, WAITING, AGENT, ARRIVAL, NONE = _OP_MOVE, _OP_WAIT, _EV_AGENT, _EV_ARRIVAL, _OP_NONE
+        released = None
+        while True:
+            j, a, decide = yield released
+            now = self._now
+            nev = ndec = 0  # counters, added to the attributes on the way out
+            self._pending = -1
+            try:
+                while True:
+                    # ---- start the action (an error leaves the state untouched and j pending)
+                    try:
+                        if type(a) is not int:
+                            a = self._as_action(a, j)
+                        if a == WAIT:
+                            ops[j] = WAITING
+                            waiting.append(j)
+                            wstart[j] = now
+                            t = now + twait
+                        elif a >= GOTO and a - GOTO < n_loc and a != GOTO + locs[j]:
+                            ops[j] = MOVE
+                            args[j] = a - GOTO
+                            t = now + dist[locs[j]][a - GOTO] * tt
+                        elif a == FORWARD:
+                            ops[j] = MOVE
+                            args[j] = fwd[locs[j]]
+                            t = now + tt
+                        elif a == BRANCH and br[locs[j]] >= 0:
+                            ops[j] = MOVE
+                            args[j] = br[locs[j]]
+                            t = now + tt
+                        elif LOAD1 <= a <= LOAD4 and loads[j] == EMPTY:
+                            # A load takes the item out of what others may load when it starts.
+                            i = a - LOAD1
+                            loc = locs[j]
+                            if loc == LD and wh_items[i]:
+                                wh_items[i] -= 1
+                                wh_out[i] += 1
+                                wh_times[i].popleft()
+                                self.version += 1
+                                if not wh_items[i]:  # the warehouse bit drops: waits end
+                                    self._stale = True
+                                    if waiting:
+                                        self._wake_waiting()
+                                ops[j] = _OP_LOAD_WH
+                            elif loc == pick[i] and out_items[i]:
+                                out_items[i] -= 1
+                                out_res[i] += 1
+                                out_times[i].popleft()
+                                self.version += 1
+                                self._stale = True
+                                if waiting:
+                                    self._wake_waiting()
+                                ops[j] = _OP_LOAD_P
+                            else:
+                                self._reject(j, a)
+                            args[j] = i
+                            t = now + tload
+                        elif a == UNLOAD and loads[j] != EMPTY:
+                            ld = loads[j]
+                            if ld <= N_TYPES:  # a part into its drop-off buffer: the slot is reserved now
+                                i = ld - 1
+                                if locs[j] != drop[i] or in_items[i] + in_inc[i] >= cap:
+                                    self._reject(j, a)
+                                in_inc[i] += 1
+                                self.version += 1
+                                self._stale = True
+                                if waiting:
+                                    self._wake_waiting()
+                                ops[j] = _OP_UNLOAD_D
+                            else:
+                                if locs[j] != UD:
+                                    self._reject(j, a)
+                                i = ld - N_TYPES - 1
+                                ops[j] = _OP_UNLOAD_UD
+                            args[j] = i
+                            t = now + tunload
+                        else:
+                            self._reject(j, a)
+                    except BaseException:
+                        self._pending = j
+                        raise
+                    tend[j] = t
+                    heappush(heap, (t, AGENT, j, tok[j]))
+                    # ---- events in time order until an agent is ready and its instant is done
+                    while True:
+                        if ready:  # (the heap always holds the next arrival)
+                            if heap[0][0] != now:
+                                break
+                        elif heap[0][0] > hz:
+                            break
+                        t, cls, ent, tk = heappop(heap)
+                        if t < now:  # pragma: no cover - impossible by construction; never let it pass silently
+                            raise RuntimeError(f"AGVSim: time went back from {now} to {t}")
+                        now = t
+                        if cls == AGENT:
+                            if tk != tok[ent]:
+                                continue  # the timeout of a WAIT that was cut short
+                            nev += 1
+                            op = ops[ent]
+                            ready.append(ent)
+                            if op == MOVE:
+                                dest = args[ent]
+                                locs[ent] = dest
+                                evs[ent] = arrived_ev[dest]
+                                continue
+                            if op == WAITING:
+                                waiting.remove(ent)
+                                evs[ent] = _NO_EVENTS
+                                continue
+                            i = args[ent]
+                            self._now = now
+                            if op == _OP_LOAD_WH:  # the item is on the AGV, its slot free again
+                                wh_out[i] -= 1
+                                self.version += 1
+                                loads[ent] = i + 1
+                                evs[ent] = _LOADED_PART[i]
+                                continue
+                            if op == _OP_LOAD_P:
+                                out_res[i] -= 1
+                                self.version += 1
+                                loads[ent] = N_TYPES + 1 + i
+                                evs[ent] = _LOADED_ASM[i]
+                            elif op == _OP_UNLOAD_D:  # the part enters the buffer
+                                in_inc[i] -= 1
+                                in_items[i] += 1
+                                self.version += 1
+                                loads[ent] = EMPTY
+                                evs[ent] = _UNLOADED_PART[i]
+                            else:
+                                self._deliver(ent, i)
+                                continue
+                            if not busy[i]:
+                                self._try_start(i)
+                        else:
+                            nev += 1
+                            self._now = now
+                            if cls == ARRIVAL:
+                                self._arrival()
+                            else:
+                                self._machine_done(ent)
+                        if self._wake:
+                            self._wake = False
+                            if waiting:
+                                self._wake_waiting()
+                    self._now = now
+                    if not ready:  # the horizon
+                        released = -1
+                        break
+                    # ---- release the lowest ready agent (ready is one agent but at ties)
+                    j = ready.pop()
+                    if ready:
+                        ready.append(j)
+                        j = ready.pop(ready.index(min(ready)))
+                    ops[j] = NONE
+                    if decide is None:
+                        self._pending = released = j
+                        break
+                    tdec[j] = now  # _decision's bookkeeping, minus the Decision
+                    acc[j] = 0.0
+                    ndec += 1
+                    try:
+                        a = decide(j, locs[j], loads[j])
+                    except BaseException:
+                        self._pending = j
+                        raise
+            finally:
+                self.n_events += nev
+                self.n_decisions += ndec
 
     def _release(self) -> list[Decision]:
         ready = self._ready
@@ -531,23 +624,28 @@ class AGVSim:
 
     def _decision(self, j: int, events: frozenset | None = None) -> Decision:
         now = self._now
-        dt = now - self._tdec[j]
-        self._tdec[j] = now
-        r = self._acc[j]
-        self._acc[j] = 0.0
+        tdec, acc = self._tdec, self._acc
+        dt = now - tdec[j]
+        tdec[j] = now
+        r = acc[j]
+        acc[j] = 0.0
         self.n_decisions += 1
         if self._stale:
             self._rebuild_glob()
+        loc = self._loc[j]
+        mask = self._fixed_mask[loc]
+        if mask is None:
+            mask = _MASKS[self._mask_bits(j)]
         return _new_decision(
             Decision,
             (
                 j,
-                (self._loc[j], self._load[j]) + self._glob,
+                (loc, self._load[j]) + self._glob,
                 dt / _PER_S,
                 r,
-                math.exp(-self._beta * dt),
+                _exp(-self._beta * dt),
                 self._ev[j] if events is None else events,
-                _MASKS[self._mask_bits(j)],
+                mask,
             ),
         )
 
@@ -559,98 +657,48 @@ class AGVSim:
         ``step``, so the run, the counters and ``get_state()`` are identical to calling
         ``step({d.agent: decide(d.agent, d.obs[0], d.obs[1])})`` on every Decision (tested).
         Call it after ``reset()`` (or mid-run, for the agent now pending); needs a horizon.
-        Returns the horizon's Decisions (one per agent).
+        Returns the horizon's Decisions (one per agent). If ``decide`` raises or returns an
+        illegal action, the error propagates with that agent pending and the state as the
+        ``step`` loop has it at that Decision; ``n_decisions`` and ``n_events`` are brought up
+        to date when it returns or raises (not during ``decide``).
         """
         if self._hz >= 1 << 62:
             raise EnvError("AGVSim.run_policy: the sim needs a horizon (AGVSim(..., horizon=T))")
         j = self._pending
         if j < 0:
             raise EnvError("AGVSim.run_policy: call reset() first (or the run is done)")
-        loc, load, tdec, acc = self._loc, self._load, self._tdec, self._acc
-        start, run = self._start, self._run_to_ready
-        while True:
-            try:
-                a = decide(j, loc[j], load[j])
-                if type(a) is not int:
-                    a = self._as_action(a, j)
-                start(j, a)
-            except BaseException:
-                self._pending = j  # the agent still awaits an action; the state is unchanged
-                raise
-            if self._wake:
-                self._wake = False
-                if self._waiting:
-                    self._wake_waiting()
-            if not run():
-                return self._end_at_horizon()
-            # Release the next agent exactly as _release / _decision do, minus the Decision.
-            ready = self._ready
-            j = ready.pop() if len(ready) == 1 else ready.pop(ready.index(min(ready)))
-            self._op[j] = _OP_NONE
-            tdec[j] = self._now
-            acc[j] = 0.0
-            self.n_decisions += 1
+        a = decide(j, self._loc[j], self._load[j])
+        self._drive(j, a, decide)
+        return self._end_at_horizon()
 
     def _end_at_horizon(self) -> list[Decision]:
         """Stop at the horizon: one Decision for every agent, the run is done."""
         self._now = self._hz
-        self._waiting = []
-        self._ready = []
+        self._waiting.clear()
+        self._ready.clear()
         self._pending = -1
         self.done = True
         return [self._decision(j, _HORIZON) for j in range(self.n_agents)]
 
-    def _end_action(self, j: int) -> None:
-        op = self._op[j]
-        if op == _OP_MOVE:
-            dest = self._arg[j]
-            self._loc[j] = dest
-            self._ev[j] = self._arrived_ev[dest]
-        elif op == _OP_WAIT:
-            self._waiting.remove(j)
-            self._ev[j] = _NO_EVENTS
-        elif op == _OP_LOAD_WH:
-            i = self._arg[j]
-            self.wh_out[i] -= 1
-            self.version += 1
-            self._load[j] = i + 1
-            self._ev[j] = _LOADED_PART[i]
-        elif op == _OP_LOAD_P:
-            i = self._arg[j]
-            self.out_res[i] -= 1
-            self.version += 1
-            self._load[j] = N_TYPES + 1 + i
-            self._ev[j] = _LOADED_ASM[i]
-            if not self.busy[i]:
-                self._try_start(i)
-        elif op == _OP_UNLOAD_D:
-            i = self._arg[j]
-            self.in_inc[i] -= 1
-            self.in_items[i] += 1
-            self.version += 1
-            self._load[j] = EMPTY
-            self._ev[j] = _UNLOADED_PART[i]
-            if not self.busy[i]:
-                self._try_start(i)
-        else:  # _OP_UNLOAD_UD: an assembly leaves the system
-            i = self._arg[j]
-            self._load[j] = EMPTY
-            self.delivered += 1
-            self.delivered_by_type[i] += 1
-            self._ev[j] = _DELIVERED[i]
-            now = self._now
-            b = self._beta
-            acc = self._acc
-            if self._team:
-                td = self._tdec
-                if b == 0.0:
-                    for k in range(self.n_agents):
-                        acc[k] += 1.0
-                else:
-                    for k in range(self.n_agents):
-                        acc[k] += math.exp(-b * (now - td[k]))
+    def _deliver(self, j: int, i: int) -> None:
+        """Agent j's unload at UD ended: assembly i leaves the system; the reward accrues."""
+        self._load[j] = EMPTY
+        self.delivered += 1
+        self.delivered_by_type[i] += 1
+        self._ev[j] = _DELIVERED[i]
+        now = self._now
+        b = self._beta
+        acc = self._acc
+        if self._team:
+            td = self._tdec
+            if b == 0.0:
+                for k in range(self.n_agents):
+                    acc[k] += 1.0
             else:
-                acc[j] += 1.0 if b == 0.0 else math.exp(-b * (now - self._tdec[j]))
+                for k in range(self.n_agents):
+                    acc[k] += math.exp(-b * (now - td[k]))
+        else:
+            acc[j] += 1.0 if b == 0.0 else math.exp(-b * (now - self._tdec[j]))
 
     def _arrival(self) -> None:
         k = self._gk
@@ -658,19 +706,23 @@ class AGVSim:
             self._refill_arrivals()
             k = 0
         i = self._types[k]
-        self._gk = k + 1
+        self._gk = k = k + 1
         self.arrived += 1
         self.arrived_by_type[i] += 1
-        if self.wh_items[i] + self.wh_out[i] >= self._whcap:
+        wh = self.wh_items
+        if wh[i] + self.wh_out[i] >= self._whcap:
             self.lost += 1
             self.lost_by_type[i] += 1
         else:
-            self.wh_items[i] += 1
+            wh[i] += 1
             self.wh_times[i].append(self._now)
             self.version += 1
-            if self.wh_items[i] == 1:
+            if wh[i] == 1:
                 self._stale = self._wake = True
-        heappush(self._heap, (self._now + self._next_gap(), _EV_ARRIVAL, 0, 0))
+        if k >= len(self._gaps):  # _next_gap, inlined (in the slow regime arrivals are most events)
+            self._refill_arrivals()
+            k = 0
+        heappush(self._heap, (self._now + self._gaps[k], _EV_ARRIVAL, 0, 0))
 
     def _next_gap(self) -> int:
         k = self._gk
@@ -888,6 +940,8 @@ class AGVSim:
             self.rng = np.random.Generator(bg)
         except (KeyError, TypeError, ValueError, AttributeError) as e:
             raise EnvError(f"AGVSim.set_state: malformed state ({type(e).__name__}: {e})") from None
+        finally:
+            self._bind()
         self._stale = True
         self._wake = False
 

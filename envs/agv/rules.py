@@ -150,6 +150,19 @@ class RuleDriver:
         """The action for a Decision of the core API."""
         return self.decide(d.agent, d.obs[0], d.obs[1])
 
+    def claim(self, j: int, p: int) -> None:
+        """Agent j takes subtask p (0..7): its part / slot / assembly is claimed until the
+        Load / Unload that uses it, so no other AGV is sent for the same request."""
+        self.plan[j] = p
+        c = self.claims
+        if p < N_TYPES:
+            c.part[p] += 1
+            c.slot[p] += 1
+        else:
+            c.asm[p - N_TYPES] += 1
+        if self.record:
+            self.chosen.append((self.sim.time, j, SUBTASKS[p]))
+
     def decide(self, j: int, loc: int, ld: int) -> int:
         """The action for agent j at location loc with load ld (the ``AGVSim.run_policy`` form)."""
         p = self.plan[j]
@@ -171,15 +184,8 @@ class RuleDriver:
             if p < 0:
                 self._nothing_at = v
                 return WAIT
-            self.plan[j] = p
+            self.claim(j, p)
             c = self.claims
-            if p < N_TYPES:
-                c.part[p] += 1
-                c.slot[p] += 1
-            else:
-                c.asm[p - N_TYPES] += 1
-            if self.record:
-                self.chosen.append((self.sim.time, j, SUBTASKS[p]))
         if p < N_TYPES:  # DMi: NavLoad, Load_i, NavPut_i, Unload
             if ld == EMPTY:
                 if loc != self._LD:

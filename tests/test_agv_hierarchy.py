@@ -5,12 +5,13 @@ a task is popped when it or an ancestor is terminal or its ``ends_on`` event fir
 scripted choice of children, on four AGVs at once.
 """
 
+import math
 import random
 
 import pytest
 
 from deepmaxq.envs.agv.config import AGVConfig
-from deepmaxq.envs.agv.hierarchy import NAV_TARGETS, TOP_LEVEL, agv_hierarchy, da_available, dm_available
+from deepmaxq.envs.agv.hierarchy import NAV_TARGETS, TOP_LEVEL, agv_hierarchy, da_available, dm_available, idle
 from deepmaxq.envs.agv.layout import LAYOUT
 from deepmaxq.envs.agv.sim import AGVSim, assembly, part
 
@@ -79,20 +80,44 @@ def test_abstractions_see_exactly_the_papers_variables():
 
 
 def test_primitive_availability_is_the_simulators_mask():
-    """The hierarchy reads legality off the observation; it must agree with the simulator."""
+    """The hierarchy reads legality off the observation; it must agree with the simulator,
+    except that Root offers Wait (always legal) only when no DMi / DAi can start."""
     cfg = AGVConfig(buffer_capacity=2)
     h = agv_hierarchy(cfg)
     prims = h.primitives
     sim = AGVSim(cfg, seed=5)
     rng = random.Random(5)
     ds = sim.reset()
+    idles = 0
     for _ in range(4000):
         d = ds[0]
         for n in prims:
-            assert n.can_start(d.obs) == bool(d.mask[n.action]), (n.name, d.obs)
+            if n.name == "Wait":
+                assert d.mask[n.action] and n.can_start(d.obs) == idle(d.obs, 2)
+                idles += idle(d.obs, 2)
+            else:
+                assert n.can_start(d.obs) == bool(d.mask[n.action]), (n.name, d.obs)
         legal = [a for a in range(8) if d.mask[a]]
         work = [a for a in legal if 2 <= a <= 6]
         ds = sim.step({d.agent: rng.choice(work) if work and rng.random() < 0.9 else rng.choice(legal)})
+    assert 0 < idles < 4000  # both cases occur
+
+
+def test_wait_is_offered_exactly_when_the_agv_has_nothing_to_do():
+    """Without this an AGV could learn to idle while work waits: in a continuing task with the
+    team reward, Wait's value bootstraps from the max over the others' noisy values at almost
+    the same state, and greedy fast-regime fleets collapsed into waiting (measured: issue 9)."""
+    h = agv_hierarchy(AGVConfig(buffer_capacity=3))
+    wait = h.by_name["Wait"]
+    assert wait.can_start(obs())  # empty shop, empty AGV
+    assert not wait.can_start(obs(wh=(0, 1, 0, 0)))  # a part 2 to fetch
+    assert not wait.can_start(obs(out=(0, 0, 0, 1)))  # an assembly 4 to fetch
+    assert wait.can_start(obs(wh=(0, 1, 0, 0), inn=(0, 3, 0, 0)))  # ... but D2 is full
+    assert wait.can_start(obs(load=part(1), inn=(3, 0, 0, 0), out=(1, 1, 1, 1)))  # loaded, D1 full
+    assert not wait.can_start(obs(load=assembly(3)))  # carrying an assembly: deliver it
+    for s in (obs(), obs(load=part(1), inn=(3, 0, 0, 0)), obs(wh=(1, 1, 1, 1))):
+        root = h.nodes[h.root]
+        assert any(h.nodes[sl.node(s)].can_start(s) for sl in root.slots)  # Root always has a choice
 
 
 def _child_available(h, slot, s, mask):
@@ -154,3 +179,27 @@ def test_the_hierarchy_drives_the_simulator(seed):
         ds = sim.step({d.agent: a})
     assert sim.delivered > 5 and ended["DM"] > 5 and ended["DA"] > 5
     assert sim.invariant_violations() == []
+
+
+@pytest.mark.parametrize("config", [AGVConfig.fast(), AGVConfig.slow(), AGVConfig.slow(n_agvs=2), AGVConfig.fast(beta=0.05)])
+def test_pseudo_reward_outweighs_the_team_reward_a_dawdling_subtask_collects(config):
+    """A Nav(t) that never arrives collects the others' deliveries, r / beta at team rate r;
+    arriving after T seconds is worth (P - r / beta) exp(-beta T) + r / beta, which falls with
+    T only when P > r / beta. With P = 1 that failed in the slow regime (r ~ 0.03/s, beta =
+    0.01/s) and greedy AGVs circled for ever; P must beat even the bound's rate."""
+    from deepmaxq.envs.agv.bound import capacity_bound
+    from deepmaxq.envs.agv.hierarchy import pseudo_reward
+
+    h = agv_hierarchy(config)
+    p = pseudo_reward(config)
+    assert p > 5 * capacity_bound(config) / config.beta
+    for t in NAV_TARGETS:
+        assert h.by_name[f"Nav({t})"].pseudo_reward(obs()) == p
+    for i in range(1, 5):  # success of DMi / DAi, paid to C~ only
+        s = obs(wh=(1, 1, 1, 1), out=(1, 1, 1, 1))
+        assert h.by_name[f"DM{i}"].pseudo_reward(s, frozenset({f"unloaded_part:{i}"})) == p
+        assert h.by_name[f"DA{i}"].pseudo_reward(s, frozenset({f"delivered_assembly:{i}"})) == p
+    r = capacity_bound(config)
+    arrive = [(p - r / config.beta) * math.exp(-config.beta * T) + r / config.beta for T in (5.0, 50.0, 500.0)]
+    assert arrive[0] > arrive[1] > arrive[2] > 0
+    assert pseudo_reward(AGVConfig(beta=0.0)) == 1.0

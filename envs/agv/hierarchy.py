@@ -29,12 +29,21 @@ running task ends when it becomes true):
 - ``DAi`` is terminal unless ``load == assembly i or (load == empty and output i > 0)``.
 - ``Nav(t)`` is terminal when ``location == t``, or when the load does not fit t's role
   (NavLoad / NavPick_i: empty; NavPut_i: carrying part i; NavUnload: carrying an assembly).
-- ``Root`` never terminates; Wait is always available.
+- ``Wait`` is offered only when no DMi / DAi can start (:func:`idle`): Root is
+  work-conserving, as the dispatching rules are. ``Root`` never terminates.
 
 So an AGV carrying part i whose drop-off buffer is full can only Wait; an empty AGV with
-nothing to fetch can only Wait. Inside a non-terminal DMi / DAi some child is always available
-(checked by the tests). ``DMi`` ends on the event ``"unloaded_part:i"`` and ``DAi`` on
-``"delivered_assembly:i"``, which only the agent's own Unload emits.
+nothing to fetch can only Wait; an AGV with something to do cannot. Why Wait is restricted
+(measured, issue 9): the task is continuing and the reward is the team's, so Q(Root, Wait)
+is the team's value a second later, bootstrapped from the max over the other choices'
+noisy values at almost the same state, and it drifts above the work that earns it. With
+Wait always on offer, greedy fast-regime fleets that had sat on the bound for 20,000 s fell
+into waiting at the end of training (seeds 2 and 3 of ``configs/agv_coop.yaml``: 0.070 and
+0.099 assemblies/s against 0.160-0.162 for seeds 0, 1, 4; 74 % of AGV time in Wait).
+
+Inside a non-terminal DMi / DAi some child is always available (checked by the tests).
+``DMi`` ends on the event ``"unloaded_part:i"`` and ``DAi`` on ``"delivered_assembly:i"``,
+which only the agent's own Unload emits.
 
 **State abstractions** (the paper's Sec. 4.1), per Q node:
 
@@ -55,6 +64,7 @@ approximate for Root (the others' behaviour matters too), as in the paper.
 
 from __future__ import annotations
 
+from deepmaxq.envs.agv.bound import capacity_bound
 from deepmaxq.envs.agv.config import N_TYPES, AGVConfig
 from deepmaxq.envs.agv.layout import LAYOUT
 from deepmaxq.envs.agv.sim import (
@@ -79,12 +89,23 @@ TOP_LEVEL = tuple(f"DM{i}" for i in TYPES) + tuple(f"DA{i}" for i in TYPES) + ("
 NAV_TARGETS = ("LD", "UD") + tuple(f"D{i}" for i in TYPES) + tuple(f"P{i}" for i in TYPES)
 
 
-# Pseudo-reward on reaching a Nav target and on a DMi / DAi's success event. Only the
-# parent's completion carries real reward (deliveries), so without it every route and every
-# order inside a subtask has value 0 and its own policy has no reason to be quick; paid at
-# the end of the subtask and discounted by exp(-beta tau), it makes the quickest way best.
-# It drives C~ (the subtask's own policy) only; C, reported upward, stays pseudo-reward free.
-PSEUDO_REWARD = 1.0
+def pseudo_reward(config: AGVConfig) -> float:
+    """Pseudo-reward on reaching a Nav target and on a DMi / DAi's success event.
+
+    Paid at the end of the subtask and discounted by exp(-beta tau), it makes the quickest way
+    best. It must outweigh what a subtask could earn by *not* ending: with the team reward,
+    every delivery of another AGV during the subtask enters its C~ through the primitives' V,
+    and a Nav that circles the one-way loop for ever collects r / beta (r the team's delivery
+    rate, at most about the capacity bound). With a pseudo-reward of 1 that was the better
+    "policy" once r > beta (slow regime: r ~ 0.03/s against beta = 0.01/s): greedy AGVs
+    circled with a part on board and the shop delivered nothing (measured: issue 9). Ten times
+    bound / beta keeps the quickest route best by a wide margin; with beta = 0 there is no
+    time preference to express and 1 is used. It drives C~ (the subtask's own policy) only;
+    C, reported upward, stays pseudo-reward free, so its size changes no parent's values.
+    """
+    if config.beta <= 0:
+        return 1.0
+    return max(1.0, 10.0 * capacity_bound(config) / config.beta)
 
 
 def dm_available(s: tuple, i: int, capacity: int) -> bool:
@@ -99,13 +120,20 @@ def da_available(s: tuple, i: int) -> bool:
     return ld == assembly(i) or (ld == EMPTY and s[OBS_OUT + i - 1] > 0)
 
 
+def idle(s: tuple, capacity: int) -> bool:
+    """Whether no DMi / DAi can start in s: the only state in which Root offers Wait."""
+    return not any(dm_available(s, i, capacity) or da_available(s, i) for i in TYPES)
+
+
 def _loc_load(s: tuple) -> tuple:
     return (s[OBS_LOC], s[OBS_LOAD])
 
 
 def agv_hierarchy(config: AGVConfig | None = None) -> Hierarchy:
     """The Fig. 5 hierarchy for this config (the buffer capacity enters DMi's availability)."""
-    cap = (config or AGVConfig()).buffer_capacity
+    config = config or AGVConfig()
+    cap = config.buffer_capacity
+    bonus = pseudo_reward(config)
     where = {t: LAYOUT.loc(t) for t in NAV_TARGETS}
     junctions = frozenset(LAYOUT.junctions)
     LD, UD = where["LD"], where["UD"]
@@ -139,12 +167,13 @@ def agv_hierarchy(config: AGVConfig | None = None) -> Hierarchy:
         carrying_fits[f"D{i}"] = lambda ld, i=i: ld == part(i)
         carrying_fits[f"P{i}"] = lambda ld: ld == EMPTY
 
-    # The primitives' `available` is the simulator's action mask read off the observation.
+    # The primitives' `available` is the simulator's action mask read off the observation
+    # (Wait, always legal, is further restricted to idle AGVs: see the module docstring).
     defs: list = [
         Primitive("Forward", FORWARD, abstraction=_loc_load),
         Primitive("Branch", BRANCH, abstraction=_loc_load, available=can_branch),
         Primitive("Unload", UNLOAD, abstraction=_loc_load, available=can_unload),
-        Primitive("Wait", WAIT, abstraction=_loc_load),
+        Primitive("Wait", WAIT, abstraction=_loc_load, available=lambda s: idle(s, cap)),
     ]
     defs += [Primitive(f"Load{i}", load_action(i), abstraction=_loc_load, available=can_load(i)) for i in TYPES]
     defs.append(
@@ -153,7 +182,7 @@ def agv_hierarchy(config: AGVConfig | None = None) -> Hierarchy:
             ["Forward", "Branch"],
             terminal=lambda s, t: s[OBS_LOC] == where[t] or not carrying_fits[t](s[OBS_LOAD]),
             abstraction=lambda s, t: s[OBS_LOC],
-            pseudo_reward=lambda s, t: PSEUDO_REWARD,
+            pseudo_reward=lambda s, t: bonus,
             params=list(NAV_TARGETS),
         )
     )
@@ -172,7 +201,7 @@ def agv_hierarchy(config: AGVConfig | None = None) -> Hierarchy:
                 terminal=lambda s, i=i: not dm_available(s, i, cap),
                 ends_on=f"unloaded_part:{i}",
                 abstraction=_loc_load,
-                success_reward=PSEUDO_REWARD,
+                success_reward=bonus,
             )
         )
         defs.append(
@@ -187,7 +216,7 @@ def agv_hierarchy(config: AGVConfig | None = None) -> Hierarchy:
                 terminal=lambda s, i=i: not da_available(s, i),
                 ends_on=f"delivered_assembly:{i}",
                 abstraction=_loc_load,
-                success_reward=PSEUDO_REWARD,
+                success_reward=bonus,
             )
         )
         root_children.append(

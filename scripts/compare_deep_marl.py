@@ -161,6 +161,7 @@ def main() -> None:
     ap.add_argument("--prim-seeds", type=int, default=2, help="seeds for the primitive-action runs (~40 decisions per simulated s)")
     ap.add_argument("--out", default="runs/compare_deep_marl")
     ap.add_argument("--img", default="docs/img/agv_deep_marl.png")
+    ap.add_argument("--update", action="store_true", help="rerun only --methods; keep the other rows of --out's results.json")
     ap.add_argument("--replot", action="store_true", help="only rebuild table and curves from --out's results.json")
     ap.add_argument("--quick", action="store_true", help="CI-sized: every method, 1 seed, 60 s budget, 30 s evaluations")
     args = ap.parse_args()
@@ -183,6 +184,9 @@ def main() -> None:
         results = json.loads((Path(args.out) / "results.json").read_text())
         args = argparse.Namespace(**{**results["args"], "replot": True, "img": args.img, "out": args.out})
         args.methods = []
+    elif args.update:  # e.g. the MAXQ row after a hierarchy change, without rerunning the deep learners
+        kept = json.loads((Path(args.out) / "results.json").read_text())["learners"]
+        results["learners"] = {k: v for k, v in kept.items() if not any(k.startswith(m) for m in args.methods)}
     t0 = time.perf_counter()
     for label in args.methods:
         n = args.prim_seeds if (args.prim_seeds and label.endswith("primitive")) else args.seeds

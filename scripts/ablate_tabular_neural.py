@@ -1,22 +1,32 @@
 """Tabular vs neural MAXQ-Q, side by side: learning curves, final performance, samples, speed.
 
     python scripts/ablate_tabular_neural.py                      # Taxi, 5 seeds, 20k steps each
-    python scripts/ablate_tabular_neural.py --quick              # 2 seeds, 6k steps (smoke run)
+    python scripts/ablate_tabular_neural.py --env trash          # trash, 2 coop robots (budget below)
+    python scripts/ablate_tabular_neural.py --env agv            # AGV, 4 coop AGVs, fast travel
+    python scripts/ablate_tabular_neural.py --quick              # 2 seeds, short budgets (smoke run)
     python scripts/ablate_tabular_neural.py --bench-batched      # updates/s: stacked vs per-node loop
     python scripts/ablate_tabular_neural.py --neural lr=0.003 target_every=50 --seeds 3
+    python scripts/ablate_tabular_neural.py --from-results runs/ablate_trash/results.json  # re-render
 
 Taxi (gymnasium ``Taxi-v4``, gamma = 1): both modes train on the same seeded env stream with
 the same exploration schedule; every ``--every`` primitive steps the greedy policy is rolled
 out from each of the 300 start states on the env's own model (``env.unwrapped.P``, 200-step
 cap) and the mean return is recorded. The optimum is 7.93 (value iteration on the model).
 
-Reported per mode (mean +- std over seeds): final greedy return, primitive steps until the
-return is within 0.15 of the optimum and stays there, steps to 95 % of the final level
-(normalised between the first and the last evaluation), training wall time (evaluation
-excluded), env steps/s, and for neural the gradient steps/s. Writes ``curves.png``,
-``results.json`` and ``table.md`` under ``--out``.
+Trash and AGV run the CLI's own training loop (``deepmaxq.experiments.run.train``) on
+``configs/{trash,agv}_coop.yaml`` (tabular) and ``configs/{trash,agv}_coop_neural.yaml``
+(neural), both with the same ``--steps`` budget (primitive steps for trash, simulated
+seconds for AGV) and ``--every``; the curve is the run's own greedy evaluation
+(``metrics.jsonl``): trash, greedy steps until both items are in the Dump over 100 fixed
+starts (lower is better); AGV, greedy throughput on a fresh 2,000 s horizon. The budgets
+default to less than the tabular configs' (trash 60k of 100k steps, AGV 3,000 of 30,000 s) so that the whole ablation
+fits a small machine; both modes always get the same budget.
 
-Trash and AGV rows are not implemented yet (``--env`` accepts ``taxi`` only).
+Reported per mode (mean +- std over seeds): final performance, budget units until the curve
+first reaches 95 % of its final level (normalised between the first and the last
+evaluation), training wall time, env steps/s, and for neural the gradient steps/s
+(all members together for a team). Writes ``curves.png``, ``results.json`` and
+``table.md`` under ``--out``; ``--img PATH`` also writes the curves there (``docs/img/``).
 """
 
 from __future__ import annotations
@@ -41,6 +51,21 @@ TABULAR = dict(alpha=1.0, gamma=1.0, init=0.0)
 EPSILON = (1.0, 0.05, 100.0)
 
 
+ROOT = Path(__file__).resolve().parent.parent
+# The multi-agent rows: (tabular config, neural config, budget unit, metric, higher is better,
+# default budget, default evaluation interval, y label).
+TEAM_ENVS = {
+    "trash": dict(configs=("trash_coop.yaml", "trash_coop_neural.yaml"), unit="steps", metric="steps_to_goal",
+                  higher=False, budget=60_000, every=10_000, quick=(3_000, 1_500),
+                  ylabel="greedy steps to goal, 100 starts (lower is better)",
+                  title="Trash, 2 coop robots: tabular vs neural MAXQ-Q", xlabel="primitive steps"),
+    "agv": dict(configs=("agv_coop.yaml", "agv_coop_neural.yaml"), unit="sim_time", metric="throughput",
+                higher=True, budget=3_000, every=1_000, quick=(300, 150),
+                ylabel="greedy throughput, assemblies/s (2,000 s horizon)",
+                title="AGV, 4 coop AGVs, fast travel: tabular vs neural MAXQ-Q", xlabel="simulated seconds"),
+}
+
+
 def _parse_overrides(items: list[str]) -> dict:
     out = {}
     for item in items:
@@ -58,7 +83,7 @@ def make_agent(mode: str, seed: int, neural: dict, eps: tuple):
     from deepmaxq.envs.taxi.hierarchy import taxi_hierarchy
     from deepmaxq.learners.maxq import EpsilonSchedule, MaxQQ
     from deepmaxq.learners.neural_maxq import build_neural_maxq
-    from deepmaxq.values.features import taxi_features
+    from deepmaxq.envs.taxi.hierarchy import taxi_features
 
     h = taxi_hierarchy()
     rng = np.random.default_rng(seed)
@@ -131,19 +156,57 @@ def run_one(job: dict) -> dict:
     return out
 
 
+def run_team(job: dict) -> dict:
+    """One (mode, seed) of a multi-agent row through the CLI's training loop; the curve is
+    the run's own greedy evaluations (``metrics.jsonl``)."""
+    import tempfile
+
+    from deepmaxq.experiments.config import load_config
+    from deepmaxq.experiments.run import train
+
+    spec = TEAM_ENVS[job["env"]]
+    config = spec["configs"][job["mode"] == "neural"]
+    overrides = [f"seed={job['seed']}", f"budget.{spec['unit']}={job['steps']}", f"eval.every={job['every']}",
+                 "logger.tensorboard=false"]
+    if job["mode"] == "neural":
+        overrides += [f"neural.{k}={v!r}" if isinstance(v, str) else f"neural.{k}={v}" for k, v in job["neural"].items()]
+    cfg = load_config(ROOT / "configs" / config, overrides)
+    with tempfile.TemporaryDirectory() as tmp:
+        summary = train(cfg, Path(tmp) / "run", progress=False)
+        rows = [json.loads(line) for line in (Path(tmp) / "run" / "metrics.jsonl").read_text().splitlines()]
+    sign = 1.0 if spec["higher"] else -1.0
+    out = {
+        "mode": job["mode"], "seed": job["seed"], "env": job["env"], "steps": job["steps"],
+        "curve": [(round(r[spec["unit"]]), r[spec["metric"]]) for r in rows],
+        "sign": sign,
+        "train_wall_s": summary["wall_s"],
+        "env_steps_per_s": summary["train_steps_per_s"],
+        "primitive_steps": summary["primitive_steps"],
+        "values_stored": summary["values_stored"],
+    }
+    if job["mode"] == "neural":
+        out["updates_per_s"] = rows[-1]["charts/updates_per_s"]
+    if job.get("verbose"):
+        print(f"  {job['env']} {job['mode']} seed {job['seed']}: {out['curve'][-1][1]:.4g} "
+              f"({summary['wall_s']:.0f} s)", file=sys.stderr, flush=True)
+    return out
+
+
 def summarise(run: dict) -> dict:
     curve = run["curve"]
+    sign = run.get("sign", 1.0)  # +1: higher is better
     steps = [s for s, _ in curve]
     rets = [r for _, r in curve]
     final = rets[-1]
-    within = None  # first evaluation from which the return stays within WITHIN of the optimum
-    for i in range(len(rets)):
-        if all(r >= OPTIMUM - WITHIN for r in rets[i:]):
-            within = steps[i]
-            break
+    within = None  # Taxi: first evaluation from which the return stays within WITHIN of the optimum
+    if "env" not in run:
+        for i in range(len(rets)):
+            if all(r >= OPTIMUM - WITHIN for r in rets[i:]):
+                within = steps[i]
+                break
     r0 = rets[0]
     to95 = None
-    if final > r0:
+    if sign * (final - r0) > 0:
         for s, r in curve:
             if (r - r0) / (final - r0) >= 0.95:
                 to95 = s
@@ -153,7 +216,7 @@ def summarise(run: dict) -> dict:
         "steps_within": within,
         "steps_to_95": to95,
         "train_wall_s": run["train_wall_s"],
-        "env_steps_per_s": run["steps"] / run["train_wall_s"] if run["train_wall_s"] else None,
+        "env_steps_per_s": run.get("env_steps_per_s") or (run["steps"] / run["train_wall_s"] if run["train_wall_s"] else None),
         "updates_per_s": run.get("updates_per_s"),
     }
 
@@ -168,18 +231,36 @@ def _ms(xs) -> str:
 
 
 def table(results: list[dict], n_seeds: int) -> str:
-    rows = ["| mode | final greedy return | steps to within 0.15 of 7.93 (seeds that got there) | steps to 95 % of final | train wall s | env steps/s | grad steps/s |",
-            "|---|---|---|---|---|---|---|"]
+    team = results[0].get("env")
+    if team:
+        spec = TEAM_ENVS[team]
+        rows = [f"| mode | final {spec['metric']} | {spec['unit']} to 95 % of final | wall s (eval incl.) | env steps/s | grad steps/s |",
+                "|---|---|---|---|---|---|"]
+    else:
+        rows = ["| mode | final greedy return | steps to within 0.15 of 7.93 (seeds that got there) | steps to 95 % of final | train wall s | env steps/s | grad steps/s |",
+                "|---|---|---|---|---|---|---|"]
+    finals = {}
     for mode in ("tabular", "neural"):
         rs = [summarise(r) for r in results if r["mode"] == mode]
         if not rs:
             continue
-        got = [r["steps_within"] for r in rs if r["steps_within"] is not None]
+        finals[mode] = statistics.mean(r["final"] for r in rs)
+        head = f"| {mode} | {_ms([r['final'] for r in rs])} | "
+        if not team:
+            got = [r["steps_within"] for r in rs if r["steps_within"] is not None]
+            head += f"{_ms(got)} ({len(got)}/{len(rs)}) | "
+        reached = [r["steps_to_95"] for r in rs]
         rows.append(
-            f"| {mode} | {_ms([r['final'] for r in rs])} | {_ms(got)} ({len(got)}/{len(rs)}) | "
-            f"{_ms([r['steps_to_95'] for r in rs])} | {_ms([r['train_wall_s'] for r in rs])} | "
-            f"{_ms([r['env_steps_per_s'] for r in rs])} | {_ms([r['updates_per_s'] for r in rs])} |"
+            head + f"{_ms(reached)} ({sum(x is not None for x in reached)}/{len(rs)}) | "
+            f"{_ms([r['train_wall_s'] for r in rs])} | {_ms([r['env_steps_per_s'] for r in rs])} | "
+            f"{_ms([r['updates_per_s'] for r in rs])} |"
         )
+    if len(finals) == 2 and finals["tabular"]:
+        ratio = finals["neural"] / finals["tabular"]
+        higher = TEAM_ENVS[team]["higher"] if team else True
+        ok = ratio >= 0.95 if higher else ratio <= 1.05
+        target = "neural >= 0.95 x tabular (higher is better)" if higher else "neural <= 1.05 x tabular (lower is better)"
+        rows.append(f"\nneural / tabular final (means): {ratio:.3f}; target {target}: {'met' if ok else 'MISSED'}")
     return "\n".join(rows)
 
 
@@ -189,20 +270,29 @@ def plot(results: list[dict], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    team = results[0].get("env")
     fig, ax = plt.subplots(figsize=(7, 4))
     for mode, color in (("tabular", "tab:gray"), ("neural", "tab:blue")):
         rs = [r for r in results if r["mode"] == mode]
         if not rs:
             continue
         steps = [s for s, _ in rs[0]["curve"]]
-        Y = np.array([[max(v, -50.0) for _, v in r["curve"]] for r in rs])  # clip the -2000 start for scale
-        ax.plot(steps, Y.mean(0), color=color, label=f"{mode} ({len(rs)} seeds)")
+        clip = (lambda v: v) if team else (lambda v: max(v, -50.0))  # Taxi: clip the -2000 start for scale
+        Y = np.array([[clip(v) for _, v in r["curve"]] for r in rs])
+        ax.plot(steps, Y.mean(0), color=color, label=f"{mode} (mean of {len(rs)} seeds; band: min-max)")
         ax.fill_between(steps, Y.min(0), Y.max(0), color=color, alpha=0.2)
-    ax.axhline(OPTIMUM, color="k", ls="--", lw=0.8, label="optimum 7.93")
-    ax.set_xlabel("primitive steps")
-    ax.set_ylabel("greedy mean return, 300 starts (clipped at -50)")
-    ax.set_title("Taxi-v4: tabular vs neural MAXQ-Q")
-    ax.legend(loc="lower right")
+    if team:
+        spec = TEAM_ENVS[team]
+        ax.set_xlabel(spec["xlabel"])
+        ax.set_ylabel(spec["ylabel"])
+        ax.set_title(spec["title"])
+        ax.legend(loc="best")
+    else:
+        ax.axhline(OPTIMUM, color="k", ls="--", lw=0.8, label="optimum 7.93")
+        ax.set_xlabel("primitive steps")
+        ax.set_ylabel("greedy mean return, 300 starts (clipped at -50)")
+        ax.set_title("Taxi-v4: tabular vs neural MAXQ-Q")
+        ax.legend(loc="lower right")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -243,43 +333,71 @@ def bench_batched(steps: int, neural: dict, eps: tuple) -> None:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--env", default="taxi", choices=["taxi"])
+    ap.add_argument("--env", default="taxi", choices=["taxi", *TEAM_ENVS])
     ap.add_argument("--seeds", type=int, default=5)
-    ap.add_argument("--steps", type=int, default=20_000)
-    ap.add_argument("--every", type=int, default=1000)
+    ap.add_argument("--seed-start", type=int, default=0, help="seeds seed-start .. seed-start + seeds - 1")
+    ap.add_argument("--steps", type=int, default=None, help="budget (Taxi 20,000 steps; trash / AGV: TEAM_ENVS)")
+    ap.add_argument("--every", type=int, default=None, help="evaluation interval (Taxi 1,000; trash / AGV: TEAM_ENVS)")
     ap.add_argument("--modes", default="tabular,neural")
     ap.add_argument("--neural", nargs="*", default=[], help="NeuralConfig overrides, key=value")
     ap.add_argument("--eps", type=float, nargs=3, default=EPSILON, metavar=("START", "END", "DECAY"))
     ap.add_argument("--workers", type=int, default=1)
-    ap.add_argument("--out", default="runs/ablate_taxi")
+    ap.add_argument("--out", default=None, help="default runs/ablate_<env>")
+    ap.add_argument("--img", default=None, help="also write the curves PNG here (e.g. docs/img/ablation_trash.png)")
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--bench-batched", action="store_true")
     ap.add_argument("--verbose", action="store_true")
+    ap.add_argument("--from-results", nargs="+", default=None, metavar="RESULTS_JSON",
+                    help="only write the table and curves of earlier (or interrupted) ablations, merged, "
+                         "into the first one's directory")
     args = ap.parse_args(argv)
+    if args.from_results:
+        results = [r for path in args.from_results for r in json.loads(Path(path).read_text())["runs"]]
+        md = table(results, len({r["seed"] for r in results}))
+        out = Path(args.from_results[0]).parent
+        (out / "table.md").write_text(md + "\n")
+        plot(results, out / "curves.png")
+        if args.img:
+            plot(results, Path(args.img))
+        print(md)
+        return 0
     neural = _parse_overrides(args.neural)
     if args.bench_batched:
         bench_batched(1500 if args.quick else 4000, neural, tuple(args.eps))
         return 0
+    team = args.env != "taxi"
+    if team:
+        spec = TEAM_ENVS[args.env]
+        steps, every = spec["quick"] if args.quick else (spec["budget"], spec["every"])
+    else:
+        steps, every = (6000, 2000) if args.quick else (20_000, 1000)
     if args.quick:
-        args.seeds, args.steps, args.every = 2, 6000, 2000
+        args.seeds = 2
+    args.steps, args.every = args.steps or steps, args.every or every
     jobs = [
         {"mode": m, "seed": s, "steps": args.steps, "every": args.every, "neural": neural, "eps": list(args.eps),
-         "verbose": args.verbose}
-        for s in range(args.seeds)
+         "verbose": args.verbose, **({"env": args.env} if team else {})}
+        for s in range(args.seed_start, args.seed_start + args.seeds)
         for m in args.modes.split(",")
     ]
+    work = run_team if team else run_one
     t0 = time.perf_counter()
     if args.workers > 1:
         with ProcessPoolExecutor(args.workers) as ex:
-            results = list(ex.map(run_one, jobs))
-    else:
-        results = [run_one(j) for j in jobs]
-    out = Path(args.out)
+            results = list(ex.map(work, jobs))
+    out = Path(args.out or f"runs/ablate_{args.env}")
     out.mkdir(parents=True, exist_ok=True)
+    if args.workers <= 1:
+        results = []
+        for j in jobs:  # results so far survive an interrupted ablation
+            results.append(work(j))
+            (out / "results.json").write_text(json.dumps({"args": vars(args), "runs": results}, indent=1))
     md = table(results, args.seeds)
     (out / "results.json").write_text(json.dumps({"args": vars(args), "runs": results}, indent=1))
     (out / "table.md").write_text(md + "\n")
     plot(results, out / "curves.png")
+    if args.img:
+        plot(results, Path(args.img))
     print(md)
     print(f"\n{len(jobs)} runs in {time.perf_counter() - t0:.0f} s; wrote {out}/curves.png, table.md, results.json")
     return 0

@@ -174,6 +174,8 @@ def _bad_cases(base: Path, good_run: Path) -> dict:
         "missing config file": train("missing", config=str(base / "nope.yaml")),
         "unparsable yaml": train("yaml", config=str(bad_yaml)),
         "coop on one robot": train("coop1", "env.kwargs.n_robots=1", config=trash_coop),
+        "unknown neural key in tabular mode": train("neural_key", "neural.hiden=[8]"),
+        "NaN neural value": train("neural_nan", "neural.lr=.nan"),
         "out is not empty": (["train", TAXI, *TINY, "--out", nonempty], None),
         "out is a file": (["train", TAXI, *TINY, "--out", a_file], None),
         "out cannot be created": (["train", TAXI, *TINY, "--out", a_file / "run"], a_file / "run"),

@@ -74,6 +74,25 @@ def assert_same_values(tab: MaxQQ, neu: NeuralMaxQ) -> int:
     return n
 
 
+def run_lockstep(world, tab_team, neu_team, episodes: int) -> int:
+    """Drive a tabular and a neural team through the same episodes of ``world``, asserting at
+    every step that they choose the same joint action; returns the number of steps."""
+    steps = 0
+    for ep in range(episodes):
+        obs, _ = world.reset(seed=ep)
+        tab_team.reset(), neu_team.reset()
+        while True:
+            acts = tab_team.act(obs)
+            assert neu_team.act(obs) == acts, f"teams diverged at step {steps}"
+            obs, r, term, trunc, info = world.step(acts)
+            tab_team.observe(r, obs, term, trunc, events=info["events"])
+            neu_team.observe(r, obs, term, trunc, events=info["events"])
+            steps += 1
+            if term or trunc:
+                break
+    return steps
+
+
 def test_taxi_lockstep_and_equal_values():
     h = taxi_hierarchy()
     features = exact_one_hot(h, range(N_STATES))
@@ -156,20 +175,7 @@ def test_trash_joint_level_context_equal():
         agents.append(NeuralMaxQ(h, features=features, config=TABULAR_EQUIVALENT, alpha=0.5, gamma=1.0, epsilon=eps,
                                  rng=rngs[j], joint_levels=1, context=context_of(j)))
     neu_team = Team(agents)
-    steps = 0
-    for ep in range(15):
-        obs, _ = world.reset(seed=ep)
-        tab_team.reset(), neu_team.reset()
-        while True:
-            acts = tab_team.act(obs)
-            assert neu_team.act(obs) == acts, f"teams diverged at step {steps}"
-            obs1, r, term, trunc, info = world.step(acts)
-            tab_team.observe(r, obs1, term, trunc, events=info["events"])
-            neu_team.observe(r, obs1, term, trunc, events=info["events"])
-            obs = obs1
-            steps += 1
-            if term or trunc:
-                break
+    steps = run_lockstep(world, tab_team, neu_team, episodes=15)
     assert steps > 200
     joint = 0
     for tab, neu in zip(tab_team.agents, agents):

@@ -9,19 +9,17 @@ import numpy as np
 import pytest
 import torch
 
-from deepmaxq.envs.taxi.hierarchy import N_STATES, taxi_hierarchy
+from deepmaxq.envs.taxi.hierarchy import N_STATES, TAXI_CARDINALITIES, taxi_features, taxi_hierarchy
 from deepmaxq.errors import ConfigError
 from deepmaxq.learners.maxq import EpsilonSchedule
 from deepmaxq.learners.neural_maxq import NeuralConfig, NeuralMaxQ, build_neural_maxq
 from deepmaxq.values.features import (
-    TAXI_CARDINALITIES,
     Joint,
     KeyIndex,
     OneHot,
     Values,
     exact_one_hot,
     infer_factored,
-    taxi_features,
 )
 
 SMALL = dict(hidden=(16,), batch_size=16, learning_starts=50, target_every=25, buffer_size=5000)
@@ -99,6 +97,8 @@ def test_replay_contents_and_shapes():
     agent = make(gamma=gamma, eps=(1.0, 1.0, 1.0), learning_starts=10**9)  # random walk, never train
     steps = run_episodes(agent, 3)
     v = agent.values
+    assert len(agent.leaf_buffer) == 0  # samples wait for the next gradient step ...
+    agent.flush_replay()  # ... or a flush, in one write per buffer
     assert len(agent.leaf_buffer) == steps
     leaf = agent.leaf_buffer[:]
     assert leaf["start"].shape == (steps, 2) and leaf["reward"].shape == (steps,)
@@ -110,12 +110,12 @@ def test_replay_contents_and_shapes():
         td = buf[:]
         n = len(buf)
         assert td["start"].shape == (n, 2) and td["start"].dtype == torch.long
-        assert td["next_view"].shape == (n, v.W) and td["next_view"].dtype == torch.long
+        assert td["next_view"].shape == (n, v.W) and td["next_view"].dtype == torch.int32
         assert td["discount"].shape == td["terminal"].shape == td["pseudo_reward"].shape == (n,)
         # every sample belongs to a Q node of this task, and its key row is that Q node's
         qs = td["start"][:, 0].tolist()
         assert {v.qnodes[q][0] for q in qs} == {nid}
-        assert all(v.q_keys[r][0] == q for q, r in td["start"].tolist())
+        assert all(v.q_bank.keys[r][0] == q for q, r in td["start"].tolist())
         # a child ending the task leaves no next state to bootstrap from
         assert (td["next_view"][td["terminal"]] == 0).all()
         # discounts are gamma^N for N = steps from each visited state to the child's end
@@ -167,6 +167,7 @@ def test_checkpoint_resume_equals_uninterrupted_run():
         assert torch.equal(pa, pb), name
     for pa, pb in zip(a.values.target.parameters(), b.values.target.parameters()):
         assert torch.equal(pa, pb)
+    a.flush_replay(), b.flush_replay()
     for nid in a.buffers:
         assert len(a.buffers[nid]) == len(b.buffers[nid])
     assert torch.equal(a.leaf_buffer[:]["start"], b.leaf_buffer[:]["start"])

@@ -6,10 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from deepmaxq.envs.taxi.hierarchy import taxi_hierarchy
+from deepmaxq.envs.taxi.hierarchy import taxi_features, taxi_hierarchy
 from deepmaxq.learners.maxq import EpsilonSchedule
 from deepmaxq.learners.neural_maxq import NeuralConfig, NeuralMaxQ
-from deepmaxq.values.features import taxi_features
 from taxi_util import STARTS, rollout, taxi_P, train_on_gym
 
 OPTIMUM = 7.93

@@ -329,7 +329,7 @@ def test_neural_taxi_resumes_exactly_mid_episode(tmp_path):
     from deepmaxq.experiments.drivers import GymDriver, plain
     from deepmaxq.learners.maxq import EpsilonSchedule
     from deepmaxq.learners.neural_maxq import NeuralConfig, NeuralMaxQ
-    from deepmaxq.values.features import taxi_features
+    from deepmaxq.envs.taxi.hierarchy import taxi_features
 
     def make():
         h = taxi_hierarchy()

@@ -37,7 +37,7 @@ class Domain:
     budget_key: str = "steps"
     kwargs_allowed: frozenset = field(default_factory=frozenset)
     run_rule: Callable | None = None  # fixed policies: evaluate the rule a config names
-    features: Callable | None = None  # features(hierarchy, kwargs) -> FeatureMap, for mode=neural
+    features: Callable | None = None  # features(hierarchy, kwargs, joint_levels) -> FeatureMap, for mode=neural
 
 
 def format_trace(events: list, indent: int = 0) -> list[str]:
@@ -112,7 +112,7 @@ def _taxi_evaluate(agent, kwargs: dict, cfg) -> dict:
 
 
 def _taxi_features(hierarchy):
-    from deepmaxq.values.features import taxi_features
+    from deepmaxq.envs.taxi.hierarchy import taxi_features
 
     return taxi_features(hierarchy)
 
@@ -157,6 +157,12 @@ def _trash_hierarchy(kwargs: dict):
     from deepmaxq.envs.trash.hierarchy import trash_hierarchy
 
     return trash_hierarchy(result_abstraction=kwargs.get("result_abstraction", True))
+
+
+def _trash_features(hierarchy, kwargs: dict, joint_levels: int):
+    from deepmaxq.envs.trash.features import trash_features
+
+    return trash_features(hierarchy, _trash_world(kwargs), joint_levels=joint_levels, n_agents=kwargs.get("n_robots", 2))
 
 
 def _trash_starts(kwargs: dict) -> list:
@@ -241,6 +247,12 @@ def _agv_hierarchy(kwargs: dict):
     return agv_hierarchy(_agv_config(kwargs))
 
 
+def _agv_features(hierarchy, kwargs: dict, joint_levels: int):
+    from deepmaxq.envs.agv.features import agv_features
+
+    return agv_features(hierarchy, _agv_config(kwargs), joint_levels=joint_levels)
+
+
 EVAL_SEED = 1_000_003  # evaluation horizons use their own arrival stream, apart from training's
 
 
@@ -309,7 +321,7 @@ DOMAINS: dict[str, Domain] = {
         _taxi_trace,
         learners=("maxq", "flat_q"),
         kwargs_allowed=frozenset({"is_rainy", "fickle_passenger"}),
-        features=lambda h, kw: _taxi_features(h),
+        features=lambda h, kw, levels: _taxi_features(h),
     ),
     "trash": Domain(
         "trash",
@@ -321,6 +333,7 @@ DOMAINS: dict[str, Domain] = {
         learners=("maxq", "flat_q", "coop", "selfish"),
         n_agents=lambda kw: kw.get("n_robots", 2),
         kwargs_allowed=frozenset({"n_robots", "max_steps", "result_abstraction"}),
+        features=_trash_features,
     ),
     "agv": Domain(
         "agv",
@@ -334,11 +347,13 @@ DOMAINS: dict[str, Domain] = {
         budget_key="sim_time",
         kwargs_allowed=_agv_fields(),
         run_rule=_agv_rule,
+        features=_agv_features,
     ),
 }
 
 
 def get_domain(name: str) -> Domain:
+    """The registered domain ``name`` (ConfigError listing the known ones)."""
     try:
         return DOMAINS[name]
     except KeyError:
@@ -374,8 +389,11 @@ def check_config(cfg) -> None:
 
         if cfg.learner.rule not in RULES:
             raise ConfigError(f"config key 'learner.rule': {cfg.learner.rule!r} is not a rule (allowed: {', '.join(RULES)})")
-    if cfg.mode == "neural" and cfg.learner.name != "maxq":
-        raise ConfigError("config key 'mode': neural mode runs the single-agent maxq learner so far")
+    from deepmaxq.learners.neural_config import neural_config
+
+    neural_config(cfg.neural)  # checked in tabular mode too: a typo there is not silently ignored
+    if cfg.mode == "neural" and cfg.learner.name not in ("maxq", "coop", "selfish"):
+        raise ConfigError(f"config key 'mode': neural mode runs the MAXQ learners (maxq, coop, selfish), not {cfg.learner.name}")
     if cfg.mode == "neural" and dom.features is None:
         raise ConfigError(f"config key 'mode': {dom.name} has no feature encoders for neural mode yet")
 

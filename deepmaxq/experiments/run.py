@@ -49,6 +49,11 @@ def build_agent(cfg: RunConfig, rng: np.random.Generator):
         return Team([FlatQ(actions, rng=r, **common) for r in rng.spawn(n)])
     hierarchy = dom.hierarchy(cfg.env.kwargs)
     if lc.name in ("coop", "selfish"):
+        levels = lc.joint_levels if lc.name == "coop" else 0
+        extra = {}
+        if cfg.mode == "neural":
+            extra = dict(mode="neural", features=dom.features(hierarchy, cfg.env.kwargs, levels), neural=cfg.neural,
+                          seed=cfg.seed)
         return maxq_team(
             hierarchy,
             n,
@@ -58,12 +63,13 @@ def build_agent(cfg: RunConfig, rng: np.random.Generator):
             joint_context=lc.joint_context,
             leaf_alpha=lc.leaf_alpha,
             rng=rng,
+            **extra,
             **common,
         )
     if cfg.mode == "neural":
         from deepmaxq.learners.neural_maxq import build_neural_maxq
 
-        encoder = dom.features(hierarchy, cfg.env.kwargs)
+        encoder = dom.features(hierarchy, cfg.env.kwargs, 0)
         agent = build_neural_maxq(hierarchy, encoder=encoder, neural=cfg.neural, seed=cfg.seed, rng=rng, **common)
     else:
         agent = MaxQQ(hierarchy, rng=rng, leaf_alpha=lc.leaf_alpha, **common)
@@ -108,11 +114,13 @@ class _Logger:
 
 
 def default_run_dir(cfg: RunConfig) -> Path:
+    """``runs/<env>__<learner>__<mode>__seed<k>__<time>``."""
     stamp = time.strftime("%Y%m%d-%H%M%S")
     return Path("runs") / f"{cfg.env.id}__{cfg.learner.name}__{cfg.mode}__seed{cfg.seed}__{stamp}"
 
 
 def prepare_run_dir(out: Path) -> Path:
+    """Create the run directory (RunDirError if it exists and is not empty, or cannot be made)."""
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise RunDirError(f"run directory {str(out)!r} exists and is not a directory")
@@ -336,6 +344,7 @@ def _write_summary(run_dir: Path, cfg: RunConfig, body: dict) -> dict:
 
 
 def read_run_config(run_dir: Path) -> RunConfig:
+    """The resolved config of a run directory (:class:`RunDirError` if it is not a run)."""
     run_dir = Path(run_dir)
     if not run_dir.is_dir():
         raise RunDirError(f"{str(run_dir)!r} is not a directory")
@@ -356,6 +365,7 @@ def load(run_dir: str | Path):
 
 
 def evaluate(run_dir: str | Path) -> dict:
+    """Greedy evaluation of a run's trained agent: the summary's ``eval`` dict (what ``deepmaxq eval`` prints)."""
     agent = load(run_dir)
     cfg = agent.config
     return get_domain(cfg.env.id).evaluate(agent, cfg.env.kwargs, cfg)

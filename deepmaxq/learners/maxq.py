@@ -367,12 +367,38 @@ class MaxQQ:
     def _update(
         self, frame: Frame, depth: int, s1, done: bool, ctx_end, events: frozenset = frozenset(), terminated: bool = False
     ) -> None:
-        """SMDP update of C and C~ at frame's Q node, for every state its child visited."""
-        nid, slot = frame.node, frame.slot
+        """Frame's child ended in s1: the SMDP sample of its Q node, for every state it visited.
+
+        The end-of-subtask rules live here once; how a sample is applied (a table update
+        now, or a replay transition) is :meth:`_apply_sample`'s business."""
+        pseudo = self._terminal_pseudo(frame.node, s1, events, terminated) if done else None
+        self._apply_sample(frame.node, frame.slot, depth, self._visited(frame, depth), s1, ctx_end, pseudo)
+
+    def _terminal_pseudo(self, nid: int, s1, events: frozenset, terminated: bool) -> float:
+        """R~_i(s') where task i ended in s'. The episode's end is an absorbing state: no
+        pseudo-reward there (as in the solver)."""
+        return 0.0 if terminated else self.nodes[nid].pseudo_reward(s1, events)
+
+    def _visited(self, frame: Frame, depth: int):
+        """``(Q-node key of s_k, g_k)`` for every state s_k the frame's child visited, newest
+        first (all-states updating); ``g_k`` is the discount from s_k to the child's end.
+        At joint depths the key carries the others' subtasks *at s_k*."""
+        key_of = self.nodes[frame.node].slots[frame.slot].key
+        joint = depth < self.joint_levels
+        traj_s, traj_g, traj_c = self.traj_s, self.traj_g, self.traj_c
+        g = 1.0
+        for i in range(len(traj_s) - 1, frame.child_start - self.offset - 1, -1):
+            g *= traj_g[i]
+            key = key_of(traj_s[i])
+            yield ((key, traj_c[i][depth]) if joint else key), g
+
+    def _apply_sample(self, nid: int, slot: int, depth: int, visited, s1, ctx_end, pseudo: float | None) -> None:
+        """Tabular SMDP update of C and C~ at Q node (nid, slot). ``pseudo`` is R~_i(s') when
+        task nid ended in s1 (targets 0 and R~), None when it goes on (bootstrap from the
+        greedy child in s1 under the joint context ``ctx_end``)."""
         vals = self.values
-        if done:
-            # The episode's end is an absorbing state: no pseudo-reward there (as in the solver).
-            tgt_c, tgt_ct = 0.0, 0.0 if terminated else self.nodes[nid].pseudo_reward(s1, events)
+        if pseudo is not None:
+            tgt_c, tgt_ct = 0.0, pseudo
         else:
             best = self._greedy(nid, s1, depth, ctx_end)
             if best is None:  # nothing can run in s1 under this task: no sample to learn from
@@ -384,15 +410,7 @@ class MaxQQ:
         Ct = vals.Ct[nid][slot]
         separate = Ct is not C
         alpha, init = self.alpha, vals.init
-        key_of = self.nodes[nid].slots[slot].key
-        joint = depth < self.joint_levels
-        traj_s, traj_g, traj_c = self.traj_s, self.traj_g, self.traj_c
-        g = 1.0
-        for i in range(len(traj_s) - 1, frame.child_start - self.offset - 1, -1):
-            g *= traj_g[i]
-            key = key_of(traj_s[i])
-            if joint:
-                key = (key, traj_c[i][depth])
+        for key, g in visited:
             C[key] = (1.0 - alpha) * C.get(key, init) + alpha * g * tgt_c
             if separate:
                 Ct[key] = (1.0 - alpha) * Ct.get(key, init) + alpha * g * tgt_ct

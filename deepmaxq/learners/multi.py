@@ -9,6 +9,11 @@
   the start and bootstraps from the others' subtasks at the end (``MaxQQ.observe``).
 * ``selfish`` — the same hierarchy and learner, no knowledge of the others at all.
 
+Either kind runs tabular members (:class:`MaxQQ`) or neural ones
+(:class:`~deepmaxq.learners.neural_maxq.NeuralMaxQ`, ``mode="neural"``): at the joint levels
+a neural member's Q-node input adds a one-hot of the others' subtasks (its feature map's
+``Joint`` encoders), the same context the tabular member keys its tables with.
+
 Choice the paper leaves open: what ``a^-k`` is while agent k is between two subtasks (it has
 ended one and not yet chosen the next, e.g. when several agents decide at the same instant
 and are served in index order). We use the subtask k *last started* at that level, and a
@@ -23,6 +28,7 @@ from typing import Sequence
 
 import numpy as np
 
+from deepmaxq.errors import ConfigError
 from deepmaxq.hierarchy import Hierarchy
 from deepmaxq.learners.maxq import EpsilonSchedule, MaxQQ
 from deepmaxq.values.tabular import TabularValues
@@ -55,6 +61,7 @@ class Team:
 
     @property
     def training(self) -> bool:
+        """Whether the agents learn and explore (set it to switch every agent)."""
         return self.agents[0].training
 
     @training.setter
@@ -63,6 +70,7 @@ class Team:
             a.training = flag
 
     def reset(self) -> None:
+        """Start of an episode for every agent."""
         for a in self.agents:
             a.reset()
 
@@ -70,25 +78,46 @@ class Team:
         """The subtask each agent runs below ``depth`` now."""
         return [a.current_subtask(depth) for a in self.agents]
 
+    def metrics(self) -> dict[str, float]:
+        """Neural members' scalars, each tag suffixed ``/agent<k>`` (``losses/Root/agent0``),
+        plus the team's ``charts/updates_per_s`` (all members' gradient steps per second of
+        their training time). Empty for tabular members."""
+        out: dict[str, float] = {}
+        grad_steps = train_time = 0.0
+        for k, a in enumerate(self.agents):
+            if not hasattr(a, "metrics"):
+                continue
+            out.update({f"{tag}/agent{k}": v for tag, v in a.metrics().items()})
+            grad_steps += a.grad_steps
+            train_time += a.train_time
+        if out:
+            out["charts/updates_per_s"] = grad_steps / train_time if train_time > 0 else 0.0
+        return out
+
     def num_values(self) -> int:
+        """Values stored by the team (shared tables counted once)."""
         if self.share_tables:
             return self.agents[0].num_values()
         return sum(a.num_values() for a in self.agents)
 
     def episode_state(self) -> list:
+        """Every agent's in-episode state, to set aside around an evaluation."""
         return [a.episode_state() for a in self.agents]
 
     def set_episode_state(self, states: Sequence) -> None:
+        """Restore what :meth:`episode_state` returned."""
         for a, s in zip(self.agents, states):
             a.set_episode_state(s)
 
     def state_dict(self) -> dict:
+        """Every agent's learner state (shared tables once), for checkpoints."""
         if self.share_tables:
             own = [{k: v for k, v in a.state_dict().items() if k != "values"} for a in self.agents]
             return {"shared": self.agents[0].state_dict(), "decisions": [a.decisions for a in self.agents], "own": own}
         return {"agents": [a.state_dict() for a in self.agents]}
 
     def load_state_dict(self, state: dict) -> None:
+        """Restore what :meth:`state_dict` returned."""
         if self.share_tables:
             self.agents[0].load_state_dict(state["shared"])
             for k, (a, d) in enumerate(zip(self.agents, state["decisions"])):
@@ -119,6 +148,10 @@ def maxq_team(
     cache_keys: bool = True,
     joint_context: str = "multiset",
     leaf_alpha: str | None = None,
+    mode: str = "tabular",
+    features=None,
+    neural=None,
+    seed: int = 0,
 ) -> Team:
     """``n_agents`` MAXQ-Q learners over one hierarchy: ``coop`` (joint levels) or ``selfish``.
 
@@ -128,15 +161,27 @@ def maxq_team(
     observations never name the others, which agent runs which subtask carries nothing the
     multiset does not, and the table over contexts shrinks (4 AGVs, 9 top-level subtasks:
     from 9^3 = 729 contexts to 165).
+
+    ``mode="neural"``: members are :class:`~deepmaxq.learners.neural_maxq.NeuralMaxQ` over
+    ``features`` (a :class:`~deepmaxq.values.features.FeatureMap` whose joint-level encoders
+    take the context, e.g. ``deepmaxq.envs.trash.features.trash_features``) with the
+    ``neural`` config (a ``NeuralConfig`` or its dict); member j's torch generator is seeded
+    from ``(seed, j)``. ``leaf_alpha`` is tabular only (a network regresses V(a, s) on the
+    rewards, which is a mean already); ``share_tables`` is tabular only.
     """
     if joint_context not in ("ordered", "multiset"):
         raise ValueError(f"joint_context must be 'ordered' or 'multiset', got {joint_context!r}")
     if kind not in KINDS:
         raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
+    if mode not in ("tabular", "neural"):
+        raise ValueError(f"mode must be 'tabular' or 'neural', got {mode!r}")
+    if mode == "neural" and share_tables:
+        raise ConfigError("config key 'learner.share_tables': shared tables are for the tabular mode only")
     levels = joint_levels if kind == "coop" else 0
     rngs = (rng if rng is not None else np.random.default_rng(0)).spawn(n_agents)
     shared = TabularValues(hierarchy, init) if share_tables else None
     agents: list[MaxQQ] = []
+    common = dict(alpha=alpha, gamma=gamma, epsilon=epsilon, joint_levels=levels, cache_keys=cache_keys)
 
     def context_of(j: int):
         """What agent j knows of the others: the subtask each last started at each joint level."""
@@ -148,19 +193,15 @@ def maxq_team(
         return context
 
     for j in range(n_agents):
-        agents.append(
-            MaxQQ(
-                hierarchy,
-                alpha=alpha,
-                gamma=gamma,
-                epsilon=epsilon,
-                rng=rngs[j],
-                init=init,
-                leaf_alpha=leaf_alpha,
-                joint_levels=levels,
-                context=context_of(j) if levels else None,
-                cache_keys=cache_keys,
-                values=shared,
-            )
-        )
+        context = context_of(j) if levels else None
+        if mode == "neural":
+            from deepmaxq.learners.neural_maxq import build_neural_maxq
+
+            member_seed = int(np.random.SeedSequence((seed, j)).generate_state(1)[0])
+            agent = build_neural_maxq(hierarchy, encoder=features, neural=neural, init=init, rng=rngs[j],
+                                      seed=member_seed, context=context, **common)
+        else:
+            agent = MaxQQ(hierarchy, rng=rngs[j], init=init, leaf_alpha=leaf_alpha, context=context, values=shared,
+                          **common)
+        agents.append(agent)
     return Team(agents, shared=share_tables)

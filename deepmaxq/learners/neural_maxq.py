@@ -14,7 +14,7 @@ what changes is where the values come from and how the SMDP updates are applied:
   Q node reachable from i, with the joint context at the end, see
   :mod:`deepmaxq.values.neural`). At joint levels the key of ``s_k`` is ``(key, context at
   s_k)`` and the view of ``s'`` is built with the context at the end, so both contexts
-  travel with the sample as interned key rows (``values.q_keys[row]`` decodes them);
+  travel with the sample as interned key rows (``values.q_bank.keys[row]`` decodes them);
 * a gradient step samples a minibatch from every task's buffer and computes the targets
   with the target networks, exactly the tabular equations::
 
@@ -22,7 +22,7 @@ what changes is where the values come from and how the SMDP updates are applied:
       y   = g * (0                      if terminal else V(a*, s') + C (i, s', a*))
       y~  = g * (R~_i(s')               if terminal else V(a*, s') + C~(i, s', a*))
 
-  (R~ is 0 where the episode itself ended: an absorbing state, as in ``MaxQQ._update``),
+  (R~ is 0 where the episode itself ended: an absorbing state, ``MaxQQ._terminal_pseudo``),
 
   where ``V(a', s')`` of a composite child is evaluated through the graph for the whole
   minibatch at once (``NeuralValues.evaluate``), then regresses ``C(i, s_k, a)`` on ``y``
@@ -39,7 +39,7 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict
 from typing import Any, Callable, Hashable, Mapping
 
 import numpy as np
@@ -51,129 +51,13 @@ from torchrl.data import LazyTensorStorage, RandomSampler, TensorDictReplayBuffe
 from deepmaxq.errors import ConfigError, HierarchyError
 from deepmaxq.hierarchy import Hierarchy
 from deepmaxq.learners.maxq import EpsilonSchedule, Frame, MaxQQ
+from deepmaxq.learners.neural_config import NeuralConfig, neural_config
 from deepmaxq.values.features import Encoder, FeatureMap, factored_one_hot
 from deepmaxq.values.neural import NeuralValues
 
 logging.getLogger("torchrl").setLevel(logging.WARNING)  # LazyTensorStorage logs every init at INFO
 
-_DTYPES = {"float32": torch.float32, "float64": torch.float64}
-
-
-@dataclass
-class NeuralConfig:
-    """Hyperparameters of the neural mode (the ``neural:`` section of a config).
-
-    The defaults were chosen on Taxi-v4 (gamma = 1, epsilon per node ``(1.0, 0.05, 100)``):
-    all of 5 seeds had an exactly optimal greedy policy (7.93) from 8,000 primitive steps
-    on; 10,000 is the budget we recommend (``scripts/ablate_tabular_neural.py``).
-    """
-
-    # ---- model
-    hidden: tuple[int, ...] = (64,)
-    """Hidden widths of each Q node's MLP (C and C~ outputs). ``()`` = a linear layer."""
-    leaf_hidden: tuple[int, ...] | None = ()
-    """Hidden widths of each primitive's MLP for V(a, s); None = same as ``hidden``.
-    Default linear: V(a, s) is an expected one-step reward over a small abstracted key."""
-    activation: str = "tanh"
-    """Hidden-layer nonlinearity: ``tanh`` or ``relu``. See ``bias`` for why tanh."""
-    bias: bool = False
-    """Biases in every layer. Default off, with tanh: over one-hot features the hidden
-    vectors of two keys with no component in common are then uncorrelated (tanh is odd, and
-    no bias is shared), so a key the network has never been trained on keeps an output near
-    its init 0 -- optimistic, like the table's unvisited entries, so the greedy policy
-    still tries it. With ReLU or biases an untried key inherits the average of the trained
-    ones, and on Taxi 2 of 5 seeds got stuck: a never-tried direct move looked worse than a
-    detour, or a never-tried move into a wall looked good and the taxi bumped forever."""
-    output_init: float | None = 0.0
-    """Every network starts out constant at this value (last layer W = 0, b = value; without
-    biases, W = value) -- 0 is the tabular init (optimistic for negative rewards).
-    None: PyTorch's default init for the last layer too."""
-    dtype: str = "float32"
-    """``float32`` or ``float64`` (the equivalence test uses float64)."""
-    batched: bool = True
-    """All Q nodes' MLPs as one stacked ensemble evaluated in one batched pass (True), or a
-    Python loop over separate per-node networks and per-task updates (False; same maths)."""
-    # ---- optimisation
-    optimizer: str = "adam"
-    """``adam`` or ``sgd`` (plain SGD, no momentum)."""
-    lr: float | None = 2e-3
-    """Learning rate; None = the learner's tabular ``alpha``."""
-    lr_end: float | None = None
-    """Anneal the learning rate linearly to this value over ``lr_decay_steps`` gradient
-    steps (then keep it); None = constant. Late in training this damps the noise that makes
-    a greedy policy flip between near-equal moves."""
-    lr_decay_steps: int = 10_000
-    """Gradient steps of the linear learning-rate anneal."""
-    loss: str = "huber"
-    """``huber`` (smooth L1 with ``huber_delta``) or ``mse`` (``0.5 (y - pred)^2``)."""
-    huber_delta: float = 1.0
-    """Huber threshold."""
-    max_grad_norm: float | None = None
-    """Clip each Q node's / primitive's gradient norm separately; None = no clipping."""
-    # ---- replay and schedule
-    replay: bool = True
-    """Learn from replay buffers (True) or online: each transition once, in order, at the
-    moment the tabular learner would update (False; ``batch_size`` is then 1)."""
-    buffer_size: int = 50_000
-    """Capacity of each task's replay buffer and of the primitive buffer (transitions)."""
-    batch_size: int = 64
-    """Minibatch drawn (uniformly, with replacement) from *each* buffer per gradient step."""
-    learning_starts: int = 500
-    """Primitive steps before the first gradient step."""
-    train_every: int = 1
-    """Primitive steps between gradient steps."""
-    updates_per_step: int = 1
-    """Gradient steps each time training is due."""
-    target_every: int = 100
-    """Gradient steps between target-network updates; 0 = no target networks (targets from
-    the online networks)."""
-    tau: float = 1.0
-    """Target update ``theta' <- tau theta + (1 - tau) theta'``: 1.0 = hard copy, < 1 = soft."""
-    all_states: bool = True
-    """All-states updating: a completed child execution yields one sample per state it
-    visited (Dietterich's MAXQ-Q), not only for the state it started in."""
-    # ---- process
-    num_threads: int | None = 1
-    """torch intra-op threads, set for the process when the learner is built. The per-node
-    networks are tiny: one thread is fastest, and on a busy machine several threads
-    spin-waiting on each other made a training step up to 30x slower. None = leave as is."""
-
-    def validate(self) -> None:
-        """Raise :class:`ConfigError` (one clear line) on a bad value."""
-        try:
-            self._validate()
-        except (TypeError, ValueError) as e:
-            if isinstance(e, ConfigError):
-                raise
-            raise ConfigError(f"neural: bad value ({e})") from None
-
-    def _validate(self) -> None:
-        def bad(msg: str):
-            raise ConfigError(f"neural: {msg}")
-
-        if self.activation not in ("relu", "tanh"):
-            bad(f"activation must be relu or tanh, got {self.activation!r}")
-        if self.dtype not in _DTYPES:
-            bad(f"dtype must be float32 or float64, got {self.dtype!r}")
-        if self.optimizer not in ("adam", "sgd"):
-            bad(f"optimizer must be adam or sgd, got {self.optimizer!r}")
-        if self.loss not in ("huber", "mse"):
-            bad(f"loss must be huber or mse, got {self.loss!r}")
-        for name in ("buffer_size", "batch_size", "train_every", "updates_per_step"):
-            if int(getattr(self, name)) < 1:
-                bad(f"{name} must be >= 1")
-        if self.learning_starts < 0 or self.target_every < 0:
-            bad("learning_starts and target_every must be >= 0")
-        if not 0.0 < self.tau <= 1.0:
-            bad("tau must be in (0, 1]")
-        if self.num_threads is not None and int(self.num_threads) < 1:
-            bad("num_threads must be >= 1 or None")
-        if self.lr is not None and self.lr <= 0:
-            bad("lr must be > 0")
-        if self.lr_end is not None and (self.lr_end <= 0 or int(self.lr_decay_steps) < 1):
-            bad("lr_end must be > 0 and lr_decay_steps >= 1")
-        if any(int(w) < 1 for w in self.hidden) or any(int(w) < 1 for w in (self.leaf_hidden or ())):
-            bad("hidden widths must be >= 1")
+_DTYPES = {"float32": torch.float32, "float64": torch.float64}  # NeuralConfig.dtype -> torch
 
 
 def _loss(cfg: NeuralConfig, pred: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
@@ -258,6 +142,8 @@ class NeuralMaxQ(MaxQQ):
             for n in hierarchy.composites:
                 self.buffers[n.id] = self._make_buffer()
             self.leaf_buffer = self._make_buffer()
+        self._pending_leaf: list = []  # samples not yet in the buffers (flush_replay)
+        self._pending_q: dict[int, list] = {nid: [] for nid in self.buffers}
         # counters
         self.steps = 0  # primitive steps observed while training
         self.grad_steps = 0
@@ -301,15 +187,26 @@ class NeuralMaxQ(MaxQQ):
         ``depth``) through children that may start in ``s`` -- the nodes the tabular
         ``_evaluate(nid, s)`` would visit, and the set of nodes it covers. Memoised per
         (state, context) with ``cache_keys``; a later request extends the same view."""
-        v = self.values
         entry = self._views.get((s, ctx)) if self.cache_keys else None
         if entry is None:
-            entry = (np.zeros(v.W, dtype=np.int64), set())
+            entry = (np.zeros(self.values.W, dtype=np.int32), set())
             if self.cache_keys:
                 self._views[(s, ctx)] = entry
-        arr, done = entry
-        if nid in done:
-            return entry
+        if nid not in entry[1]:
+            self._fill_view(*entry, s, ctx, nid, depth)
+        return entry
+
+    def _own_view(self, s, ctx: tuple, nid: int, depth: int) -> np.ndarray:
+        """A view of ``s`` covering ``nid``'s reachable nodes only, to store with a sample:
+        what a replay row holds must not depend on what the cache had covered before (a
+        resumed run starts with an empty cache). int32: replay holds one per sample."""
+        arr = np.zeros(self.values.W, dtype=np.int32)
+        self._fill_view(arr, set(), s, ctx, nid, depth)
+        return arr
+
+    def _fill_view(self, arr: np.ndarray, done: set, s, ctx: tuple, nid: int, depth: int) -> None:
+        """Write into ``arr`` the rows of every node reachable from ``nid`` not in ``done``."""
+        v = self.values
         Q, nodes = v.Q, self.nodes
         todo = [(nid, depth)]
         while todo:
@@ -319,14 +216,13 @@ class NeuralMaxQ(MaxQQ):
             done.add(n)
             if nodes[n].primitive:
                 p = v.pidx[n]
-                arr[2 * Q + p] = v.leaf_row(p, self._leaf_key(n, s))
+                arr[2 * Q + p] = v.leaf_bank.row(p, self._leaf_key(n, s))
                 continue
             for slot, child, key in self._info(n, s):
                 q = v.qidx[(n, slot)]
-                arr[q] = v.q_row(q, self._qkey(key, d, ctx))
+                arr[q] = v.q_bank.row(q, self._qkey(key, d, ctx))
                 arr[Q + q] = child
                 todo.append((child, d + 1))
-        return entry
 
     def _evaluation(self, s, ctx: tuple, nid: int, depth: int):
         """(view, evaluate(view)) for one state under the online networks, cached until the
@@ -368,62 +264,75 @@ class NeuralMaxQ(MaxQQ):
         """Primitive a ran in s with reward r: a sample for V(a, s) <- r."""
         v = self.values
         p = v.pidx[prim]
-        row = v.leaf_row(p, self._leaf_key(prim, s))
-        td = TensorDict(
-            {"start": torch.tensor([p, row]), "reward": torch.tensor(float(reward), dtype=self.dtype)},
-            batch_size=[],
-        )
+        item = (p, v.leaf_bank.row(p, self._leaf_key(prim, s)), float(reward))
         if self.cfg.replay:
-            self.leaf_buffer.add(td)
+            self._pending_leaf.append(item)
         else:
-            self._learn_online_leaf(td.unsqueeze(0))
+            self._learn_online_leaf(self._leaf_td([item]))
 
-    def _update(
-        self, frame: Frame, depth: int, s1, done: bool, ctx_end, events: frozenset = frozenset(), terminated: bool = False
-    ) -> None:
-        """Frame's child ended in s1: one sample per state it visited (its own discount).
-        Mirrors ``MaxQQ._update``: terminal for the task -> targets 0 (C) and R~_i(s') (C~),
-        except at the episode's end (an absorbing state: no pseudo-reward)."""
-        nid, slot = frame.node, frame.slot
+    def _leaf_td(self, items: list) -> TensorDict:
+        return TensorDict(
+            {
+                "start": torch.tensor([[p, r] for p, r, _ in items], dtype=torch.long),
+                "reward": torch.tensor([x for _, _, x in items], dtype=self.dtype),
+            },
+            batch_size=[len(items)],
+        )
+
+    def _q_td(self, items: list) -> TensorDict:
+        """Replay rows from completed child executions ``(q, rows, discounts, terminal,
+        R~, view of s')``, one row per visited state."""
+        n = [len(it[1]) for it in items]
+        return TensorDict(
+            {
+                "start": torch.tensor([[q, r] for q, rows, *_ in items for r in rows], dtype=torch.long),
+                "discount": torch.tensor([g for it in items for g in it[2]], dtype=self.dtype),
+                "terminal": torch.tensor([it[3] for it, k in zip(items, n) for _ in range(k)], dtype=torch.bool),
+                "pseudo_reward": torch.tensor([it[4] for it, k in zip(items, n) for _ in range(k)], dtype=self.dtype),
+                "next_view": torch.from_numpy(np.repeat(np.stack([it[5] for it in items]), n, axis=0)),
+            },
+            batch_size=[sum(n)],
+        )
+
+    def flush_replay(self) -> None:
+        """Write the samples gathered since the last gradient step into the replay buffers.
+        Writing them in one batch per buffer is several times cheaper than one TorchRL
+        ``add`` per sample, and the buffers' contents at every sampling are the same."""
+        if self._pending_leaf:
+            self.leaf_buffer.extend(self._leaf_td(self._pending_leaf))
+            self._pending_leaf = []
+        for nid, items in self._pending_q.items():
+            if items:
+                self.buffers[nid].extend(self._q_td(items))
+        self._pending_q = {nid: [] for nid in self.buffers}
+
+    def _visited(self, frame: Frame, depth: int):
+        """As :meth:`MaxQQ._visited`; with ``all_states=False`` only the start state."""
+        visited = super()._visited(frame, depth)
+        return visited if self.cfg.all_states else list(visited)[-1:]
+
+    def _apply_sample(self, nid: int, slot: int, depth: int, visited, s1, ctx_end, pseudo: float | None) -> None:
+        """One replay transition per visited state (its own discount), all sharing the view
+        of s1 the targets bootstrap from (the zero view where task nid ended in s1)."""
         v = self.values
+        done = pseudo is not None
         if done:
-            view1 = np.zeros(v.W, dtype=np.int64)
-            pseudo = 0.0 if terminated else self.nodes[nid].pseudo_reward(s1, events)
+            view1 = np.zeros(v.W, dtype=np.int32)
         else:
-            view1 = self._view(s1, ctx_end, nid, depth)[0]
+            view1 = self._own_view(s1, ctx_end, nid, depth)
             if not view1[self._qslots[nid]].any():  # nothing can run in s1 under this task
                 return
             pseudo = 0.0
-        q = v.qidx[(nid, slot)]
-        key_of = self.nodes[nid].slots[slot].key
-        joint = depth < self.joint_levels
-        traj_s, traj_g, traj_c = self.traj_s, self.traj_g, self.traj_c
         rows, gs = [], []
-        g = 1.0
-        for i in range(len(traj_s) - 1, frame.child_start - self.offset - 1, -1):
-            g *= traj_g[i]
-            if not self.cfg.all_states and i != frame.child_start - self.offset:
-                continue
-            key = key_of(traj_s[i])
-            if joint:
-                key = (key, traj_c[i][depth])
-            rows.append(v.q_row(q, key))
+        q = v.qidx[(nid, slot)]
+        for key, g in visited:
+            rows.append(v.q_bank.row(q, key))
             gs.append(g)
-        n = len(rows)
-        td = TensorDict(
-            {
-                "start": torch.tensor([[q, r] for r in rows], dtype=torch.long),
-                "discount": torch.tensor(gs, dtype=self.dtype),
-                "terminal": torch.full((n,), bool(done)),
-                "pseudo_reward": torch.full((n,), float(pseudo), dtype=self.dtype),
-                "next_view": torch.from_numpy(view1).unsqueeze(0).expand(n, v.W).clone(),
-            },
-            batch_size=[n],
-        )
+        item = (q, rows, gs, done, float(pseudo), view1)
         if self.cfg.replay:
-            self.buffers[nid].extend(td)
+            self._pending_q[nid].append(item)
         else:
-            self._learn_online(td)
+            self._learn_online(self._q_td([item]))
 
     # ================================================================= targets and losses
     def _targets(self, td: TensorDict, net) -> tuple[torch.Tensor, torch.Tensor]:
@@ -492,6 +401,7 @@ class NeuralMaxQ(MaxQQ):
     def train_step(self) -> None:
         """One gradient step on a minibatch from every non-empty buffer."""
         t0 = time.perf_counter()
+        self.flush_replay()
         ready = [(nid, b) for nid, b in self.buffers.items() if len(b) > 0]
         if not ready and len(self.leaf_buffer) == 0:
             return
@@ -575,6 +485,7 @@ class NeuralMaxQ(MaxQQ):
         per second of training time), ``charts/primitive_steps``.
         """
         out: dict[str, float] = {}
+        self.flush_replay()  # replay sizes count every sample seen
         if self._loss_acc is not None:
             node_loss, leaf_loss = self._loss_acc
             if node_loss is not None:
@@ -608,6 +519,8 @@ class NeuralMaxQ(MaxQQ):
         only, for ``torch.load(weights_only=True)``. The episode in progress is not kept
         (checkpoint between episodes, as for the tabular learner)."""
 
+        self.flush_replay()
+
         def rb_state(b: TensorDictReplayBuffer) -> dict:
             sd = b.state_dict()
             sd["_rng"] = None  # the learner's generator is saved once, below
@@ -631,6 +544,7 @@ class NeuralMaxQ(MaxQQ):
 
     def load_state_dict(self, state: dict) -> None:
         super().load_state_dict(state)
+        self._pending_leaf, self._pending_q = [], {nid: [] for nid in self.buffers}
         self.optimizer.load_state_dict(state["optimizer"])
         for name, sd in state["replay"].items():
             self.buffers[self.h.by_name[name].id].load_state_dict(sd)
@@ -643,26 +557,6 @@ class NeuralMaxQ(MaxQQ):
         self.samples_used, self.train_time = int(c["samples_used"]), float(c["train_time"])
         self.version += 1
         self._views.clear()
-
-
-def neural_config(neural: NeuralConfig | Mapping[str, Any] | None, **defaults) -> NeuralConfig:
-    """A :class:`NeuralConfig` from a config section (``dict``; unknown keys are an error)
-    or an instance; ``defaults`` fill keys the section does not set."""
-    if isinstance(neural, NeuralConfig):
-        cfg = neural
-    else:
-        raw = dict(defaults)
-        raw.update(dict(neural or {}))
-        names = {f.name for f in fields(NeuralConfig)}
-        unknown = sorted(set(raw) - names)
-        if unknown:
-            raise ConfigError(f"unknown config key 'neural.{unknown[0]}' (known: {', '.join(sorted(names))})")
-        for k in ("hidden", "leaf_hidden"):
-            if isinstance(raw.get(k), list):
-                raw[k] = tuple(raw[k])
-        cfg = NeuralConfig(**raw)
-    cfg.validate()
-    return cfg
 
 
 def build_neural_maxq(

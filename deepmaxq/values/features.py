@@ -18,8 +18,9 @@ Encoders here:
   subtasks at a joint level: one value, or a tuple of one per other agent).
 * :class:`Joint` -- ``(key, context) -> [base(key), context(context)]``.
 
-Builders: :func:`factored_one_hot` (cardinalities per Q node / primitive, e.g.
-:data:`TAXI_CARDINALITIES`), :func:`exact_one_hot` (enumerate a finite state space, apply
+Builders: :func:`traced_one_hot` (cardinalities traced through the abstractions for a
+MultiDiscrete observation: trash, AGV), :func:`factored_one_hot` (cardinalities per Q node / primitive, e.g.
+``deepmaxq.envs.taxi.hierarchy.TAXI_CARDINALITIES``), :func:`exact_one_hot` (enumerate a finite state space, apply
 every Q node's key function, index the distinct keys) and :func:`infer_factored`
 (cardinalities read off an enumerable state space).
 
@@ -206,7 +207,7 @@ def factored_one_hot(
     cardinalities: Mapping[str, Sequence[int] | int],
     *,
     joint_levels: int = 0,
-    context: Encoder | None = None,
+    context: Sequence[Encoder] | Encoder | None = None,
 ) -> FeatureMap:
     """Factored one-hot encoders from a table of cardinalities.
 
@@ -214,11 +215,13 @@ def factored_one_hot(
     ``"Navigate/North"`` covers every ``Navigate(t)``; a compiled name such as
     ``"Navigate(R)/North"`` overrides it) and by the primitive's name for V. A value is the
     cardinality of each key component (``()`` for the empty key). At joint levels each Q
-    node's encoder is ``Joint(OneHot(...), context)``.
+    node's encoder is ``Joint(OneHot(...), context)`` (``context``: one encoder for every
+    joint depth, or a sequence of one per depth).
     """
     joint = joint_nodes(hierarchy, joint_levels)
     if joint and context is None:
         raise ConfigError("joint levels need a context encoder (the other agents' subtasks)")
+    per_depth = context if isinstance(context, (list, tuple)) else [context] * joint_levels
     fm = FeatureMap()
     for n in hierarchy.composites:
         for s in n.slots:
@@ -226,7 +229,7 @@ def factored_one_hot(
             if cards is None:
                 raise ConfigError(f"no cardinalities for Q node {n.task}/{s.label}")
             enc: Encoder = OneHot(cards)
-            fm.qnodes[(n.id, s.index)] = Joint(enc, context) if n.id in joint else enc
+            fm.qnodes[(n.id, s.index)] = Joint(enc, per_depth[hierarchy.depth[n.id]]) if n.id in joint else enc
     for n in hierarchy.primitives:
         if n.name not in cardinalities:
             raise ConfigError(f"no cardinalities for primitive {n.name}")
@@ -308,30 +311,56 @@ def infer_factored(
     return factored_one_hot(hierarchy, table, joint_levels=joint_levels, context=context)
 
 
-#: Cardinalities of Dietterich's Taxi abstractions (``deepmaxq.envs.taxi.hierarchy``):
-#: taxi cell 25, passenger 5 (4 landmarks + in taxi), destination 4, Pickup's "legal"
-#: flag 2, Putdown's outcome 3. (Domain data: it belongs beside the hierarchy in
-#: ``envs/taxi/hierarchy.py``; kept here until the lead moves it.)
-TAXI_CARDINALITIES: dict[str, tuple] = {
-    "Root/Get": (5, 4),
-    "Root/Put": (),
-    "Get/Pickup": (25, 5),
-    "Get/Navigate(source)": (5,),
-    "Put/Putdown": (25, 4),
-    "Put/Navigate(destination)": (4,),
-    "Navigate/North": (25,),
-    "Navigate/South": (25,),
-    "Navigate/East": (25,),
-    "Navigate/West": (25,),
-    "North": (),
-    "South": (),
-    "East": (),
-    "West": (),
-    "Pickup": (2,),
-    "Putdown": (3,),
-}
+class _Tag(int):
+    """An observation entry that remembers its index (value 0), for :func:`traced_one_hot`."""
+
+    index: int
+
+    def __new__(cls, index: int):
+        t = super().__new__(cls, 0)
+        t.index = index
+        return t
 
 
-def taxi_features(hierarchy: Hierarchy) -> FeatureMap:
-    """Factored one-hot features for the Taxi hierarchy."""
-    return factored_one_hot(hierarchy, TAXI_CARDINALITIES)
+def traced_cardinalities(key_fn, nvec: Sequence[int]) -> tuple:
+    """The cardinality of each component of ``key_fn(s)``, for an observation ``s`` that is a
+    tuple of small ints with ``nvec[j]`` values in entry j: the key function is called once
+    on a tuple of index-tagged entries, and each component it returns is traced back to the
+    entry it copied (a bool it computed counts 2). A key that computes anything else from
+    the entries cannot be traced; give its cardinalities explicitly then."""
+    key = key_fn(tuple(_Tag(j) for j in range(len(nvec))))
+    comps = key if isinstance(key, tuple) else (key,)
+    cards = []
+    for c in comps:
+        if isinstance(c, _Tag):
+            cards.append(int(nvec[c.index]))
+        elif isinstance(c, (bool, np.bool_)):
+            cards.append(2)
+        else:
+            raise ConfigError(f"cannot trace key component {c!r}: not an observation entry or a bool")
+    return tuple(cards)
+
+
+def traced_one_hot(
+    hierarchy: Hierarchy,
+    nvec: Sequence[int],
+    *,
+    joint_levels: int = 0,
+    context: Sequence[Encoder] | Encoder | None = None,
+) -> FeatureMap:
+    """Factored one-hot features whose cardinalities are read off the hierarchy's own
+    abstractions (:func:`traced_cardinalities`) for observations with ``nvec`` values per
+    entry (a MultiDiscrete space), so they follow any change of an abstraction."""
+    table: dict[str, tuple] = {}
+    for n in hierarchy.composites:
+        for s in n.slots:
+            table[f"{n.name}/{s.label}"] = traced_cardinalities(s.key, nvec)
+    for n in hierarchy.primitives:
+        table[n.name] = traced_cardinalities(n.key, nvec)
+    return factored_one_hot(hierarchy, table, joint_levels=joint_levels, context=context)
+
+
+def joint_context_encoders(hierarchy: Hierarchy, joint_levels: int, n_others: int) -> list[Encoder]:
+    """At each joint depth, one-hot of the subtask each of the ``n_others`` other agents runs
+    there (``deepmaxq.learners.multi``'s context: a tuple, ordered or sorted)."""
+    return [Values(context_vocab(hierarchy, d), n=n_others) for d in range(joint_levels)]

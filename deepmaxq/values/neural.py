@@ -36,7 +36,6 @@ import copy
 import math
 from typing import Hashable, Sequence
 
-import numpy as np
 import torch
 from torch import nn
 
@@ -221,6 +220,56 @@ class Nets(nn.Module):
         self.leaf = cls(leaf_in, [1] * len(leaf_in), leaf_hidden, **kw)
 
 
+class KeyBank:
+    """Interned keys of one ensemble: each distinct (member, key) seen gets a row >= 1 of a
+    growing tensor holding its encoding (``encoders[member](key)``); row 0 is the all-zero
+    "absent" row. ``keys[row]`` decodes a row."""
+
+    def __init__(self, encoders: Sequence, dtype):
+        self.encoders = list(encoders)
+        self.dtype = dtype
+        self.width = max(e.dim for e in self.encoders)
+        self.reset()
+
+    def reset(self) -> None:
+        self.rows: dict[tuple[int, Hashable], int] = {}
+        self.keys: list[tuple[int, Hashable]] = [(-1, None)]
+        self.x = torch.zeros((64, self.width), dtype=self.dtype)
+
+    def encode(self, member: int, key: Hashable) -> torch.Tensor:
+        """``key``'s encoding for ``member``, zero-padded to the bank's width: ``(1, width)``."""
+        vec = self.encoders[member](key)
+        x = torch.zeros((1, self.width), dtype=self.dtype)
+        x[0, : len(vec)] = torch.as_tensor(vec, dtype=self.dtype)
+        return x
+
+    def row(self, member: int, key: Hashable) -> int:
+        """Row of ``member``'s ``key`` (encoded on first sight)."""
+        r = self.rows.get((member, key))
+        if r is None:
+            r = self.rows[(member, key)] = len(self.keys)
+            self.keys.append((member, key))
+            if r >= self.x.shape[0]:
+                self.x = torch.cat([self.x, torch.zeros_like(self.x)])
+            self.x[r] = self.encode(member, key)[0]
+        return r
+
+    def lookup(self, member: int, key: Hashable) -> torch.Tensor:
+        """``(1, width)`` input for a read: the interned row if seen, else encoded afresh
+        (a read must not grow the bank)."""
+        r = self.rows.get((member, key))
+        return self.x[r : r + 1] if r is not None else self.encode(member, key)
+
+    def state_dict(self) -> list:
+        return [[m, repr(k)] for m, k in self.keys[1:]]
+
+    def load_state_dict(self, keys: list) -> None:
+        """Re-encode the keys in the same order, so every row number is as it was."""
+        self.reset()
+        for m, k in keys:
+            self.row(int(m), ast.literal_eval(k))
+
+
 class NeuralValues:
     """The neural value store: same reads as :class:`~deepmaxq.values.tabular.TabularValues`
     (``completion``, ``completion_tilde``, ``leaf``, ``num_values``), plus batched graph
@@ -232,7 +281,7 @@ class NeuralValues:
     features: an encoder per Q node and per primitive (see :mod:`deepmaxq.values.features`).
     hidden / leaf_hidden: hidden widths of each Q node's / each primitive's MLP (``()`` =
         linear).
-    activation, bias, output_init, dtype: see :class:`~deepmaxq.learners.neural_maxq.NeuralConfig`.
+    activation, bias, output_init, dtype: see :class:`~deepmaxq.learners.neural_config.NeuralConfig`.
     batched: all members in one :class:`StackedMLP` (True) or a :class:`LoopMLP`.
     target: keep a separate target copy of the networks (False: ``self.target is self.net``).
     generator: the learner's ``torch.Generator`` (initial weights are drawn from it).
@@ -271,13 +320,9 @@ class NeuralValues:
         self.ct_col = torch.tensor([1 if o == 2 else 0 for o in q_out], dtype=torch.long)
         self.cc_cols = torch.stack([torch.zeros_like(self.ct_col), self.ct_col], dim=1)  # [C, C~] columns
         self.q_node = torch.tensor([qs[0] for qs in self.qnodes], dtype=torch.long)  # parent node of each Q node
-        # ---- interned keys: row 0 is "absent"
-        self.q_rows: dict[tuple[int, Hashable], int] = {}
-        self.q_keys: list[tuple[int, Hashable]] = [(-1, None)]
-        self.q_bank = torch.zeros((64, max(q_in)), dtype=dtype)
-        self.leaf_rows: dict[tuple[int, Hashable], int] = {}
-        self.leaf_keys: list[tuple[int, Hashable]] = [(-1, None)]
-        self.leaf_bank = torch.zeros((64, max(leaf_in)), dtype=dtype)
+        # ---- interned keys (replay buffers and views hold rows, never floats)
+        self.q_bank = KeyBank([features.qnodes[qs] for qs in self.qnodes], dtype)
+        self.leaf_bank = KeyBank([features.leaves[nid] for nid in self.prims], dtype)
         self._build_levels()
 
     # ------------------------------------------------------------------ structure
@@ -303,42 +348,16 @@ class NeuralValues:
                     valid[r, s.index] = True
             self.levels.append((torch.tensor(ids, dtype=torch.long), qtab.reshape(-1), valid, len(ids), k))
 
-    # ------------------------------------------------------------------ interning
-    def q_row(self, q: int, qkey: Hashable) -> int:
-        """Row of Q node ``q``'s key ``qkey`` in the feature bank (encoded on first sight)."""
-        r = self.q_rows.get((q, qkey))
-        if r is None:
-            vec = self.features.qnodes[self.qnodes[q]](qkey)
-            r = self.q_rows[(q, qkey)] = len(self.q_keys)
-            self.q_keys.append((q, qkey))
-            self.q_bank = self._put(self.q_bank, r, vec)
-        return r
-
-    def leaf_row(self, p: int, key: Hashable) -> int:
-        r = self.leaf_rows.get((p, key))
-        if r is None:
-            vec = self.features.leaves[self.prims[p]](key)
-            r = self.leaf_rows[(p, key)] = len(self.leaf_keys)
-            self.leaf_keys.append((p, key))
-            self.leaf_bank = self._put(self.leaf_bank, r, vec)
-        return r
-
-    def _put(self, bank: torch.Tensor, r: int, vec: np.ndarray) -> torch.Tensor:
-        if r >= bank.shape[0]:
-            bank = torch.cat([bank, torch.zeros_like(bank)])
-        bank[r, : len(vec)] = torch.as_tensor(vec, dtype=self.dtype)
-        return bank
-
     # ------------------------------------------------------------------ evaluation
     def q_values(self, rows: torch.Tensor, q: torch.Tensor, net: Nets | None = None) -> torch.Tensor:
         """``[C, C~]`` of Q node ``q[b]`` at key row ``rows[b]``: shape (B, 2). Differentiable."""
         net = self.net if net is None else net
-        return net.q(self.q_bank.index_select(0, rows), q).gather(1, self.cc_cols.index_select(0, q))
+        return net.q(self.q_bank.x.index_select(0, rows), q).gather(1, self.cc_cols.index_select(0, q))
 
     def leaf_values(self, rows: torch.Tensor, p: torch.Tensor, net: Nets | None = None) -> torch.Tensor:
         """V(a, s) of primitive index ``p[b]`` at key row ``rows[b]``: shape (B,). Differentiable."""
         net = self.net if net is None else net
-        return net.leaf(self.leaf_bank.index_select(0, rows), p)[:, 0]
+        return net.leaf(self.leaf_bank.x.index_select(0, rows), p)[:, 0]
 
     def evaluate(self, view: torch.Tensor, net: Nets | None = None, best: bool = False) -> dict[str, torch.Tensor]:
         """Batched MAXQ graph evaluation on views ``(B, W)`` (call under ``no_grad`` or
@@ -355,6 +374,7 @@ class NeuralValues:
         ``V(n,s) = V(j*,s) + C(n,s,j*)``.
         """
         net = self.net if net is None else net
+        view = view.long()  # views are stored as int32
         Q = self.Q
         B = view.shape[0]
         one = B == 1  # one state: no Q node appears twice
@@ -362,14 +382,14 @@ class NeuralValues:
         present = kid > 0
         # Only the (sample, Q node) pairs present in the views are evaluated.
         b, q = present.nonzero(as_tuple=True)
-        out = net.q(self.q_bank.index_select(0, kid.masked_select(present)), q, distinct=one)
+        out = net.q(self.q_bank.x.index_select(0, kid.masked_select(present)), q, distinct=one)
         CC = torch.zeros((B, Q, 2), dtype=self.dtype)
         CC[b, q] = out.gather(1, self.cc_cols.index_select(0, q))
         V = torch.zeros((B, self.N), dtype=self.dtype)
         lpresent = lrow > 0
         b, p = lpresent.nonzero(as_tuple=True)
         rows = lrow.masked_select(lpresent)
-        V[b, self.prim_ids[p]] = net.leaf(self.leaf_bank.index_select(0, rows), p, distinct=one)[:, 0]
+        V[b, self.prim_ids[p]] = net.leaf(self.leaf_bank.x.index_select(0, rows), p, distinct=one)[:, 0]
         Vt = torch.zeros((B, self.N), dtype=self.dtype)
         Best = torch.full((B, self.N), -1, dtype=torch.long) if best else None
         for ids, flat, valid, n, k in self.levels:
@@ -392,14 +412,7 @@ class NeuralValues:
     @torch.no_grad()
     def _q_read(self, node: int, slot: int, key: Hashable) -> torch.Tensor:
         q = self.qidx[(node, slot)]
-        r = self.q_rows.get((q, key))
-        if r is not None:
-            x = self.q_bank[r : r + 1]
-        else:
-            vec = self.features.qnodes[(node, slot)](key)
-            x = torch.zeros((1, self.q_bank.shape[1]), dtype=self.dtype)
-            x[0, : len(vec)] = torch.as_tensor(vec, dtype=self.dtype)
-        return self.net.q(x, torch.tensor([q]))[0]
+        return self.net.q(self.q_bank.lookup(q, key), torch.tensor([q]))[0]
 
     def completion(self, node: int, slot: int, key: Hashable) -> float:
         """C(node, s, slot) at the Q node's (abstracted) key."""
@@ -413,10 +426,7 @@ class NeuralValues:
     def leaf(self, node: int, key: Hashable) -> float:
         """V(a, s) of primitive ``node`` at its key."""
         p = self.pidx[node]
-        vec = self.features.leaves[node](key)
-        x = torch.zeros((1, self.leaf_bank.shape[1]), dtype=self.dtype)
-        x[0, : len(vec)] = torch.as_tensor(vec, dtype=self.dtype)
-        return float(self.net.leaf(x, torch.tensor([p]))[0, 0])
+        return float(self.net.leaf(self.leaf_bank.lookup(p, key), torch.tensor([p]))[0, 0])
 
     # ------------------------------------------------------------------ counting
     def counts(self) -> dict[str, int]:
@@ -453,19 +463,13 @@ class NeuralValues:
         return {
             "net": self.net.state_dict(),
             "target": None if self.target is self.net else self.target.state_dict(),
-            "q_keys": [[q, repr(k)] for q, k in self.q_keys[1:]],
-            "leaf_keys": [[p, repr(k)] for p, k in self.leaf_keys[1:]],
+            "q_keys": self.q_bank.state_dict(),
+            "leaf_keys": self.leaf_bank.state_dict(),
         }
 
     def load_state_dict(self, state: dict) -> None:
         self.net.load_state_dict(state["net"])
         if state["target"] is not None and self.target is not self.net:
             self.target.load_state_dict(state["target"])
-        self.q_rows, self.q_keys = {}, [(-1, None)]
-        self.q_bank.zero_()
-        for q, k in state["q_keys"]:
-            self.q_row(int(q), ast.literal_eval(k))
-        self.leaf_rows, self.leaf_keys = {}, [(-1, None)]
-        self.leaf_bank.zero_()
-        for p, k in state["leaf_keys"]:
-            self.leaf_row(int(p), ast.literal_eval(k))
+        self.q_bank.load_state_dict(state["q_keys"])
+        self.leaf_bank.load_state_dict(state["leaf_keys"])

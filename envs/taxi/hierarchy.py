@@ -21,11 +21,16 @@ original did not, hence one value more than his 2). QPut stores 1 value where Di
 stores none: under a recursively optimal Put the completion is always 0, but during
 learning a Put that drops the passenger at a wrong landmark leaves work to do.
 Total at most 634 values (Dietterich: 632); flat Q-learning stores 500 x 6 = 3,000.
+
+Neural mode (:data:`TAXI_CARDINALITIES`, :func:`taxi_features`): each Q node's key above as
+a factored one-hot, one block per component: taxi cell 25, passenger 5 (4 landmarks + in
+taxi), destination 4, Pickup's "legal" flag 2, Putdown's outcome 3.
 """
 
 from __future__ import annotations
 
 from deepmaxq.hierarchy import Child, Hierarchy, Primitive, Task
+from deepmaxq.values.features import FeatureMap, factored_one_hot
 
 LANDMARKS = ((0, 0), (0, 4), (4, 0), (4, 3))  # R, G, Y, B as (row, col)
 NAMES = ("R", "G", "Y", "B")
@@ -42,18 +47,22 @@ def decode(s: int) -> tuple[int, int, int, int]:
 
 
 def encode(row: int, col: int, passenger: int, dest: int) -> int:
+    """Inverse of :func:`decode`: the Taxi-v4 state index."""
     return ((row * 5 + col) * 5 + passenger) * 4 + dest
 
 
 def taxi_cell(s: int) -> int:
+    """The taxi's cell ``row * 5 + col`` (0..24)."""
     return s // 20
 
 
 def passenger(s: int) -> int:
+    """Where the passenger is: a landmark 0..3 (R, G, Y, B) or 4 = in the taxi."""
     return (s // 4) % 5
 
 
 def destination(s: int) -> int:
+    """The destination landmark 0..3 (R, G, Y, B)."""
     return s % 4
 
 
@@ -73,6 +82,7 @@ def _at(s: int, landmark: int) -> bool:
 
 
 def pickup_legal(s: int) -> bool:
+    """Whether Pickup succeeds in ``s`` (the taxi is at the waiting passenger): V(Pickup)'s abstraction."""
     p = passenger(s)
     return p != IN_TAXI and _at(s, p)
 
@@ -135,3 +145,29 @@ def taxi_hierarchy() -> Hierarchy:
             Primitive("Putdown", 5, abstraction=putdown_outcome),
         ],
     )
+
+
+#: Cardinality of each key component of every Q node ("Task/slot label") and primitive.
+TAXI_CARDINALITIES: dict[str, tuple] = {
+    "Root/Get": (5, 4),
+    "Root/Put": (),
+    "Get/Pickup": (25, 5),
+    "Get/Navigate(source)": (5,),
+    "Put/Putdown": (25, 4),
+    "Put/Navigate(destination)": (4,),
+    "Navigate/North": (25,),
+    "Navigate/South": (25,),
+    "Navigate/East": (25,),
+    "Navigate/West": (25,),
+    "North": (),
+    "South": (),
+    "East": (),
+    "West": (),
+    "Pickup": (2,),
+    "Putdown": (3,),
+}
+
+
+def taxi_features(hierarchy: Hierarchy) -> FeatureMap:
+    """Factored one-hot features for the Taxi hierarchy (neural mode)."""
+    return factored_one_hot(hierarchy, TAXI_CARDINALITIES)

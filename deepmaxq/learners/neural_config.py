@@ -1,0 +1,152 @@
+"""The ``neural:`` section of a run config: :class:`NeuralConfig`, kept free of torch so a
+config can be checked (``deepmaxq.experiments.domains.check_config``) without loading it."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+from typing import Any, Mapping
+
+from deepmaxq.errors import ConfigError
+
+
+@dataclass
+class NeuralConfig:
+    """Hyperparameters of the neural mode (the ``neural:`` section of a config).
+
+    The defaults were chosen on Taxi-v4 (gamma = 1, epsilon per node ``(1.0, 0.05, 100)``):
+    all of 5 seeds had an exactly optimal greedy policy (7.93) from 8,000 primitive steps
+    on; 10,000 is the budget we recommend (``scripts/ablate_tabular_neural.py``).
+    """
+
+    # ---- model
+    hidden: tuple[int, ...] = (64,)
+    """Hidden widths of each Q node's MLP (C and C~ outputs). ``()`` = a linear layer."""
+    leaf_hidden: tuple[int, ...] | None = ()
+    """Hidden widths of each primitive's MLP for V(a, s); None = same as ``hidden``.
+    Default linear: V(a, s) is an expected one-step reward over a small abstracted key."""
+    activation: str = "tanh"
+    """Hidden-layer nonlinearity: ``tanh`` or ``relu``. See ``bias`` for why tanh."""
+    bias: bool = False
+    """Biases in every layer. Default off, with tanh: over one-hot features the hidden
+    vectors of two keys with no component in common are then uncorrelated (tanh is odd, and
+    no bias is shared), so a key the network has never been trained on keeps an output near
+    its init 0 -- optimistic, like the table's unvisited entries, so the greedy policy
+    still tries it. With ReLU or biases an untried key inherits the average of the trained
+    ones, and on Taxi 2 of 5 seeds got stuck: a never-tried direct move looked worse than a
+    detour, or a never-tried move into a wall looked good and the taxi bumped forever."""
+    output_init: float | None = 0.0
+    """Every network starts out constant at this value (last layer W = 0, b = value; without
+    biases, W = value) -- 0 is the tabular init (optimistic for negative rewards).
+    None: PyTorch's default init for the last layer too."""
+    dtype: str = "float32"
+    """``float32`` or ``float64`` (the equivalence test uses float64)."""
+    batched: bool = True
+    """All Q nodes' MLPs as one stacked ensemble evaluated in one batched pass (True), or a
+    Python loop over separate per-node networks and per-task updates (False; same maths)."""
+    # ---- optimisation
+    optimizer: str = "adam"
+    """``adam`` or ``sgd`` (plain SGD, no momentum)."""
+    lr: float | None = 2e-3
+    """Learning rate; None = the learner's tabular ``alpha``."""
+    lr_end: float | None = None
+    """Anneal the learning rate linearly to this value over ``lr_decay_steps`` gradient
+    steps (then keep it); None = constant. Late in training this damps the noise that makes
+    a greedy policy flip between near-equal moves."""
+    lr_decay_steps: int = 10_000
+    """Gradient steps of the linear learning-rate anneal."""
+    loss: str = "huber"
+    """``huber`` (smooth L1 with ``huber_delta``) or ``mse`` (``0.5 (y - pred)^2``)."""
+    huber_delta: float = 1.0
+    """Huber threshold."""
+    max_grad_norm: float | None = None
+    """Clip each Q node's / primitive's gradient norm separately; None = no clipping."""
+    # ---- replay and schedule
+    replay: bool = True
+    """Learn from replay buffers (True) or online: each transition once, in order, at the
+    moment the tabular learner would update (False; ``batch_size`` is then 1)."""
+    buffer_size: int = 50_000
+    """Capacity of each task's replay buffer and of the primitive buffer (transitions)."""
+    batch_size: int = 64
+    """Minibatch drawn (uniformly, with replacement) from *each* buffer per gradient step."""
+    learning_starts: int = 500
+    """Primitive steps before the first gradient step."""
+    train_every: int = 1
+    """Primitive steps between gradient steps (the cost knob: on trash, 4 gave 267 instead
+    of 85 env steps/s; the trash and AGV neural configs use 4 and 8)."""
+    updates_per_step: int = 1
+    """Gradient steps each time training is due."""
+    target_every: int = 100
+    """Gradient steps between target-network updates; 0 = no target networks (targets from
+    the online networks)."""
+    tau: float = 1.0
+    """Target update ``theta' <- tau theta + (1 - tau) theta'``: 1.0 = hard copy, < 1 = soft."""
+    all_states: bool = True
+    """All-states updating: a completed child execution yields one sample per state it
+    visited (Dietterich's MAXQ-Q), not only for the state it started in."""
+    # ---- process
+    num_threads: int | None = 1
+    """torch intra-op threads, set for the process when the learner is built. The per-node
+    networks are tiny: one thread is fastest, and on a busy machine several threads
+    spin-waiting on each other made a training step up to 30x slower. None = leave as is."""
+
+    def validate(self) -> None:
+        """Raise :class:`ConfigError` (one clear line) on a bad value."""
+        try:
+            self._validate()
+        except (TypeError, ValueError) as e:
+            if isinstance(e, ConfigError):
+                raise
+            raise ConfigError(f"neural: bad value ({e})") from None
+
+    def _validate(self) -> None:
+        def bad(msg: str):
+            raise ConfigError(f"neural: {msg}")
+
+        for f in fields(self):  # NaN passes every comparison below, and inf is no setting either
+            v = getattr(self, f.name)
+            if isinstance(v, float) and not math.isfinite(v):
+                bad(f"{f.name} must be finite, got {v}")
+        if self.activation not in ("relu", "tanh"):
+            bad(f"activation must be relu or tanh, got {self.activation!r}")
+        if self.dtype not in ("float32", "float64"):
+            bad(f"dtype must be float32 or float64, got {self.dtype!r}")
+        if self.optimizer not in ("adam", "sgd"):
+            bad(f"optimizer must be adam or sgd, got {self.optimizer!r}")
+        if self.loss not in ("huber", "mse"):
+            bad(f"loss must be huber or mse, got {self.loss!r}")
+        for name in ("buffer_size", "batch_size", "train_every", "updates_per_step"):
+            if int(getattr(self, name)) < 1:
+                bad(f"{name} must be >= 1")
+        if self.learning_starts < 0 or self.target_every < 0:
+            bad("learning_starts and target_every must be >= 0")
+        if not 0.0 < self.tau <= 1.0:
+            bad("tau must be in (0, 1]")
+        if self.num_threads is not None and int(self.num_threads) < 1:
+            bad("num_threads must be >= 1 or None")
+        if self.lr is not None and self.lr <= 0:
+            bad("lr must be > 0")
+        if self.lr_end is not None and (self.lr_end <= 0 or int(self.lr_decay_steps) < 1):
+            bad("lr_end must be > 0 and lr_decay_steps >= 1")
+        if any(int(w) < 1 for w in self.hidden) or any(int(w) < 1 for w in (self.leaf_hidden or ())):
+            bad("hidden widths must be >= 1")
+
+
+def neural_config(neural: NeuralConfig | Mapping[str, Any] | None, **defaults) -> NeuralConfig:
+    """A :class:`NeuralConfig` from a config section (``dict``; unknown keys are an error)
+    or an instance; ``defaults`` fill keys the section does not set."""
+    if isinstance(neural, NeuralConfig):
+        cfg = neural
+    else:
+        raw = dict(defaults)
+        raw.update(dict(neural or {}))
+        names = {f.name for f in fields(NeuralConfig)}
+        unknown = sorted(set(raw) - names)
+        if unknown:
+            raise ConfigError(f"unknown config key 'neural.{unknown[0]}' (known: {', '.join(sorted(names))})")
+        for k in ("hidden", "leaf_hidden"):
+            if isinstance(raw.get(k), list):
+                raw[k] = tuple(raw[k])
+        cfg = NeuralConfig(**raw)
+    cfg.validate()
+    return cfg

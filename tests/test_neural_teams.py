@@ -1,0 +1,186 @@
+"""Neural mode for the multi-agent learners and for trash / AGV: traced feature maps, a
+cooperative neural team equal to the tabular one on the real trash map, and neural team runs
+through the CLI machinery (run directory, tags, resume)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from deepmaxq.envs.agv.config import AGVConfig
+from deepmaxq.envs.agv.features import agv_features
+from deepmaxq.envs.agv.hierarchy import agv_hierarchy
+from deepmaxq.envs.agv.sim import obs_nvec
+from deepmaxq.envs.trash.env import TrashWorld
+from deepmaxq.envs.trash.features import trash_features
+from deepmaxq.envs.trash.hierarchy import trash_hierarchy
+from deepmaxq.errors import ConfigError
+from deepmaxq.experiments import checkpoint, run
+from deepmaxq.experiments.config import load_config
+from deepmaxq.learners.maxq import EpsilonSchedule
+from deepmaxq.learners.multi import maxq_team
+from deepmaxq.values.features import Joint, OneHot, Values, context_vocab, exact_one_hot, traced_cardinalities
+from test_neural_equivalence import TABULAR_EQUIVALENT, assert_same_values, run_lockstep
+from test_resume import CONFIGS, _rows, _same_state
+
+# ============================================================================ traced features
+
+
+def test_traced_cardinalities_follow_the_abstraction():
+    nvec = (103, 9, 4, 4, 2)
+    assert traced_cardinalities(lambda s: (s[0], s[1], s[4]), nvec) == (103, 9, 2)
+    assert traced_cardinalities(lambda s: s[2], nvec) == (4,)
+    assert traced_cardinalities(lambda s: (s[0], s[1] == 3), nvec) == (103, 2)  # a computed bool
+    assert traced_cardinalities(lambda s: (), nvec) == ()
+    with pytest.raises(ConfigError, match="cannot trace"):
+        traced_cardinalities(lambda s: (s[0] + 1,), nvec)
+
+
+def test_agv_features_match_the_observation_space_and_encode_every_key_seen():
+    config = AGVConfig(buffer_capacity=2)
+    h = agv_hierarchy(config)
+    fm = agv_features(h, config, joint_levels=1)
+    nvec = obs_nvec(config)
+    root = h.by_name["Root"]
+    dm1 = fm.qnodes[(root.id, 0)]
+    assert nvec[2] == 3  # buffer capacity 2 -> occupancies 0..2
+    # each component's cardinality is that of an observation entry (traced, not written down)
+    assert isinstance(dm1, Joint) and dm1.base.cards[:2] == (nvec[0], nvec[1]) and set(dm1.base.cards) <= set(nvec)
+    assert isinstance(dm1.context, Values) and dm1.context.n == config.n_agvs - 1
+    assert set(dm1.context.vocab) == {"", *(f"DM{i}" for i in range(1, 5)), *(f"DA{i}" for i in range(1, 5)), "Wait"}
+    nav = h.by_name["Nav(LD)"]
+    assert fm.qnodes[(nav.id, 0)].cards == (nvec[0],)
+    # every key a short tabular coop run stores encodes without error
+    team = maxq_team(h, config.n_agvs, kind="coop", alpha=0.5, epsilon=EpsilonSchedule(1.0, 0.1, 50),
+                     rng=np.random.default_rng(0))
+    from deepmaxq.envs.agv.sim import AGVSim
+    from deepmaxq.experiments.drivers import EventDriver
+
+    driver = EventDriver(AGVSim(config, 0, horizon=300.0), team)
+    driver.reset()
+    while not driver.step()[1]:
+        pass
+    n = 0
+    for a in team.agents:
+        for node in h.composites:
+            for slot in node.slots:
+                for key in a.values.C[node.id][slot.index]:
+                    x = fm.qnodes[(node.id, slot.index)](key)
+                    assert set(x.tolist()) <= {0.0, 1.0} and x.sum() >= 1
+                    n += 1
+        for node in h.primitives:
+            for key in a.values.V[node.id]:
+                assert fm.leaves[node.id](key).sum() == 2  # (location, load)
+    assert n > 100
+
+
+def test_trash_features_cardinalities():
+    world = TrashWorld(n_robots=2)
+    h = trash_hierarchy(world)
+    fm = trash_features(h, world, joint_levels=1, n_agents=2)
+    root = h.by_name["Root"]
+    by_label = {s.label: fm.qnodes[(root.id, s.index)] for s in root.slots}
+    assert by_label["NavT1"].base.cards == (4, 4) and by_label["Pick"].base.cards == (world.n_cells, 4, 4)
+    assert by_label["Pick"].context.vocab == context_vocab(h, 0)
+    nav = h.by_name["Nav(T1)"]
+    assert isinstance(fm.qnodes[(nav.id, 0)], OneHot) and fm.qnodes[(nav.id, 0)].cards == (world.n_cells,)
+    selfish = trash_features(h, world)
+    assert isinstance(selfish.qnodes[(root.id, 0)], OneHot)  # no joint level: no context input
+
+
+# ============================================================================ team equivalence
+
+
+def test_coop_neural_team_equals_tabular_team_on_the_real_trash_map():
+    """maxq_team(mode="neural") with one-hot features of the full joint key, linear layers,
+    SGD at lr = alpha, batch 1 and no replay makes the same choices as the tabular team and
+    ends with the same C (joint Root keys included), C~ and V."""
+    world = TrashWorld(n_robots=2, seed=0, max_steps=400)
+    h = trash_hierarchy(world)
+    states = [(c, a, b) for c in range(world.n_cells) for a in range(4) for b in range(4)]
+    contexts = [(x,) for x in context_vocab(h, 0)]
+    features = exact_one_hot(h, states, joint_levels=1, contexts=contexts)
+    common = dict(kind="coop", joint_levels=1, alpha=0.5, gamma=1.0, epsilon=EpsilonSchedule(1.0, 0.1, 150))
+    tab = maxq_team(h, 2, rng=np.random.default_rng(5), **common)
+    neu = maxq_team(h, 2, rng=np.random.default_rng(5), mode="neural", features=features, neural=TABULAR_EQUIVALENT,
+                    **common)
+    steps = run_lockstep(world, tab, neu, episodes=3)
+    assert steps > 500
+    root = h.by_name["Root"]
+    joint = 0
+    for a, b in zip(tab.agents, neu.agents):
+        assert assert_same_values(a, b) > 300
+        joint += sum(len(t) for t in a.values.C[root.id])
+    assert joint >= 8  # joint Root keys ((key, (other's subtask,))) learned and compared
+
+
+def test_neural_team_refuses_shared_tables():
+    h = trash_hierarchy()
+    with pytest.raises(ConfigError, match="share_tables"):
+        maxq_team(h, 2, mode="neural", share_tables=True, features=trash_features(h, TrashWorld(n_robots=2)))
+
+
+# ============================================================================ runs
+
+SMALL = [
+    "neural.hidden=[16]", "neural.batch_size=16", "neural.learning_starts=100", "neural.buffer_size=2000",
+    "neural.train_every=2",
+]
+TRASH = ["budget.steps=600", "eval.every=300", "checkpoint.every=250", "env.kwargs.max_steps=30", *SMALL]
+
+
+def _final_agent(run_dir):
+    return checkpoint.load_latest(run_dir)[0]["agent"]
+
+
+def test_neural_coop_trash_run_resumes_exactly(tmp_path):
+    cfg = load_config(CONFIGS / "trash_coop_neural.yaml", TRASH)
+    ref = tmp_path / "ref"
+    summary = run.train(cfg, ref, progress=False)
+    assert summary["mode"] == "neural" and summary["learner"] == "coop" and summary["primitive_steps"] == 600
+    rows = [json.loads(line) for line in (ref / "metrics.jsonl").read_text().splitlines()]
+    assert [r["steps"] for r in rows] == [300, 600]
+    last = rows[-1]
+    assert "losses/Root/agent0" in last and "losses/Root/agent1" in last and last["charts/updates_per_s"] > 0
+    assert last["charts/replay_size/primitives/agent1"] == 600
+    assert any((ref / "tb").iterdir())
+    out = tmp_path / "run"
+    with pytest.raises(run.Interrupted):
+        run.train(cfg, out, progress=False, fault="sigint@350")
+    assert [p.name for p in checkpoint.checkpoints(out)] == ["checkpoint-250.pt", "checkpoint-350.pt"]
+    resumed = run.resume(out, progress=False)
+    assert resumed["eval"] == summary["eval"] and resumed["primitive_steps"] == summary["primitive_steps"]
+    strip = lambda rs: [{k: v for k, v in r.items() if "per_s" not in k} for r in rs]  # noqa: E731 (wall-clock rates)
+    assert strip(_rows(out)) == strip(_rows(ref))
+    _same_state(_final_agent(ref), _final_agent(out))
+
+
+@pytest.mark.parametrize("learner", ["selfish", "maxq"])
+def test_neural_selfish_and_single_runs_on_trash(tmp_path, learner):
+    extra = ["learner.name=" + learner, "budget.steps=300", "eval.every=300", "checkpoint.every=null"]
+    if learner == "maxq":
+        extra.append("env.kwargs.n_robots=1")
+    cfg = load_config(CONFIGS / "trash_coop_neural.yaml", [*TRASH, *extra])
+    summary = run.train(cfg, tmp_path / "run", progress=False)
+    assert summary["mode"] == "neural" and summary["eval"]["start_states"] > 0
+
+
+def test_neural_coop_agv_run(tmp_path):
+    cfg = load_config(CONFIGS / "agv_coop_neural.yaml",
+                      ["budget.sim_time=30", "eval.every=30", "eval.horizon=20", "checkpoint.every=null", *SMALL])
+    summary = run.train(cfg, tmp_path / "run", progress=False)
+    assert summary["mode"] == "neural" and summary["primitive_steps"] > 200
+    agent = run.load(tmp_path / "run")
+    assert len(agent.agents) == 4 and agent.agents[0].joint_levels == 1
+    assert 0.0 <= summary["eval"]["throughput"]
+
+
+def test_config_check_accepts_neural_maxq_learners_only():
+    from deepmaxq.experiments.domains import check_config
+
+    for name in ("trash_coop.yaml", "trash_selfish.yaml", "agv_coop.yaml", "agv_selfish.yaml"):
+        check_config(load_config(CONFIGS / name, ["mode=neural"]))  # no error
+    with pytest.raises(ConfigError, match="neural mode runs the MAXQ learners"):
+        check_config(load_config(CONFIGS / "trash_flat.yaml", ["mode=neural"]))

@@ -1,27 +1,57 @@
-"""deepmaxq: hierarchical multi-agent reinforcement learning with the MAXQ value-function decomposition."""
+"""deepmaxq: hierarchical multi-agent reinforcement learning with the MAXQ value-function decomposition.
+
+Everything public is importable from here (``from deepmaxq import Task, MaxQQ, maxq_team``);
+``docs/api.md`` lists it by task. Names are imported on first use, so ``import deepmaxq``
+loads neither torch nor the experiments layer until a torch-backed name is asked for.
+The environments live in ``deepmaxq.envs`` (``deepmaxq.envs.agv``, ``.trash``, ``.taxi``).
+"""
+
+import importlib
 
 __version__ = "0.1.0"
 
+# public name -> the module that defines it
+_EXPORTS = {
+    # define a hierarchy
+    **dict.fromkeys(("Task", "Primitive", "Child", "Hierarchy", "Node", "Slot"), "deepmaxq.hierarchy.graph"),
+    # learners
+    **dict.fromkeys(("MaxQQ", "EpsilonSchedule"), "deepmaxq.learners.maxq"),
+    **dict.fromkeys(("NeuralMaxQ", "build_neural_maxq"), "deepmaxq.learners.neural_maxq"),
+    "NeuralConfig": "deepmaxq.learners.neural_config",
+    **dict.fromkeys(("FeatureMap", "factored_one_hot", "infer_factored", "exact_one_hot"), "deepmaxq.values.features"),
+    "FlatQ": "deepmaxq.learners.flat_q",
+    # teams
+    **dict.fromkeys(("Team", "maxq_team"), "deepmaxq.learners.multi"),
+    # exact solver
+    **dict.fromkeys(("solve", "value_iteration", "ExactSolution"), "deepmaxq.exact.solver"),
+    # experiments layer
+    **dict.fromkeys(("train", "resume", "load", "evaluate", "trace", "build_agent"), "deepmaxq.experiments.run"),
+    **dict.fromkeys(
+        ("RunConfig", "EnvConfig", "LearnerConfig", "EpsilonConfig", "BudgetConfig", "EvalConfig", "LoggerConfig",
+         "CheckpointConfig", "load_config"),
+        "deepmaxq.experiments.config",
+    ),
+    **dict.fromkeys(("sweep", "SweepError"), "deepmaxq.experiments.sweep"),
+    "compare": "deepmaxq.experiments.compare",
+    # errors
+    **dict.fromkeys(
+        ("DeepMaxQError", "HierarchyError", "ConfigError", "RunDirError", "CheckpointError", "EnvError",
+         "DivergenceError"),
+        "deepmaxq.errors",
+    ),
+}
 
-def load(run_dir):
-    """The trained agent of a run directory, greedy, with ``reset()`` / ``act(obs)`` (and
-    ``value`` / ``completion`` when tabular). See :func:`deepmaxq.experiments.run.load`."""
-    from deepmaxq.experiments.run import load as _load
-
-    return _load(run_dir)
+__all__ = sorted(_EXPORTS)
 
 
-def train(config, out=None, progress=None):
-    """Train the learner a :class:`~deepmaxq.experiments.config.RunConfig` names; returns the
-    summary. See :func:`deepmaxq.experiments.run.train`."""
-    from deepmaxq.experiments.run import train as _train
+def __getattr__(name: str):
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'deepmaxq' has no attribute {name!r}")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value  # later lookups skip __getattr__
+    return value
 
-    return _train(config, out, progress)
 
-
-def resume(run_dir, progress=None):
-    """Continue a stopped run from its newest valid checkpoint; returns the summary (equal to
-    that of the run never stopped). See :func:`deepmaxq.experiments.run.resume`."""
-    from deepmaxq.experiments.run import resume as _resume
-
-    return _resume(run_dir, progress)
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

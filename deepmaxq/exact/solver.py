@@ -48,9 +48,11 @@ class ExactSolution:
     policy: dict[int, np.ndarray]
 
     def value(self, task: str, s: int) -> float:
+        """Recursively optimal V(task, s)."""
         return float(self.V[self.hierarchy.by_name[task].id][s])
 
     def completion(self, task: str, s: int, child: str) -> float:
+        """C(task, s, child); ``child`` is a Q-node label or the name of the node it runs in ``s``."""
         node = self.hierarchy.by_name[task]
         for slot in node.slots:
             if slot.label == child or self.hierarchy.nodes[slot.node(s)].name == child:

@@ -22,6 +22,7 @@ _NAME = re.compile(r"^checkpoint-(\d+)\.pt$")
 
 
 def save(run_dir: Path, step: int, state: dict, keep: int = 2) -> Path:
+    """Write ``checkpoint-<step>.pt`` atomically (checksum line, then the torch payload; fsynced), keep the newest ``keep``."""
     buf = io.BytesIO()
     torch.save(state, buf)
     payload = buf.getvalue()
@@ -58,6 +59,7 @@ def checkpoints(run_dir: Path) -> list[Path]:
 
 
 def read(path: Path) -> dict:
+    """A checkpoint's state, checksum-verified and loaded with ``weights_only=True`` (CheckpointError otherwise)."""
     try:
         data = Path(path).read_bytes()
     except OSError as e:

@@ -32,6 +32,7 @@ NOT_CURVES = {"wall_s", "episodes", "steps", "sim_time"}
 
 @dataclass
 class Row:
+    """One table row: a metric of one group (runs that differ only in seed) over its seeds."""
     group: str
     metric: str
     n: int
@@ -80,6 +81,7 @@ def load_runs(sweep_dir: Path) -> dict[str, list[tuple[int, Path, dict]]]:
 
 
 def table(groups: dict[str, list]) -> list[Row]:
+    """Mean, std and bootstrap CI of every numeric ``eval`` metric per group (plus throughput/bound)."""
     rows = []
     for group, runs in groups.items():
         evals = [r[2].get("eval") or {} for r in runs]
@@ -106,6 +108,7 @@ def _fmt(v: float) -> str:
 
 
 def markdown(rows: list[Row]) -> str:
+    """The rows as a markdown table (``compare.md``)."""
     lines = ["| group | metric | seeds | mean ± std | 95 % bootstrap CI |", "|---|---|---:|---|---|"]
     for r in rows:
         lines.append(f"| {r.group} | {r.metric} | {r.n} | {_fmt(r.mean)} ± {_fmt(r.std)} | [{_fmt(r.ci_low)}, {_fmt(r.ci_high)}] |")
@@ -113,6 +116,7 @@ def markdown(rows: list[Row]) -> str:
 
 
 def text_table(rows: list[Row]) -> str:
+    """The rows as an aligned plain-text table (what ``deepmaxq compare`` prints)."""
     cells = [["group", "metric", "seeds", "mean ± std", "95% CI"]]
     cells += [[r.group, r.metric, str(r.n), f"{_fmt(r.mean)} ± {_fmt(r.std)}", f"[{_fmt(r.ci_low)}, {_fmt(r.ci_high)}]"] for r in rows]
     w = [max(len(c[i]) for c in cells) for i in range(5)]
@@ -125,6 +129,7 @@ def text_table(rows: list[Row]) -> str:
 
 
 def write_csv(rows: list[Row], path: Path) -> None:
+    """The rows as CSV (``compare.csv``; floats written exactly)."""
     with open(path, "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["group", "metric", "n", "mean", "std", "ci_low", "ci_high"])

@@ -88,10 +88,14 @@ class EvalConfig(_Strict):
 
 
 class LoggerConfig(_Strict):
+    """Logging: TensorBoard events in the run's ``tb/`` (metrics.jsonl is always written)."""
+
     tensorboard: bool = True
 
 
 class CheckpointConfig(_Strict):
+    """Checkpoints: every ``every`` budget units (None: only at the end), the newest ``keep`` kept."""
+
     every: float | None = Field(None, gt=0)  # budget units between checkpoints (None: only at the end)
     keep: int = Field(2, ge=1)
 
@@ -153,6 +157,7 @@ def parse_overrides(overrides: list[str]) -> dict:
 
 
 def merge(base: dict, extra: dict) -> dict:
+    """``base`` updated with ``extra``, nested sections merged key by key."""
     out = dict(base)
     for k, v in extra.items():
         out[k] = merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
@@ -160,6 +165,7 @@ def merge(base: dict, extra: dict) -> dict:
 
 
 def read_yaml(path: str | Path) -> dict:
+    """A config file's sections (ConfigError if missing, not YAML, or not a mapping)."""
     p = Path(path)
     if not p.is_file():
         raise ConfigError(f"config file {str(p)!r} does not exist")
@@ -182,6 +188,7 @@ def load_config(path: str | Path | None = None, overrides: list[str] | None = No
 
 
 def validate(raw: dict) -> RunConfig:
+    """A raw config dict as a :class:`RunConfig`, schema- and domain-checked (ConfigError naming the field)."""
     try:
         cfg = RunConfig.model_validate(raw)
     except ValidationError as e:
@@ -193,4 +200,5 @@ def validate(raw: dict) -> RunConfig:
 
 
 def dump_config(cfg: RunConfig) -> str:
+    """The resolved config as YAML (a run's ``config.yaml``)."""
     return yaml.safe_dump(cfg.model_dump(mode="json"), sort_keys=False)

@@ -41,10 +41,12 @@ class GymDriver:
         self.obs = None
 
     def reset(self, seed: int | None = None, **options) -> None:
+        """Start an episode of the env and the learner."""
         self.obs, _ = self.env.reset(seed=seed, options=options or None)
         self.agent.reset()
 
     def step(self) -> tuple[float, bool]:
+        """One primitive step; resets at the episode's end. Returns ``(1.0, episode_ended)``."""
         obs, r, term, trunc, _ = self.env.step(self.agent.act(self.obs))
         self.agent.observe(r, obs, term, trunc)
         self.last = (r, term, trunc)
@@ -64,6 +66,7 @@ class GymDriver:
             w = w.env
 
     def state_dict(self) -> dict:
+        """The env's state, generator and time limits and the current observation, for checkpoints."""
         u = self.env.unwrapped
         env = {
             k: plain(getattr(u, k))
@@ -75,6 +78,7 @@ class GymDriver:
         return {"kind": "gym", "obs": plain(self.obs), "env": env}
 
     def load_state_dict(self, state: dict) -> None:
+        """Restore what :meth:`state_dict` returned."""
         if state.get("kind") != "gym":
             raise ValueError("not a GymDriver state")
         self.env.reset(seed=0)  # passes the wrappers' order checks; everything is overwritten below
@@ -101,10 +105,12 @@ class ParallelDriver:
         self.last = None
 
     def reset(self, seed: int | None = None, start=None) -> None:
+        """Start an episode of the world (from ``start`` if given) and the team."""
         self.obs, _ = self.world.reset(seed=seed, start=start)
         self.team.reset()
 
     def step(self, auto_reset: bool = True) -> tuple[float, bool]:
+        """One joint step; returns ``(1.0, episode_ended)`` (and resets then, if ``auto_reset``)."""
         obs, r, term, trunc, info = self.world.step(self.team.act(self.obs))
         self.team.observe(r, obs, term, trunc, events=info.get("events"))
         self.last = (r, term, trunc)
@@ -116,6 +122,7 @@ class ParallelDriver:
         return 1.0, False
 
     def state_dict(self) -> dict:
+        """The world's state, step count and generator, for checkpoints."""
         w = self.world
         return {
             "kind": "parallel",
@@ -125,6 +132,7 @@ class ParallelDriver:
         }
 
     def load_state_dict(self, state: dict) -> None:
+        """Restore what :meth:`state_dict` returned."""
         if state.get("kind") != "parallel":
             raise ValueError("not a ParallelDriver state")
         w, ws = self.world, state["world"]
@@ -148,6 +156,7 @@ class EventDriver:
         self.primitive_steps = 0
 
     def reset(self, seed: int | None = None) -> None:
+        """An empty shop at time 0 and fresh episodes for the team."""
         self.pending = self.sim.reset(seed)
         self.team.reset()
         self.acted = set()
@@ -162,6 +171,7 @@ class EventDriver:
         return {"online_throughput": (d - d0) / (t - t0) if t > t0 else 0.0}
 
     def step(self) -> tuple[float, bool]:
+        """One decision round: the deciding agents learn from what ended, then act. Returns ``(simulated seconds, horizon reached)``."""
         t0 = self.sim.time
         agents = self.team.agents
         for d in self.pending:  # every agent that decides now first learns from what ended
@@ -181,6 +191,7 @@ class EventDriver:
     _DECISION = ("agent", "obs", "tau", "reward", "discount", "events", "mask")
 
     def state_dict(self) -> dict:
+        """The simulator, the pending decisions and the counters, for checkpoints."""
         pending = [{k: plain(getattr(d, k)) for k in self._DECISION} for d in self.pending]
         return {
             "kind": "event",
@@ -192,6 +203,7 @@ class EventDriver:
         }
 
     def load_state_dict(self, state: dict) -> None:
+        """Restore what :meth:`state_dict` returned."""
         if state.get("kind") != "event":
             raise ValueError("not an EventDriver state")
         from deepmaxq.envs.agv.sim import Decision

@@ -50,11 +50,13 @@ class Job:
 
     @property
     def group(self) -> str:
+        """The run name without its seed: runs that differ only in seed form one group."""
         return SEED_RE.sub("", self.name)
 
 
 @dataclass
 class SweepResult:
+    """What a sweep did: every run's summary (run name -> summary), and which ran, were skipped or failed."""
     out: Path
     summaries: dict[str, dict] = field(default_factory=dict)  # run name -> summary
     skipped: list[str] = field(default_factory=list)
@@ -250,6 +252,7 @@ def _run_process(jobs, workers, on_done, on_fail):
 
 
 def ray_available() -> bool:
+    """Whether Ray is installed (the ``ray`` extra)."""
     try:
         import ray  # noqa: F401
     except ImportError:

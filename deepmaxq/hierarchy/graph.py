@@ -108,6 +108,7 @@ class Slot:
     key: Callable[[State], Hashable]  # abstraction of this Q node (param already bound)
 
     def node(self, s: State) -> int:
+        """The node this Q node runs in state ``s`` (its parameter bound)."""
         return self.target if self.resolve is None else self.resolve(s)
 
 
@@ -156,6 +157,7 @@ class Node:
 
     @property
     def has_pseudo_reward(self) -> bool:
+        """Whether the task pays a pseudo-reward (so that C~ differs from C)."""
         return self._pseudo is not None or self._success != 0.0
 
 
@@ -334,10 +336,12 @@ class Hierarchy:
     # ------------------------------------------------------------------ queries
     @property
     def primitives(self) -> list[Node]:
+        """The primitive nodes, in compilation order."""
         return [n for n in self.nodes if n.primitive]
 
     @property
     def composites(self) -> list[Node]:
+        """The composite task nodes (one per parameter value), in compilation order."""
         return [n for n in self.nodes if not n.primitive]
 
     def topological(self) -> list[Node]:
@@ -380,6 +384,7 @@ class Hierarchy:
         return list(slot.resolve.ids.values())  # type: ignore[attr-defined]
 
     def primitive_actions(self) -> list:
+        """The environment actions of the primitives, in compilation order."""
         return [n.action for n in self.primitives]
 
     def read_through(self, decode: Callable[[State], State]) -> "Hierarchy":

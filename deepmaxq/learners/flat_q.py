@@ -44,6 +44,7 @@ class FlatQ:
         self._last = None
 
     def reset(self) -> None:
+        """Start of an episode: forget the pending (state, action)."""
         self._last = None
 
     def current_subtask(self, depth: int) -> None:
@@ -51,9 +52,11 @@ class FlatQ:
         return None
 
     def episode_state(self):
+        """The pending (state, action), to set aside around an evaluation."""
         return self._last
 
     def set_episode_state(self, state) -> None:
+        """Restore what :meth:`episode_state` returned."""
         self._last = state
 
     def _row(self, s) -> list[float]:
@@ -79,6 +82,7 @@ class FlatQ:
         return self.actions[i]
 
     def observe(self, reward: float, obs, terminated: bool, truncated: bool = False, *, discount=None, events=()) -> None:
+        """The action chosen by ``act`` ended in ``obs`` with ``reward``: one Q-learning update (none when not training)."""
         s, i = self._last
         self._last = None
         if not self.training:
@@ -90,12 +94,15 @@ class FlatQ:
         row[i] = (1.0 - self.alpha) * row[i] + self.alpha * target
 
     def value(self, state) -> float:
+        """``max_a Q(state, a)`` (the init for an unseen state)."""
         return max(self.Q.get(state) or [self.init])
 
     def num_values(self) -> int:
+        """Values stored: one per action of every visited state."""
         return len(self.Q) * len(self.actions)
 
     def state_dict(self) -> dict:
+        """The table, decision counter and generator state, as plain python (for checkpoints)."""
         return {
             "Q": [[repr(plain_key(s)), row] for s, row in self.Q.items()],
             "decisions": self.decisions,
@@ -103,6 +110,7 @@ class FlatQ:
         }
 
     def load_state_dict(self, state: dict) -> None:
+        """Restore what :meth:`state_dict` returned."""
         self.Q = {ast.literal_eval(s): list(row) for s, row in state["Q"]}
         self.decisions = int(state["decisions"])
         if state.get("rng") is not None:

@@ -71,15 +71,19 @@ class AGVAECEnv(AECEnv):
         self.agents: list[str] = []
 
     def observation_space(self, agent: str) -> spaces.MultiDiscrete:
+        """The 14-entry local observation of one AGV (``Decision.obs``)."""
         return self._obs_space
 
     def action_space(self, agent: str) -> spaces.Discrete:
+        """The 8 primitives (FORWARD, BRANCH, LOAD1..4, UNLOAD, WAIT); legal ones in ``info["action_mask"]``."""
         return self._act_space
 
     def observe(self, agent: str) -> np.ndarray:
+        """The agent's current local observation."""
         return np.array(self.sim.observe(self._index[agent]), dtype=np.int64)
 
     def reset(self, seed: int | None = None, options: dict | None = None) -> None:
+        """An empty shop at time 0; ``agent_selection`` is the first AGV to decide."""
         ds = self.sim.reset(seed)
         self.agents = list(self.possible_agents)
         self.rewards = {a: 0.0 for a in self.agents}
@@ -103,6 +107,7 @@ class AGVAECEnv(AECEnv):
         self._accumulate_rewards()
 
     def step(self, action: Any) -> None:
+        """The selected AGV's action; the simulator runs until the next AGV's action ends (EnvError if illegal)."""
         agent = self.agent_selection
         if self.terminations[agent] or self.truncations[agent]:
             self._was_dead_step(action)
@@ -111,6 +116,7 @@ class AGVAECEnv(AECEnv):
         self._take(self.sim.step({self._index[agent]: action}))
 
     def render(self) -> str | None:
+        """The shop floor as text (``render_mode="ansi"``)."""
         if self.render_mode is None:
             gym.logger.warn("AGVAECEnv.render() called without render_mode='ansi'")
             return None
@@ -157,6 +163,7 @@ class AGVGymEnv(gym.Env):
         self._mask: np.ndarray | None = None
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        """An empty shop at time 0; returns ``(observation, info)``."""
         super().reset(seed=seed)
         ds = self.sim.reset(int(self.np_random.integers(2**63 - 1)))
         d = ds[0]
@@ -164,6 +171,7 @@ class AGVGymEnv(gym.Env):
         return np.array(d.obs, dtype=np.int64), _info(d, self.sim)
 
     def step(self, action: Any):
+        """Run the action until the AGV's next decision; never terminates, truncated at the horizon."""
         if self._mask is None:
             raise EnvError("AGVGymEnv.step: call reset() first")
         if self.sim.done:
@@ -186,6 +194,7 @@ class AGVGymEnv(gym.Env):
         return np.array(d.obs, dtype=np.int64), float(d.reward), False, self.sim.done, info
 
     def render(self) -> str | None:
+        """The shop floor as text (``render_mode="ansi"``)."""
         if self.render_mode is None:
             gym.logger.warn("AGVGymEnv.render() called without render_mode='ansi'")
             return None

@@ -147,6 +147,7 @@ class GridMap:
 
     @classmethod
     def parse(cls, text: str) -> "GridMap":
+        """Parse a text map (walls, floor, cans, Dump and start cells); EnvError on a malformed one."""
         if not isinstance(text, str) or not text.strip():
             raise EnvError("layout must be a non-empty multi-line string")
         lines = text.split("\n")
@@ -274,6 +275,7 @@ class TrashWorld:
     # ------------------------------------------------------------------ the map
     @property
     def n_cells(self) -> int:
+        """Number of floor cells (a robot's location is a cell index)."""
         return len(self.grid.cell_coords)
 
     @property
@@ -282,6 +284,7 @@ class TrashWorld:
         return self.grid.cell_coords
 
     def cell_index(self, row: int, col: int) -> int:
+        """The floor-cell index of ``(row, col)`` (EnvError if it is not floor)."""
         try:
             return self.grid.cell_coords.index((row, col))
         except ValueError:
@@ -399,10 +402,12 @@ class TrashWorld:
         return (int(state[robot]), status(state[n]), status(state[n + 1]))
 
     def observations(self, state: Sequence[int] | None = None) -> tuple[tuple[int, int, int], ...]:
+        """Every robot's observation of ``state`` (default: the current one)."""
         state = self._require_state() if state is None else state
         return tuple(self.observe(state, k) for k in range(self.n_robots))
 
     def is_goal(self, state: Sequence[int]) -> bool:
+        """Both items are in the Dump."""
         n = self.n_robots
         return state[n] == IN_DUMP and state[n + 1] == IN_DUMP
 

@@ -68,15 +68,19 @@ class TrashEnv(gym.Env):
         return self._P
 
     def encode(self, obs) -> int:
+        """A full state tuple as its int index (see :meth:`TrashWorld.encode_state`)."""
         return self.world.encode_state(obs)
 
     def decode(self, i: int) -> tuple[int, int, int]:
+        """Inverse of :meth:`encode`."""
         return self.world.decode_state(i)  # type: ignore[return-value]
 
     def start_states(self) -> tuple[int, ...]:
+        """The encoded start states (every robot cell, both items at their cans)."""
         return self.world.start_states()
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        """Start an episode (``options={"start": ...}``: ``"standard"`` or a given state); returns ``(state index, info)``."""
         super().reset(seed=seed)
         self.world.rng = self.np_random  # one generator, owned by gymnasium's seeding
         (obs,), info = self.world.reset(start=_start(options))
@@ -85,6 +89,7 @@ class TrashEnv(gym.Env):
         return self.world.encode_state(obs), self._info(info)
 
     def step(self, action):
+        """One primitive (North, South, East, West, Pick, Put); ``info["events"]`` holds its events."""
         if isinstance(action, np.ndarray) and action.shape == ():
             action = action[()]  # a 0-d array from a vectorised policy
         (obs,), reward, terminated, truncated, info = self.world.step((action,))
@@ -97,6 +102,7 @@ class TrashEnv(gym.Env):
         return {"state": info["state"], "t": info["t"], "events": info["events"][0]}
 
     def render(self):
+        """The text map (printed for ``render_mode="human"``, returned for ``"ansi"``)."""
         return _render(self.world, self.render_mode)
 
 
@@ -123,9 +129,11 @@ class TrashParallelEnv(ParallelEnv):
         self.state_space = spaces.MultiDiscrete([self.world.n_cells] * n + [4, 4])
 
     def observation_space(self, agent: str) -> spaces.Discrete:
+        """The encoded observation space of one robot (EnvError for an unknown agent)."""
         return self._space(self._obs_spaces, agent)
 
     def action_space(self, agent: str) -> spaces.Discrete:
+        """The six primitive actions of one robot (EnvError for an unknown agent)."""
         return self._space(self._act_spaces, agent)
 
     def _space(self, table, agent):
@@ -135,12 +143,15 @@ class TrashParallelEnv(ParallelEnv):
             raise EnvError(f"unknown agent {agent!r}; agents are {self.possible_agents}") from None
 
     def encode(self, obs) -> int:
+        """A robot's observation ``(cell, status_T1, status_T2)`` as its int index."""
         return self.world.encode(obs)
 
     def decode(self, i: int) -> tuple[int, int, int]:
+        """Inverse of :meth:`encode`."""
         return self.world.decode(i)
 
     def reset(self, seed: int | None = None, options: dict | None = None):
+        """Start an episode; returns ``(observations, infos)`` keyed by agent."""
         obs, info = self.world.reset(seed=seed, start=_start(options))
         self.agents = list(self.possible_agents)
         if self.render_mode == "human":
@@ -148,6 +159,7 @@ class TrashParallelEnv(ParallelEnv):
         return self._obs(obs), {a: {"t": info["t"]} for a in self.agents}
 
     def step(self, actions: dict):
+        """One simultaneous step: an action for every live agent; returns the five per-agent dicts."""
         if not self.agents:
             raise EnvError("no live agents: the episode is over; call reset() first")
         if not isinstance(actions, dict):
@@ -183,9 +195,11 @@ class TrashParallelEnv(ParallelEnv):
         return np.asarray(self.world.state, dtype=np.int64)
 
     def render(self):
+        """The text map (printed for ``render_mode="human"``, returned for ``"ansi"``)."""
         return _render(self.world, self.render_mode)
 
     def close(self):
+        """Nothing to release (text rendering only)."""
         pass
 
 

@@ -3,7 +3,7 @@
     python scripts/bench_sweep.py                       # 5 seeds, 20k steps, 1 vs 2 workers
     python scripts/bench_sweep.py --ray                 # and the same sweep on local Ray
     python scripts/bench_sweep.py --steps 5000 --seeds 2  # quicker
-    python scripts/bench_sweep.py --repeat 3            # best of 3 interleaved tries
+    python scripts/bench_sweep.py --repeat 3            # 3 interleaved tries: best and median
 
 1 worker = the runs one after another in this process; W workers = the process pool. Each
 sweep goes to a fresh directory. Prints the wall times side by side, the speed-up, and
@@ -18,6 +18,7 @@ import argparse
 import multiprocessing
 import os
 import shutil
+import statistics
 import tempfile
 import time
 from pathlib import Path
@@ -66,10 +67,12 @@ def main() -> None:
         load0 = os.getloadavg()[0]
         ceiling = machine_ceiling(args.workers)
         seq = par = None
+        ratios = []
         for k in range(args.repeat):  # interleaved, best of R: less at the mercy of other load
             s1 = sweep(CONFIGS, args.seeds, grid, out=tmp / f"seq{k}", workers=1, **quiet)
             p1 = sweep(CONFIGS, args.seeds, grid, out=tmp / f"par{k}", workers=args.workers, **quiet)
-            print(f"try {k + 1}: 1 worker {s1.wall_s:.1f}s, {args.workers} workers {p1.wall_s:.1f}s", flush=True)
+            ratios.append(s1.wall_s / p1.wall_s)
+            print(f"try {k + 1}: 1 worker {s1.wall_s:.1f}s, {args.workers} workers {p1.wall_s:.1f}s ({ratios[-1]:.2f}x)", flush=True)
             assert _strip(s1.summaries) == _strip(p1.summaries)
             seq = s1 if seq is None or s1.wall_s < seq.wall_s else seq
             par = p1 if par is None or p1.wall_s < par.wall_s else par
@@ -85,6 +88,7 @@ def main() -> None:
             assert not r.failed and len(r.summaries) == n
         print(f"\n{os.cpu_count()} CPUs; load average (1 min) before: {load0:.2f}, after: {os.getloadavg()[0]:.2f}"
               " (other processes on the machine skew the speed-up)")
+        print(f"speed-up per try, side by side: median {statistics.median(ratios):.2f}x (min {min(ratios):.2f}x, max {max(ratios):.2f}x)")
         print(f"this machine's ceiling for {args.workers} processes (pure-Python loop): {ceiling:.2f}x")
         print(f"pool efficiency vs that ceiling: {seq.wall_s / par.wall_s / ceiling:.0%}")
     finally:

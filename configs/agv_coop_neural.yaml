@@ -20,6 +20,7 @@ learner:
 neural: {train_every: 8, batch_size: 16, buffer_size: 10000}
 budget:
   sim_time: 30000
+# Greedy evaluations as configs/agv_coop.yaml (5000 s horizons, see there).
 eval:
-  every: 3000
-  horizon: 2000
+  every: 5000
+  horizon: 5000

@@ -18,9 +18,12 @@ from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing
 import shutil
 import statistics
 import time
+from concurrent.futures import ProcessPoolExecutor
+from functools import partial
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -31,6 +34,15 @@ DEEP = {  # label -> (algo, action space)
     "VDN-subtask": ("vdn", "subtask"),
 }
 MAXQ = "coop MAXQ (tabular)"
+MAXQ_NEURAL = "coop MAXQ (neural)"
+MAXQ_CONFIGS = {MAXQ: "agv_coop", MAXQ_NEURAL: "agv_coop_neural"}
+
+
+def _one_thread() -> None:
+    """Each worker process: one torch thread (the networks are tiny; W workers use W cores)."""
+    import torch
+
+    torch.set_num_threads(1)
 
 
 def run_deep(label: str, seed: int, args) -> dict:
@@ -54,15 +66,15 @@ def run_deep(label: str, seed: int, args) -> dict:
     return {"curve": [(r["sim_time"], r["throughput"]) for r in res["curve"]], "wall_s": res["wall_s"]}
 
 
-def run_maxq(seed: int, args) -> dict:
-    """Cooperative MAXQ through the experiments layer, same budget and evaluation."""
+def run_maxq(label: str, seed: int, args) -> dict:
+    """Cooperative MAXQ (tabular or neural) through the experiments layer, same budget and evaluation."""
     from deepmaxq.experiments.config import load_config
     from deepmaxq.experiments.run import train
 
-    out = Path(args.out) / f"maxq_seed{seed}"
+    out = Path(args.out) / f"{MAXQ_CONFIGS[label].replace('agv_coop', 'maxq')}_seed{seed}"
     shutil.rmtree(out, ignore_errors=True)
     cfg = load_config(
-        ROOT / "configs" / "agv_coop.yaml",
+        ROOT / "configs" / f"{MAXQ_CONFIGS[label]}.yaml",
         [
             f"seed={seed}",
             f"budget.sim_time={args.sim_time}",
@@ -156,8 +168,11 @@ def main() -> None:
     ap.add_argument("--lr", type=float, default=DeepMARLConfig.lr, help="deep baselines: Adam learning rate")
     ap.add_argument("--target-tau", type=float, default=DeepMARLConfig.target_tau, help="deep baselines: SoftUpdate rate")
     ap.add_argument(
-        "--methods", nargs="+", default=["IQL-subtask", "VDN-subtask", MAXQ, "IQL-primitive", "VDN-primitive"], help=f"any of {list(DEEP) + [MAXQ]}"
+        "--methods", nargs="+", default=["IQL-subtask", "VDN-subtask", MAXQ, MAXQ_NEURAL, "IQL-primitive", "VDN-primitive"],
+        help=f"any of {list(DEEP) + list(MAXQ_CONFIGS)}"
     )
+    ap.add_argument("--neural-seeds", type=int, default=3, help="seeds for the neural coop MAXQ runs (~75 s CPU per 1,000 simulated s)")
+    ap.add_argument("--workers", type=int, default=1, help="runs of one method in parallel processes")
     ap.add_argument("--prim-seeds", type=int, default=2, help="seeds for the primitive-action runs (~40 decisions per simulated s)")
     ap.add_argument("--out", default="runs/compare_deep_marl")
     ap.add_argument("--img", default="docs/img/agv_deep_marl.png")
@@ -168,7 +183,8 @@ def main() -> None:
     if args.quick:
         args.seeds, args.prim_seeds, args.sim_time, args.eval_every, args.eval_horizon = 1, 1, 60.0, 30.0, 30.0
         args.explore_time = 30.0
-        args.methods = list(DEEP) + [MAXQ]
+        args.neural_seeds = 1
+        args.methods = list(DEEP) + list(MAXQ_CONFIGS)
         args.img = str(Path(args.out) / "agv_deep_marl.png")
     import torch
 
@@ -189,12 +205,17 @@ def main() -> None:
         results["learners"] = {k: v for k, v in kept.items() if not any(k.startswith(m) for m in args.methods)}
     t0 = time.perf_counter()
     for label in args.methods:
-        n = args.prim_seeds if (args.prim_seeds and label.endswith("primitive")) else args.seeds
-        runs = []
-        for seed in range(n):
-            runs.append(run_maxq(seed, args) if label == MAXQ else run_deep(label, seed, args))
-            c = runs[-1]["curve"][-1]
-            print(f"{label} seed {seed}: {c[1]:.4f} at {c[0]:.0f} s ({runs[-1]['wall_s']:.0f} s wall)", flush=True)
+        n = args.seeds
+        if args.prim_seeds and label.endswith("primitive"):
+            n = args.prim_seeds
+        elif args.neural_seeds and label == MAXQ_NEURAL:
+            n = args.neural_seeds
+        job = partial(run_maxq, label) if label in MAXQ_CONFIGS else partial(run_deep, label)
+        with ProcessPoolExecutor(args.workers, mp_context=multiprocessing.get_context("spawn"), initializer=_one_thread) as pool:
+            runs = list(pool.map(job, range(n), [args] * n))  # each run is seeded by its own seed alone
+        for seed, run in enumerate(runs):
+            c = run["curve"][-1]
+            print(f"{label} seed {seed}: {c[1]:.4f} at {c[0]:.0f} s ({run['wall_s']:.0f} s wall)", flush=True)
         results["learners"][f"{label} ({n} seeds)" if n != args.seeds else label] = runs
         (Path(args.out) / "results.json").write_text(json.dumps(results, indent=1) + "\n")  # partial results survive
     for rule in RULES:

@@ -262,7 +262,8 @@ def test_compare_script_quick(tmp_path):
         check=True, capture_output=True, cwd=tmp_path,
     )
     res = json.loads((out / "results.json").read_text())
-    assert set(res["learners"]) == {"IQL-primitive", "VDN-primitive", "IQL-subtask", "VDN-subtask", "coop MAXQ (tabular)"}
+    assert set(res["learners"]) == {"IQL-primitive", "VDN-primitive", "IQL-subtask", "VDN-subtask", "coop MAXQ (tabular)",
+                                    "coop MAXQ (neural)"}
     assert all(len(runs) == 1 and len(runs[0]["curve"]) == 2 for runs in res["learners"].values())
     assert "| capacity bound | 0.1667" in (out / "table.md").read_text()
     assert (out / "agv_deep_marl.png").stat().st_size > 10_000

@@ -7,5 +7,7 @@ env:
 learner:
   name: rule
   rule: nsf
+# 5000 s from an empty shop, on the learners' evaluation stream: the span (eval.horizon) and the
+# seeds every learned policy is scored on, so rules and learners are compared like for like.
 budget:
-  sim_time: 20000
+  sim_time: 5000

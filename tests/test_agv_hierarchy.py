@@ -7,6 +7,7 @@ scripted choice of children, on four AGVs at once.
 
 import math
 import random
+from pathlib import Path
 
 import pytest
 
@@ -14,6 +15,7 @@ from deepmaxq.envs.agv.config import AGVConfig
 from deepmaxq.envs.agv.hierarchy import NAV_TARGETS, TOP_LEVEL, agv_hierarchy, da_available, dm_available, idle
 from deepmaxq.envs.agv.layout import LAYOUT
 from deepmaxq.envs.agv.sim import AGVSim, assembly, part
+from deepmaxq.errors import ConfigError, EnvError
 
 
 def obs(loc=0, load=0, inn=(0, 0, 0, 0), out=(0, 0, 0, 0), wh=(0, 0, 0, 0)):
@@ -203,3 +205,33 @@ def test_pseudo_reward_outweighs_the_team_reward_a_dawdling_subtask_collects(con
     arrive = [(p - r / config.beta) * math.exp(-config.beta * T) + r / config.beta for T in (5.0, 50.0, 500.0)]
     assert arrive[0] > arrive[1] > arrive[2] > 0
     assert pseudo_reward(AGVConfig(beta=0.0)) == 1.0
+
+
+def test_full_root_state_keys_root_by_the_whole_observation_and_nothing_else_changes():
+    paper, full = agv_hierarchy(AGVConfig()), agv_hierarchy(AGVConfig(), root_state="full")
+    rng = random.Random(0)
+    states = [obs(rng.randrange(LAYOUT.n), rng.randrange(9), *(tuple(rng.randrange(4) for _ in range(4)) for _ in range(2)),
+                  tuple(rng.randrange(2) for _ in range(4))) for _ in range(50)]
+    for s in states:
+        for a, b in zip(paper.nodes, full.nodes):
+            assert a.name == b.name and a.can_start(s) == b.can_start(s) and a.terminal(s) == b.terminal(s)
+            if a.primitive:
+                assert a.key(s) == b.key(s)
+                continue
+            for sa, sb in zip(a.slots, b.slots):
+                assert sb.key(s) == (s if a.id == paper.root else sa.key(s)), (a.name, sa.label)
+        assert len({sl.key(s) for sl in paper.nodes[paper.root].slots}) > 1  # the paper's keys differ per Q node
+    with pytest.raises(EnvError, match="root_state"):
+        agv_hierarchy(AGVConfig(), root_state="everything")
+
+
+def test_root_state_is_an_env_kwarg_checked_when_the_config_loads():
+    from deepmaxq.experiments.config import load_config
+    from deepmaxq.experiments.domains import get_domain
+
+    root = Path(__file__).resolve().parent.parent
+    cfg = load_config(root / "configs" / "agv_coop.yaml", ["env.kwargs.root_state=full"])
+    h = get_domain("agv").hierarchy(cfg.env.kwargs)
+    assert h.nodes[h.root].slots[0].key(obs(loc=5)) == obs(loc=5)
+    with pytest.raises(ConfigError, match="env.kwargs.root_state"):
+        load_config(root / "configs" / "agv_coop.yaml", ["env.kwargs.root_state=all"])

@@ -20,6 +20,7 @@ import pytest
 import torch
 
 from deepmaxq.envs.trash import NORTH, WEST, TrashWorld, trash_hierarchy
+from deepmaxq.errors import ConfigError
 from deepmaxq.experiments.drivers import ParallelDriver
 from deepmaxq.learners.maxq import EpsilonSchedule, MaxQQ
 from deepmaxq.learners.multi import Team, maxq_team
@@ -203,6 +204,30 @@ def test_coop_update_keys_the_start_and_bootstraps_from_the_end_subtask():
     assert ((0, 0), ("Put",)) not in C[ROOT_SLOTS["NavT1"]]
 
 
+def test_same_context_keys_each_q_node_by_how_many_others_run_its_subtask():
+    """joint_context="same": C^j(Root, s, a, a^-j) is read at (key, #others running a)."""
+    team = team_of("coop", joint_context="same", epsilon=EpsilonSchedule(0.0, 0.0, 1.0))
+    me, other = team.agents
+    C = me.values.C[ROOT]
+    s = (WORLD.cell_index(1, 6), 0, 0)
+    C[ROOT_SLOTS["NavT1"]][((0, 0), 1)] = -10.0  # another robot is on my can: worth little
+    C[ROOT_SLOTS["NavT2"]][((0, 0), 0)] = 5.0
+    C[ROOT_SLOTS["NavT1"]][((0, 0), 0)] = 10.0
+    me.training = False
+    for theirs, mine in (("Nav(T1)", "Nav(T2)"), ("Nav(T2)", "Nav(T1)"), ("Put", "Nav(T1)")):
+        other.started[0] = theirs
+        me.reset()
+        me.act(s)
+        assert me.current_subtask(0) == mine, theirs
+    assert me.completion("Root", s, "NavT1", context=(("Nav(T1)",),)) == -10.0
+    assert me.completion("Root", s, "NavT1", context=(("Put",),)) == 10.0
+    trained = train(team_of("coop", joint_context="same"), 0, 1500)
+    keys = [k for t in trained.agents[0].values.C[ROOT] for k in t]
+    assert keys and all(isinstance(k[1], int) and 0 <= k[1] <= 1 for k in keys)
+    with pytest.raises(ConfigError, match="joint_context"):
+        team_of("coop", joint_context="same", mode="neural")
+
+
 # --------------------------------------------------------------------------- selfish
 
 
@@ -324,11 +349,13 @@ def test_coordination_task_is_solved_by_coop_not_by_selfish_nor_blind_coop():
         ("coop", lambda s: team_of("coop", seed=s)),
         ("selfish", lambda s: team_of("selfish", seed=s)),
         ("blind coop", lambda s: blind(team_of("coop", seed=s))),
+        ("coop, same", lambda s: team_of("coop", seed=s, joint_context="same")),
     ):
         result[name] = [np.mean([greedy_steps(train(make(s), s, steps), st) for st in STARTS]) for s in seeds]
     coop, selfish, blinded = (float(np.mean(result[k])) for k in ("coop", "selfish", "blind coop"))
     # coop is (nearly) optimal on every seed; without the other's subtask a robot 1 must guess
     assert coop <= OPTIMAL + 1.5, result
+    assert float(np.mean(result["coop, same"])) <= OPTIMAL + 1.5, result  # the count is all it needs here
     assert coop <= selfish - 2.5, result
     assert coop <= blinded - 2.5, result
     assert min(result["selfish"]) >= OPTIMAL  # the bound holds for all

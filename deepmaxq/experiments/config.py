@@ -50,7 +50,8 @@ class LearnerConfig(_Strict):
     joint_levels: levels below the root whose completion functions are joint (coop only).
     share_tables: one table set for all homogeneous agents (not in the paper).
     joint_context: how the others' subtasks key a joint completion value: ``multiset``
-        (sorted; exact for homogeneous agents) or ``ordered`` (the paper's Eq. 2 literally).
+        (sorted; exact for homogeneous agents), ``ordered`` (the paper's Eq. 2 literally) or
+        ``same`` (how many others run the Q node's own subtask; tabular only).
     rule: the dispatching rule's name when ``name: rule``.
     """
 
@@ -62,7 +63,7 @@ class LearnerConfig(_Strict):
     epsilon: EpsilonConfig = Field(default_factory=EpsilonConfig)
     joint_levels: int = Field(1, ge=0, le=2)
     share_tables: bool = False
-    joint_context: Literal["multiset", "ordered"] = "multiset"
+    joint_context: Literal["multiset", "ordered", "same"] = "multiset"
     rule: str | None = None
 
 

@@ -225,11 +225,14 @@ def _trash_trace(agent, kwargs: dict, seed: int) -> list[str]:
 # --------------------------------------------------------------------------- AGV scheduling
 
 
+AGV_HIERARCHY_KWARGS = frozenset({"root_state"})  # env.kwargs that shape the hierarchy, not the shop
+
+
 def _agv_config(kwargs: dict):
     from deepmaxq.envs.agv.config import AGVConfig
 
     try:
-        return AGVConfig.from_dict(kwargs)
+        return AGVConfig.from_dict({k: v for k, v in kwargs.items() if k not in AGV_HIERARCHY_KWARGS})
     except EnvError as e:
         raise ConfigError(f"config key 'env.kwargs': {e}") from None
 
@@ -244,7 +247,10 @@ def _agv_driver(kwargs: dict, agent, seed: int):
 def _agv_hierarchy(kwargs: dict):
     from deepmaxq.envs.agv.hierarchy import agv_hierarchy
 
-    return agv_hierarchy(_agv_config(kwargs))
+    try:
+        return agv_hierarchy(_agv_config(kwargs), root_state=kwargs.get("root_state", "paper"))
+    except EnvError as e:
+        raise ConfigError(f"config key 'env.kwargs.root_state': {e}") from None
 
 
 def _agv_features(hierarchy, kwargs: dict, joint_levels: int):
@@ -345,7 +351,7 @@ DOMAINS: dict[str, Domain] = {
         learners=("maxq", "flat_q", "coop", "selfish", "rule"),
         n_agents=lambda kw: _agv_config(kw).n_agvs,
         budget_key="sim_time",
-        kwargs_allowed=_agv_fields(),
+        kwargs_allowed=_agv_fields() | AGV_HIERARCHY_KWARGS,
         run_rule=_agv_rule,
         features=_agv_features,
     ),

@@ -144,14 +144,19 @@ class Node:
         """Whether the task ends after a primitive that led to ``s`` and emitted ``events``."""
         if self._terminal is not None and self._terminal(s):
             return True
-        return self._ends_on is not None and bool(events) and bool(self._ends_on(events))
+        return self.succeeded(events)
 
     _success: float = 0.0
+
+    def succeeded(self, events: frozenset) -> bool:
+        """Whether ``events`` hold this task's ``ends_on`` event (its success, as against
+        ending because its terminal predicate came true)."""
+        return self._ends_on is not None and bool(events) and bool(self._ends_on(events))
 
     def pseudo_reward(self, s: State, events: frozenset = frozenset()) -> float:
         """R~_i(s') on ending in s' after a primitive that emitted ``events``."""
         r = 0.0 if self._pseudo is None else float(self._pseudo(s))
-        if self._success and self._ends_on is not None and events and self._ends_on(events):
+        if self._success and self.succeeded(events):
             r += self._success
         return r
 

@@ -79,6 +79,9 @@ class MaxQQ:
     rng: the run's ``numpy.random.Generator`` (all exploration draws come from it).
     joint_levels: stack depths whose Q nodes are joint (0 = single agent / selfish).
     context: ``context(depth) -> hashable`` — the other agents' subtasks at that depth.
+    joint_key: ``joint_key(child_name, others) -> hashable`` — what of the others' subtasks
+        ``others`` (``context(depth)``) the Q node of child ``child_name`` keys its joint
+        values by; None: all of it (the paper's C^j(i, s, a^j, a^-j)).
     cache_keys: memoise abstractions per observation (right for small discrete spaces).
     """
 
@@ -94,6 +97,7 @@ class MaxQQ:
         leaf_alpha: str | None = None,
         joint_levels: int = 0,
         context: Callable[[int], Hashable] | None = None,
+        joint_key: Callable[[str, Hashable], Hashable] | None = None,
         cache_keys: bool = True,
         values: TabularValues | None = None,
     ):
@@ -110,6 +114,7 @@ class MaxQQ:
         self.values = values if values is not None else TabularValues(hierarchy, init)
         self.joint_levels = int(joint_levels)
         self.context = context
+        self.joint_key = joint_key
         self.cache_keys = cache_keys
         self.training = True
         self.decisions = [0] * len(self.nodes)  # per node, drives its epsilon
@@ -146,9 +151,13 @@ class MaxQQ:
             return k
         return self.nodes[nid].key(s)
 
-    def _qkey(self, key, depth: int, ctx):
-        """The Q-node key; at joint depths it carries the others' subtasks ``ctx[depth]``."""
-        return (key, ctx[depth]) if depth < self.joint_levels else key
+    def _qkey(self, key, depth: int, ctx, child: int):
+        """The Q-node key of ``child``; at joint depths it carries the others' subtasks
+        ``ctx[depth]`` (through ``joint_key``)."""
+        if depth >= self.joint_levels:
+            return key
+        others = ctx[depth]
+        return (key, others if self.joint_key is None else self.joint_key(self.nodes[child].name, others))
 
     def _context(self) -> tuple:
         if self.joint_levels == 0 or self.context is None:
@@ -172,7 +181,7 @@ class MaxQQ:
         best = None
         best_q = -math.inf
         for slot, child, key in self._info(nid, s):
-            k = self._qkey(key, depth, ctx)
+            k = self._qkey(key, depth, ctx, child)
             v = self._evaluate(child, s, depth + 1, ctx)
             q = v + Ct[slot].get(k, init)
             if q > best_q:
@@ -198,7 +207,7 @@ class MaxQQ:
         depth = self.h.depth[node.id]
         for slot in node.slots:
             if slot.label == child or self.nodes[slot.node(state)].name == child:
-                key = self._qkey(slot.key(state), depth, self._ctx_arg(context))
+                key = self._qkey(slot.key(state), depth, self._ctx_arg(context), slot.node(state))
                 return self.values.completion(node.id, slot.index, key)
         raise KeyError(f"{child!r} is not a child of {task!r}")
 
@@ -384,13 +393,14 @@ class MaxQQ:
         first (all-states updating); ``g_k`` is the discount from s_k to the child's end.
         At joint depths the key carries the others' subtasks *at s_k*."""
         key_of = self.nodes[frame.node].slots[frame.slot].key
-        joint = depth < self.joint_levels
         traj_s, traj_g, traj_c = self.traj_s, self.traj_g, self.traj_c
+        joint = depth < self.joint_levels
+        qkey, child = self._qkey, frame.child
         g = 1.0
         for i in range(len(traj_s) - 1, frame.child_start - self.offset - 1, -1):
             g *= traj_g[i]
             key = key_of(traj_s[i])
-            yield ((key, traj_c[i][depth]) if joint else key), g
+            yield (qkey(key, depth, traj_c[i], child) if joint else key), g
 
     def _apply_sample(self, nid: int, slot: int, depth: int, visited, s1, ctx_end, pseudo: float | None) -> None:
         """Tabular SMDP update of C and C~ at Q node (nid, slot). ``pseudo`` is R~_i(s') when

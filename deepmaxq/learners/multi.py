@@ -34,6 +34,12 @@ from deepmaxq.learners.maxq import EpsilonSchedule, MaxQQ
 from deepmaxq.values.tabular import TabularValues
 
 KINDS = ("coop", "selfish")
+JOINT_CONTEXTS = ("multiset", "ordered", "same")
+
+
+def same_subtask(child: str, others: tuple) -> int:
+    """``joint_context="same"``: how many of the others run ``child`` itself."""
+    return others.count(child)
 
 
 class Team:
@@ -160,23 +166,29 @@ def maxq_team(
     paper writes Eq. 2; ``"multiset"`` by the sorted tuple. For homogeneous agents whose
     observations never name the others, which agent runs which subtask carries nothing the
     multiset does not, and the table over contexts shrinks (4 AGVs, 9 top-level subtasks:
-    from 9^3 = 729 contexts to 165).
+    from 9^3 = 729 contexts to 165). ``"same"`` (tabular only) keys the Q node of subtask a
+    by how many others run a itself (0 .. n-1): a state abstraction of a^-j that keeps the
+    interaction the joint values exist for -- two agents after the same part, assembly or
+    can -- and pools every context that agrees on it (165 contexts -> 4).
 
     ``mode="neural"``: members are :class:`~deepmaxq.learners.neural_maxq.NeuralMaxQ` over
     ``features`` (a :class:`~deepmaxq.values.features.FeatureMap` whose joint-level encoders
     take the context, e.g. ``deepmaxq.envs.trash.features.trash_features``) with the
     ``neural`` config (a ``NeuralConfig`` or its dict); member j's torch generator is seeded
     from ``(seed, j)``. ``leaf_alpha`` is tabular only (a network regresses V(a, s) on the
-    rewards, which is a mean already); ``share_tables`` is tabular only.
+    rewards, which is a mean already); ``share_tables`` and ``joint_context="same"`` are
+    tabular only.
     """
-    if joint_context not in ("ordered", "multiset"):
-        raise ValueError(f"joint_context must be 'ordered' or 'multiset', got {joint_context!r}")
+    if joint_context not in JOINT_CONTEXTS:
+        raise ValueError(f"joint_context must be one of {JOINT_CONTEXTS}, got {joint_context!r}")
     if kind not in KINDS:
         raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
     if mode not in ("tabular", "neural"):
         raise ValueError(f"mode must be 'tabular' or 'neural', got {mode!r}")
     if mode == "neural" and share_tables:
         raise ConfigError("config key 'learner.share_tables': shared tables are for the tabular mode only")
+    if mode == "neural" and joint_context == "same":
+        raise ConfigError("config key 'learner.joint_context': 'same' is for the tabular mode only")
     levels = joint_levels if kind == "coop" else 0
     rngs = (rng if rng is not None else np.random.default_rng(0)).spawn(n_agents)
     shared = TabularValues(hierarchy, init) if share_tables else None
@@ -188,7 +200,7 @@ def maxq_team(
 
         def context(depth: int) -> tuple:
             others = tuple(a.started[depth] or "" for k, a in enumerate(agents) if k != j)
-            return tuple(sorted(others)) if joint_context == "multiset" else others
+            return others if joint_context == "ordered" else tuple(sorted(others))
 
         return context
 
@@ -202,6 +214,6 @@ def maxq_team(
                                       seed=member_seed, context=context, **common)
         else:
             agent = MaxQQ(hierarchy, rng=rngs[j], init=init, leaf_alpha=leaf_alpha, context=context, values=shared,
-                          **common)
+                          joint_key=same_subtask if joint_context == "same" else None, **common)
         agents.append(agent)
     return Team(agents, shared=share_tables)

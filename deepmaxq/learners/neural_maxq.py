@@ -220,7 +220,7 @@ class NeuralMaxQ(MaxQQ):
                 continue
             for slot, child, key in self._info(n, s):
                 q = v.qidx[(n, slot)]
-                arr[q] = v.q_bank.row(q, self._qkey(key, d, ctx))
+                arr[q] = v.q_bank.row(q, self._qkey(key, d, ctx, child))
                 arr[Q + q] = child
                 todo.append((child, d + 1))
 
@@ -257,7 +257,7 @@ class NeuralMaxQ(MaxQQ):
         q = v.qidx[(nid, j)]
         child = int(view[v.Q + q])
         key = next(k for sl, _, k in self._info(nid, s) if sl == j)
-        return j, child, self._qkey(key, depth, ctx), ev["V"][child], ev["C"][q]
+        return j, child, self._qkey(key, depth, ctx, child), ev["V"][child], ev["C"][q]
 
     # ================================================================= transitions
     def _update_leaf(self, prim: int, s, reward: float) -> None:

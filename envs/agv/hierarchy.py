@@ -60,9 +60,14 @@ primitives (V)           location, load                                    103 x
 
 The top level is the paper's 100 x 9 x 4 x 2 ~ 2^13 per Q node. These abstractions are
 approximate for Root (the others' behaviour matters too), as in the paper.
+``agv_hierarchy(config, root_state="full")`` (config: ``env.kwargs.root_state: full``) gives
+every Root Q node the whole observation instead -- 103 x 9 x 4^8 x 2^4 ~ 10^9 keys each, a
+table that cannot be filled, for the neural mode to show what it does with it.
 """
 
 from __future__ import annotations
+
+from dataclasses import replace
 
 from deepmaxq.envs.agv.bound import capacity_bound
 from deepmaxq.envs.agv.config import N_TYPES, AGVConfig
@@ -82,6 +87,7 @@ from deepmaxq.envs.agv.sim import (
     load_action,
     part,
 )
+from deepmaxq.errors import EnvError
 from deepmaxq.hierarchy import Child, Hierarchy, Primitive, Task
 
 TYPES = tuple(range(1, N_TYPES + 1))
@@ -129,8 +135,16 @@ def _loc_load(s: tuple) -> tuple:
     return (s[OBS_LOC], s[OBS_LOAD])
 
 
-def agv_hierarchy(config: AGVConfig | None = None) -> Hierarchy:
-    """The Fig. 5 hierarchy for this config (the buffer capacity enters DMi's availability)."""
+ROOT_STATES = ("paper", "full")
+
+
+def agv_hierarchy(config: AGVConfig | None = None, root_state: str = "paper") -> Hierarchy:
+    """The Fig. 5 hierarchy for this config (the buffer capacity enters DMi's availability).
+
+    ``root_state``: ``"paper"``, the abstractions in the module docstring, or ``"full"``: every
+    Root Q node keys by the whole observation."""
+    if root_state not in ROOT_STATES:
+        raise EnvError(f"root_state must be one of {list(ROOT_STATES)}, got {root_state!r}")
     config = config or AGVConfig()
     cap = config.buffer_capacity
     bonus = pseudo_reward(config)
@@ -226,5 +240,7 @@ def agv_hierarchy(config: AGVConfig | None = None) -> Hierarchy:
         k = i - 1
         root_children.append(Child(f"DA{i}", abstraction=lambda s, k=k: (s[OBS_LOC], s[OBS_LOAD], s[OBS_OUT + k])))
     root_children.append(Child("Wait", abstraction=_loc_load))
+    if root_state == "full":
+        root_children = [replace(c, abstraction=tuple) for c in root_children]
     defs.append(Task("Root", root_children, terminal=lambda s: False))
     return Hierarchy("Root", defs)

@@ -1,0 +1,89 @@
+"""Where a learned AGV team's time goes: its top-level choices, and the trips that came to nothing.
+
+    python scripts/agv_policy_stats.py RUN_DIR [--horizon 5000] [--top 12]
+
+Runs the run's greedy team on its own evaluation stream (the arrivals `deepmaxq eval` scores
+it on, from an empty shop) and prints the throughput; the most frequent top-level choices by
+where the AGV stood and what it carried; and, per top-level subtask, how often it started,
+ended on its success event (the AGV's own Unload), and ended without it -- the part or
+assembly it went for was taken by another AGV or the drop-off buffer filled first, so the
+trip was wasted. Every delivered assembly is one DAi success, which the tests check.
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections import Counter
+from pathlib import Path
+
+from deepmaxq.envs.agv.layout import LAYOUT
+from deepmaxq.envs.agv.sim import OBS_LOAD, OBS_LOC, AGVSim, load_name
+from deepmaxq.experiments.domains import EVAL_SEED, _agv_config
+from deepmaxq.experiments.drivers import EventDriver
+from deepmaxq.experiments.run import load
+
+
+def _instrument(agent, choices: Counter, started: Counter, succeeded: Counter, unfinished: Counter) -> None:
+    """Count agent's top-level (depth 1) choices as it acts and their ends as it observes."""
+    act, observe, by_name = agent.act, agent.observe, agent.h.by_name
+    agent.trace = []
+
+    def counting_act(obs, **kw):
+        n = len(agent.trace)
+        action = act(obs, **kw)
+        for kind, depth, name in agent.trace[n:]:
+            if depth == 1 and kind in ("enter", "act"):
+                choices[(LAYOUT.name(obs[OBS_LOC]), load_name(obs[OBS_LOAD]), name)] += 1
+                started[name] += 1
+        return action
+
+    def counting_observe(reward, obs, terminated, truncated=False, **kw):
+        n = len(agent.trace)
+        observe(reward, obs, terminated, truncated, **kw)
+        events = kw.get("events", frozenset())
+        for kind, depth, name in agent.trace[n:]:
+            if depth == 1 and kind == "exit":
+                (succeeded if by_name[name].succeeded(events) else unfinished)[name] += 1
+
+    agent.act, agent.observe = counting_act, counting_observe
+
+
+def policy_stats(run_dir: str | Path, horizon: float = 5000.0) -> dict:
+    """The counts this script prints, for the greedy team of an AGV run directory."""
+    team = load(run_dir)
+    cfg = team.config
+    if cfg.env.id != "agv" or not hasattr(team.agents[0], "h"):
+        raise SystemExit(f"{run_dir}: not a hierarchical AGV run")
+    sim = AGVSim(_agv_config(cfg.env.kwargs), EVAL_SEED + cfg.seed, horizon=horizon)
+    counts: dict[str, Counter] = {k: Counter() for k in ("choices", "started", "succeeded", "unfinished")}
+    for agent in team.agents:
+        _instrument(agent, **counts)
+    driver = EventDriver(sim, team)
+    driver.reset()
+    while not driver.step()[1]:
+        pass
+    return {"throughput": sim.delivered / sim.time, "delivered": sim.delivered, "sim_time": sim.time, **counts}
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("run_dir")
+    ap.add_argument("--horizon", type=float, default=5000.0, help="simulated seconds from an empty shop")
+    ap.add_argument("--top", type=int, default=12, help="how many (location, load, choice) rows to print")
+    args = ap.parse_args(argv)
+    st = policy_stats(args.run_dir, args.horizon)
+    print(f"throughput {st['throughput']:.4f} ({st['delivered']} assemblies in {st['sim_time']:g} s)")
+    print("\n| at | carrying | chose | times |\n|---|---|---|---|")
+    for (at, carrying, name), n in st["choices"].most_common(args.top):
+        print(f"| {at} | {carrying} | {name} | {n} |")
+    print("\n| subtask | started | succeeded | ended unfinished |\n|---|---|---|---|")
+    for name in sorted(st["started"]):
+        print(f"| {name} | {st['started'][name]} | {st['succeeded'][name]} | {st['unfinished'][name]} |")
+    for kind in ("DM", "DA"):
+        begun = sum(n for k, n in st["started"].items() if k.startswith(kind))
+        lost = sum(n for k, n in st["unfinished"].items() if k.startswith(kind))
+        print(f"{kind} trips ended unfinished: {lost} of {begun} ({lost / max(begun, 1):.0%})")
+
+
+if __name__ == "__main__":
+    main()

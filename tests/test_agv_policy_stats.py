@@ -1,0 +1,39 @@
+"""scripts/agv_policy_stats.py on a short slow-travel coop run: its counts add up."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+from deepmaxq.experiments.config import load_config
+from deepmaxq.experiments.run import train
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _script():
+    spec = importlib.util.spec_from_file_location("agv_policy_stats", ROOT / "scripts" / "agv_policy_stats.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_every_delivery_is_one_da_success_and_every_start_is_counted(tmp_path, capsys):
+    cfg = load_config(ROOT / "configs" / "agv_slow_coop_shared.yaml",
+                      ["budget.sim_time=8000", "eval.every=8000", "eval.horizon=500", "logger.tensorboard=false"])
+    train(cfg, out=tmp_path / "run", progress=False)
+    mod = _script()
+    st = mod.policy_stats(tmp_path / "run", horizon=2000.0)
+    assert st["delivered"] > 0 and st["sim_time"] >= 2000.0
+    # only an AGV's own Unload at UD delivers, and that is DAi's success event
+    assert sum(n for k, n in st["succeeded"].items() if k.startswith("DA")) == st["delivered"]
+    assert sum(st["choices"].values()) == sum(st["started"].values())
+    for name, n in st["started"].items():
+        ended = st["succeeded"][name] + st["unfinished"][name]
+        if name == "Wait":  # a primitive: chosen, never entered
+            assert ended == 0
+        else:  # at most one trip per AGV still running when the horizon ends
+            assert n - cfg.env.kwargs["n_agvs"] <= ended <= n, name
+    mod.main([str(tmp_path / "run"), "--horizon", "1000", "--top", "3"])
+    out = capsys.readouterr().out
+    assert out.startswith("throughput ") and "DA trips ended unfinished:" in out

@@ -7,19 +7,18 @@ also pin numpy's Generator streams, which numpy keeps stable in practice but doe
 """
 
 import hashlib
-import importlib.util
 import json
 import pathlib
 import random
 
 import pytest
+from script_util import load_script
 
 from deepmaxq.envs.agv.config import AGVConfig
 from deepmaxq.envs.agv.rules import RuleDriver, run_rule
 from deepmaxq.envs.agv.sim import N_ACTIONS, WAIT, AGVSim, goto
 from deepmaxq.errors import EnvError
 
-SCRIPT = pathlib.Path(__file__).resolve().parents[1] / "scripts" / "bench_agv.py"
 
 _CONFIGS = {
     "fast": AGVConfig.fast(),
@@ -157,10 +156,7 @@ def test_rule_runs_are_bit_identical_to_the_golden_ones(key):
 
 def _load():
     pytest.importorskip("simpy")
-    spec = importlib.util.spec_from_file_location("bench_agv", SCRIPT)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("bench_agv")
 
 
 def test_bench_speed_and_rules_modes_run(capsys):

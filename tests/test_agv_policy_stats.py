@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
-import importlib.util
 from pathlib import Path
+
+from script_util import load_script
 
 from deepmaxq.experiments.config import load_config
 from deepmaxq.experiments.run import train
@@ -11,18 +12,11 @@ from deepmaxq.experiments.run import train
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def _script():
-    spec = importlib.util.spec_from_file_location("agv_policy_stats", ROOT / "scripts" / "agv_policy_stats.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
 def test_every_delivery_is_one_da_success_and_every_start_is_counted(tmp_path, capsys):
     cfg = load_config(ROOT / "configs" / "agv_slow_coop_shared.yaml",
                       ["budget.sim_time=8000", "eval.every=8000", "eval.horizon=500", "logger.tensorboard=false"])
     train(cfg, out=tmp_path / "run", progress=False)
-    mod = _script()
+    mod = load_script("agv_policy_stats")
     st = mod.policy_stats(tmp_path / "run", horizon=2000.0)
     assert st["delivered"] > 0 and st["sim_time"] >= 2000.0
     # only an AGV's own Unload at UD delivers, and that is DAi's success event

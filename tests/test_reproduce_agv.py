@@ -2,23 +2,15 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import re
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
-
-
-def _script():
-    spec = importlib.util.spec_from_file_location("reproduce_agv", ROOT / "scripts" / "reproduce_agv.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+from script_util import load_script
 
 
 def test_quick_reproduction_writes_every_figure_and_row(tmp_path, capsys):
-    mod = _script()
+    mod = load_script("reproduce_agv")
     runs, img = tmp_path / "runs", tmp_path / "img"
     mod.main(["--quick", "--seeds", "1", "--workers", "1", "--runs", str(runs), "--img", str(img)])
     out = capsys.readouterr().out

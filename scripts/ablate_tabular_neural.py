@@ -5,6 +5,7 @@
     python scripts/ablate_tabular_neural.py --env agv            # AGV, 4 coop AGVs, fast travel
     python scripts/ablate_tabular_neural.py --quick              # 2 seeds, short budgets (smoke run)
     python scripts/ablate_tabular_neural.py --bench-batched      # updates/s: stacked vs per-node loop
+    python scripts/ablate_tabular_neural.py --nav-reach runs/<trash run>  # greedy Nav(t) paths of a trash run
     python scripts/ablate_tabular_neural.py --neural lr=0.003 target_every=50 --seeds 3
     python scripts/ablate_tabular_neural.py --from-results runs/ablate_trash/results.json  # re-render
 
@@ -18,9 +19,10 @@ Trash and AGV run the CLI's own training loop (``deepmaxq.experiments.run.train`
 (neural), both with the same ``--steps`` budget (primitive steps for trash, simulated
 seconds for AGV) and ``--every``; the curve is the run's own greedy evaluation
 (``metrics.jsonl``): trash, greedy steps until both items are in the Dump over 100 fixed
-starts (lower is better); AGV, greedy throughput on a fresh 2,000 s horizon. The budgets
-default to less than the tabular configs' (trash 60k of 100k steps, AGV 3,000 of 30,000 s) so that the whole ablation
-fits a small machine; both modes always get the same budget.
+starts (lower is better); AGV, greedy throughput on a fresh 2,000 s horizon. Default
+budgets: trash 200k steps (where tabular coop has levelled off, 50.5 steps to goal over 5
+seeds; it is still at 96 at its config's 100k); AGV 3,000 of the tabular config's 30,000 s,
+so that the ablation fits a small machine. Both modes always get the same budget.
 
 Reported per mode (mean +- std over seeds): final performance, budget units until the curve
 first reaches 95 % of its final level (normalised between the first and the last
@@ -56,7 +58,7 @@ ROOT = Path(__file__).resolve().parent.parent
 # default budget, default evaluation interval, y label).
 TEAM_ENVS = {
     "trash": dict(configs=("trash_coop.yaml", "trash_coop_neural.yaml"), unit="steps", metric="steps_to_goal",
-                  higher=False, budget=60_000, every=10_000, quick=(3_000, 1_500),
+                  higher=False, budget=200_000, every=10_000, quick=(3_000, 1_500),
                   ylabel="greedy steps to goal, 100 starts (lower is better)",
                   title="Trash, 2 coop robots: tabular vs neural MAXQ-Q", xlabel="primitive steps"),
     "agv": dict(configs=("agv_coop.yaml", "agv_coop_neural.yaml"), unit="sim_time", metric="throughput",
@@ -331,6 +333,42 @@ def bench_batched(steps: int, neural: dict, eps: tuple) -> None:
     print(f"stacked / loop gradient steps per second: {ratio:.2f}x (best of 2 rounds each, {steps} steps)")
 
 
+def nav_reach(team, world) -> list[str]:
+    """Per robot of a trash ``team`` and per Nav target t: from how many cells (of all but
+    t's) of ``world``'s map the greedy Nav(t) path -- argmax_move [V(move) + C(Nav(t), cell,
+    move)], first on ties, no learning -- reaches t within ``n_cells`` steps, and the mean
+    ratio of those paths' lengths to the shortest. Reads the values: both modes."""
+    from collections import deque
+
+    cells = range(world.n_cells)
+    moves = ("North", "South", "East", "West")
+    lines = []
+    for k, member in enumerate(team.agents):
+        h, v = member.h, member.values
+        out = []
+        for t, target in world.targets.items():
+            dist, todo = {target: 0}, deque([target])  # shortest paths to t (BFS on reversed moves)
+            while todo:
+                c = todo.popleft()
+                for n in cells:
+                    if n not in dist and any(world.next_cell(n, a) == c for a in range(4)):
+                        dist[n] = dist[c] + 1
+                        todo.append(n)
+            nav = h.by_name[f"Nav({t})"].id
+            q = [[v.leaf(h.by_name[m].id, ()) + v.completion(nav, i, (c,)) for i, m in enumerate(moves)] for c in cells]
+            ratios = []
+            for c in cells:
+                x, n = c, 0
+                while x != target and n < world.n_cells:
+                    x, n = world.next_cell(x, int(np.argmax(q[x]))), n + 1
+                if c != target and x == target:
+                    ratios.append(n / dist[c])
+            mean = f"{statistics.mean(ratios):.2f}" if ratios else "n/a"
+            out.append(f"Nav({t}) {len(ratios)}/{world.n_cells - 1} (length / shortest {mean})")
+        lines.append(f"robot {k}: " + ", ".join(out))
+    return lines
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--env", default="taxi", choices=["taxi", *TEAM_ENVS])
@@ -346,6 +384,8 @@ def main(argv=None) -> int:
     ap.add_argument("--img", default=None, help="also write the curves PNG here (e.g. docs/img/ablation_trash.png)")
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--bench-batched", action="store_true")
+    ap.add_argument("--nav-reach", default=None, metavar="RUN_DIR",
+                    help="only print, for a trash run directory, how many cells' greedy Nav(t) paths reach t")
     ap.add_argument("--verbose", action="store_true")
     ap.add_argument("--from-results", nargs="+", default=None, metavar="RESULTS_JSON",
                     help="only write the table and curves of earlier (or interrupted) ablations, merged, "
@@ -362,6 +402,13 @@ def main(argv=None) -> int:
         print(md)
         return 0
     neural = _parse_overrides(args.neural)
+    if args.nav_reach:
+        from deepmaxq.envs.trash.env import TrashWorld
+        from deepmaxq.experiments.run import load
+
+        team = load(args.nav_reach)  # the newest checkpoint
+        print("\n".join(nav_reach(team, TrashWorld(n_robots=team.config.env.kwargs.get("n_robots", 2)))))
+        return 0
     if args.bench_batched:
         bench_batched(1500 if args.quick else 4000, neural, tuple(args.eps))
         return 0

@@ -184,3 +184,67 @@ def test_config_check_accepts_neural_maxq_learners_only():
         check_config(load_config(CONFIGS / name, ["mode=neural"]))  # no error
     with pytest.raises(ConfigError, match="neural mode runs the MAXQ learners"):
         check_config(load_config(CONFIGS / "trash_flat.yaml", ["mode=neural"]))
+
+
+def test_trash_neural_config_keeps_untried_nav_moves_optimistic(tmp_path):
+    """configs/trash_coop_neural.yaml: linear Q nodes over one-hot keys and no target
+    network. Nav(t)'s key is the cell alone, so its Q nodes are tables: a (cell, move) never
+    replayed keeps exactly the optimistic init 0 (Adam moves no weight that never had a
+    gradient), the exploration the trash configs rely on (epsilon ends at 0)."""
+    cfg = load_config(CONFIGS / "trash_coop_neural.yaml",
+                      ["budget.steps=1500", "eval.every=1500", "checkpoint.every=null", "env.kwargs.max_steps=300"])
+    assert cfg.neural["hidden"] == [] and cfg.neural["target_every"] == 0
+    run.train(cfg, tmp_path / "run", progress=False)
+    team = run.load(tmp_path / "run")
+    h = trash_hierarchy()
+    cells = TrashWorld(n_robots=2).n_cells
+    untried = learned = 0
+    for agent in team.agents:
+        v = agent.values
+        assert v.target is v.net  # bootstraps from the online networks, as the table does
+        for t in ("T1", "T2", "Dump"):
+            nav = h.by_name[f"Nav({t})"].id
+            stored = {tuple(x) for x in agent.buffers[nav][:]["start"].tolist()}
+            for slot in range(4):
+                q = v.qidx[(nav, slot)]
+                replayed = {v.q_bank.keys[r][1] for qq, r in stored if qq == q}
+                for c in range(cells):
+                    value = v.completion(nav, slot, (c,))
+                    if (c,) in replayed:
+                        learned += value != 0.0
+                    else:
+                        assert value == 0.0
+                        untried += 1
+    assert untried > 100 and learned > 100
+
+
+def test_nav_reach_counts_greedy_paths():
+    """scripts/ablate_tabular_neural.py --nav-reach: with Nav's C set to minus the shortest
+    distance left after each move (value iteration here), every cell's greedy path reaches
+    the target on a shortest path; with the untouched init (all moves tie, North first) only
+    the cells straight below the target do: rows 2-6 under T1 (1, 1) and T2 (1, 19), none
+    under the Dump on the bottom row (18, 11)."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "scripts"))
+    from ablate_tabular_neural import nav_reach
+
+    world = TrashWorld(n_robots=2)
+    h = trash_hierarchy(world)
+    team = maxq_team(h, 2, kind="coop", joint_levels=1, alpha=0.5, gamma=1.0, epsilon=EpsilonSchedule(1.0, 0.0, 10))
+    values = team.agents[0].values
+    n = world.n_cells
+    for t, target in world.targets.items():
+        dist = [0 if c == target else n for c in range(n)]
+        for _ in range(n):
+            dist = [0 if c == target else 1 + min(dist[world.next_cell(c, a)] for a in range(4)) for c in range(n)]
+        nav = h.by_name[f"Nav({t})"].id
+        for a in range(4):
+            values.C[nav][a].update({(c,): -float(dist[world.next_cell(c, a)]) for c in range(n)})
+    for m in ("North", "South", "East", "West"):
+        values.V[h.by_name[m].id][()] = -1.0
+    trained, untrained = nav_reach(team, world)
+    assert trained.count(f"{n - 1}/{n - 1} (length / shortest 1.00)") == 3
+    counts = [int(part.split()[1].split("/")[0]) for part in untrained.split(": ", 1)[1].split(", ")]
+    assert counts == [5, 5, 0]

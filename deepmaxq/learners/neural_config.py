@@ -21,7 +21,10 @@ class NeuralConfig:
 
     # ---- model
     hidden: tuple[int, ...] = (64,)
-    """Hidden widths of each Q node's MLP (C and C~ outputs). ``()`` = a linear layer."""
+    """Hidden widths of each Q node's MLP (C and C~ outputs). ``()`` = a linear layer: over
+    the one-hot of a single variable that is a table, whose untried keys stay exactly at
+    ``output_init`` (``configs/trash_coop_neural.yaml`` uses it: trash's Nav sees the cell
+    alone, and a hidden layer shared by the 124 cells lost the table's optimism)."""
     leaf_hidden: tuple[int, ...] | None = ()
     """Hidden widths of each primitive's MLP for V(a, s); None = same as ``hidden``.
     Default linear: V(a, s) is an expected one-step reward over a small abstracted key."""

@@ -1,4 +1,4 @@
-# Cooperative MAXQ, slow travel, two learner choices not in the paper (issue 9):
+# Cooperative MAXQ, slow travel, three learner choices not in the paper (issue 9):
 # - learner.share_tables: one table set for all four AGVs. The agents are homogeneous and their
 #   observations never name the others, so one agent's experience is valid for all: four times
 #   the samples per value.
@@ -6,10 +6,15 @@
 #   of the others run a itself (0..3) instead of the multiset of all their subtasks (165
 #   contexts): the interaction the joint values exist for -- two AGVs after the same part or
 #   assembly -- with every context that agrees on it pooled.
+# - learner.init_tilde: 80, the pseudo-reward of the slow regime (10 x bound 0.08 / beta 0.01,
+#   envs/agv/hierarchy.py): never-tried entries of the pseudo-rewarded C~ tables (Nav, DMi, DAi)
+#   start optimistic. Their values are that bonus discounted, so an init of 0 is pessimistic:
+#   a route never tried stayed untried (seed 1: Nav(P4) from the north never took the X -> Y
+#   cross-link; 5.1 % of its navigation moves were detours, 0.0 % with init_tilde).
 # Seeds 0-1 at 120,000 s (`deepmaxq sweep configs/agv_slow_coop.yaml --seeds 2 ...`): per-agent
-# multiset 0.051 / 0.055, same 0.059 / 0.060, same + shared 0.074 / 0.058. What still costs
-# throughput: AGVs sent from UD to fetch an assembly that an AGV chaining DMi -> DAi at station
-# i loads first (26 % of DA trips aborted on seed 1, 7 % on the best seed).
+# multiset 0.051 / 0.055, same 0.059 / 0.060, same + shared 0.074 / 0.058, + init_tilde 80
+# 0.076 / 0.068. What still costs throughput: AGVs sent from UD to fetch an assembly that an
+# AGV chaining DMi -> DAi at station i loads first (scripts/agv_policy_stats.py).
 seed: 0
 env:
   id: agv
@@ -22,6 +27,7 @@ learner:
   joint_levels: 1
   share_tables: true
   joint_context: same
+  init_tilde: 80
   epsilon: {start: 1.0, end: 0.05, decay_steps: 300}
 # Every slow learner gets the same budget (see configs/agv_slow_coop.yaml).
 budget:

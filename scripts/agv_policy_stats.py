@@ -7,7 +7,9 @@ it on, from an empty shop) and prints the throughput; the most frequent top-leve
 where the AGV stood and what it carried; and, per top-level subtask, how often it started,
 ended on its success event (the AGV's own Unload), and ended without it -- the part or
 assembly it went for was taken by another AGV or the drop-off buffer filled first, so the
-trip was wasted. Every delivered assembly is one DAi success, which the tests check.
+trip was wasted; and the primitive moves of the navigations that reached their target
+against the shortest paths' (detours). Every delivered assembly is one DAi success, which the
+tests check.
 """
 
 from __future__ import annotations
@@ -23,10 +25,13 @@ from deepmaxq.experiments.drivers import EventDriver
 from deepmaxq.experiments.run import load
 
 
-def _instrument(agent, choices: Counter, started: Counter, succeeded: Counter, unfinished: Counter) -> None:
-    """Count agent's top-level (depth 1) choices as it acts and their ends as it observes."""
+def _instrument(agent, choices: Counter, started: Counter, succeeded: Counter, unfinished: Counter,
+                moves: Counter) -> None:
+    """Count agent's top-level (depth 1) choices as it acts and their ends as it observes, and
+    each navigation's (depth 2) moves until it reaches its target."""
     act, observe, by_name = agent.act, agent.observe, agent.h.by_name
     agent.trace = []
+    nav: list = []  # [start cell, target cell, moves] of the navigation under way
 
     def counting_act(obs, **kw):
         n = len(agent.trace)
@@ -35,6 +40,10 @@ def _instrument(agent, choices: Counter, started: Counter, succeeded: Counter, u
             if depth == 1 and kind in ("enter", "act"):
                 choices[(LAYOUT.name(obs[OBS_LOC]), load_name(obs[OBS_LOAD]), name)] += 1
                 started[name] += 1
+            elif depth == 2 and kind == "enter" and name.startswith("Nav("):
+                nav[:] = [obs[OBS_LOC], LAYOUT.loc(name[4:-1]), 0]
+            elif depth == 3 and nav:
+                nav[2] += 1
         return action
 
     def counting_observe(reward, obs, terminated, truncated=False, **kw):
@@ -44,6 +53,12 @@ def _instrument(agent, choices: Counter, started: Counter, succeeded: Counter, u
         for kind, depth, name in agent.trace[n:]:
             if depth == 1 and kind == "exit":
                 (succeeded if by_name[name].succeeded(events) else unfinished)[name] += 1
+            elif depth == 2 and kind == "exit" and nav:
+                start, target, made = nav
+                if obs[OBS_LOC] == target:  # arrived (not ended because its parent did)
+                    moves["made"] += made
+                    moves["shortest"] += len(LAYOUT.path(start, target))
+                nav.clear()
 
     agent.act, agent.observe = counting_act, counting_observe
 
@@ -55,7 +70,7 @@ def policy_stats(run_dir: str | Path, horizon: float = 5000.0) -> dict:
     if cfg.env.id != "agv" or not hasattr(team.agents[0], "h"):
         raise SystemExit(f"{run_dir}: not a hierarchical AGV run")
     sim = AGVSim(_agv_config(cfg.env.kwargs), EVAL_SEED + cfg.seed, horizon=horizon)
-    counts: dict[str, Counter] = {k: Counter() for k in ("choices", "started", "succeeded", "unfinished")}
+    counts: dict[str, Counter] = {k: Counter() for k in ("choices", "started", "succeeded", "unfinished", "moves")}
     for agent in team.agents:
         _instrument(agent, **counts)
     driver = EventDriver(sim, team)
@@ -83,6 +98,9 @@ def main(argv: list[str] | None = None) -> None:
         begun = sum(n for k, n in st["started"].items() if k.startswith(kind))
         lost = sum(n for k, n in st["unfinished"].items() if k.startswith(kind))
         print(f"{kind} trips ended unfinished: {lost} of {begun} ({lost / max(begun, 1):.0%})")
+    made, shortest = st["moves"]["made"], st["moves"]["shortest"]
+    print(f"navigations that arrived: {made} moves, shortest paths {shortest} "
+          f"({(made - shortest) / max(shortest, 1):.1%} detour)")
 
 
 if __name__ == "__main__":

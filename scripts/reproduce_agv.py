@@ -28,7 +28,7 @@ FIGURES = {
     "fig8_fast": [("coop", "agv_coop", []), ("selfish", "agv_selfish", []), ("single", "agv_single", [])],
     "fig9_slow": [
         ("coop", "agv_slow_coop", []),
-        ("coop, shared tables + same-subtask context", "agv_slow_coop_shared", []),
+        ("coop, shared + same-subtask + optimistic C~", "agv_slow_coop_shared", []),
         ("selfish", "agv_slow_selfish", []),
     ],
     "fig10_flat": [

@@ -22,6 +22,7 @@ def test_every_delivery_is_one_da_success_and_every_start_is_counted(tmp_path, c
     # only an AGV's own Unload at UD delivers, and that is DAi's success event
     assert sum(n for k, n in st["succeeded"].items() if k.startswith("DA")) == st["delivered"]
     assert sum(st["choices"].values()) == sum(st["started"].values())
+    assert 0 < st["moves"]["shortest"] <= st["moves"]["made"]  # no route beats a shortest path
     for name, n in st["started"].items():
         ended = st["succeeded"][name] + st["unfinished"][name]
         if name == "Wait":  # a primitive: chosen, never entered
@@ -30,4 +31,4 @@ def test_every_delivery_is_one_da_success_and_every_start_is_counted(tmp_path, c
             assert n - cfg.env.kwargs["n_agvs"] <= ended <= n, name
     mod.main([str(tmp_path / "run"), "--horizon", "1000", "--top", "3"])
     out = capsys.readouterr().out
-    assert out.startswith("throughput ") and "DA trips ended unfinished:" in out
+    assert out.startswith("throughput ") and "DA trips ended unfinished:" in out and "% detour" in out

@@ -542,3 +542,23 @@ def test_interrupted_child_learner_and_solver_agree_or_solver_refuses():
     train_on_model(agent, LINE_P, [0, 1, 3], 3000, rng, cap=50)
     assert agent.completion("A", 0, "B") == 0.0  # what actually happens: A ends when B reaches 2
     assert sol.completion("A", 0, "B") == agent.completion("A", 0, "B")
+
+
+def test_init_tilde_starts_only_the_pseudo_rewarded_c_tilde_tables_there():
+    """init_tilde is the never-updated value of C~ in a task with a pseudo-reward (Fetch);
+    C, and C~ where it aliases C (Root, Deliver), keep init; learning overwrites it."""
+    h = corridor_hierarchy()
+    agent = MaxQQ(h, alpha=1.0, init=0.0, init_tilde=7.0, epsilon=EpsilonSchedule(0.0, 0.0, 1), rng=np.random.default_rng(0))
+    fetch, root = h.by_name["Fetch"], h.by_name["Root"]
+    s = cstate(2, 0)
+    for slot in fetch.slots:
+        assert agent.values.completion_tilde(fetch.id, slot.index, s) == 7.0
+        assert agent.values.completion(fetch.id, slot.index, s) == 0.0
+    for slot in root.slots:
+        assert agent.values.completion_tilde(root.id, slot.index, slot.key(s)) == 0.0
+    # Fetch's greedy choice reads the optimistic C~: V(L) = V(R) = 0, so both are worth 7 (L first)
+    assert agent._greedy(fetch.id, s, 1, ())[0] == 0
+    P = corridor_model(slip=0.0)
+    train_on_model(agent, P, list(range(CORRIDOR_STATES)), 300, np.random.default_rng(1))
+    left = next(sl.index for sl in fetch.slots if sl.label == "L")
+    assert agent.values.completion_tilde(fetch.id, left, cstate(1, 0)) == pytest.approx(-10.0)  # learned

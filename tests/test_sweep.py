@@ -158,3 +158,20 @@ def test_ray_backend_equals_process_pool(pool_sweep, tmp_path):
     assert {n: _strip(s) for n, s in res.summaries.items()} == {n: _strip(pool_sweep.summaries[n]) for n in NAMES[:2]}
     for n in NAMES[:2]:
         assert {p.name for p in (tmp_path / "ray" / n).iterdir()} >= {"config.yaml", "metrics.jsonl", "summary.json"}
+
+
+def test_run_saved_before_a_defaulted_key_existed_still_counts_as_finished(pool_sweep, tmp_path):
+    """A finished run whose config.yaml lacks a key added since with a default (its value is
+    that default) is the same config: reused, not refused; an unknown saved key is not."""
+    out = tmp_path / "old"
+    shutil.copytree(pool_sweep.out, out)
+    name = NAMES[0]
+    saved = out / name / "config.yaml"
+    lines = saved.read_text().splitlines()
+    assert any(line.strip() == "init_tilde: null" for line in lines)
+    saved.write_text("\n".join(line for line in lines if line.strip() != "init_tilde: null") + "\n")
+    again = sw.sweep(CONFIGS, 2, TINY, out=out, workers=1, progress=False, log=lambda m: None)
+    assert again.ran == [] and name in again.skipped
+    saved.write_text(saved.read_text().replace("learner:\n", "learner:\n  retired_key: 1\n", 1))
+    with pytest.raises(sw.RunDirError, match="different config"):
+        sw.sweep(CONFIGS, 2, TINY, out=out, workers=1, progress=False, log=lambda m: None)

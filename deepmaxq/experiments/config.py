@@ -47,6 +47,7 @@ class LearnerConfig(_Strict):
     leaf_alpha: ``mean``: learn each primitive's V(a, s) as the sample mean of its rewards
         (see ``MaxQQ``); default: ``alpha`` like every other table.
     init: value of a table entry never updated (optimism drives exploration).
+    init_tilde: that of a C~ entry of a task with a pseudo-reward (default ``init``; tabular).
     joint_levels: levels below the root whose completion functions are joint (coop only).
     share_tables: one table set for all homogeneous agents (not in the paper).
     joint_context: how the others' subtasks key a joint completion value: ``multiset``
@@ -60,6 +61,7 @@ class LearnerConfig(_Strict):
     leaf_alpha: Literal["mean"] | None = None
     gamma: float = Field(1.0, ge=0.0, le=1.0)
     init: float = 0.0
+    init_tilde: float | None = None
     epsilon: EpsilonConfig = Field(default_factory=EpsilonConfig)
     joint_levels: int = Field(1, ge=0, le=2)
     share_tables: bool = False

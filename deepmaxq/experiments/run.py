@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from deepmaxq.errors import CheckpointError, DivergenceError, RunDirError
+from deepmaxq.errors import CheckpointError, ConfigError, DivergenceError, RunDirError
 from deepmaxq.experiments import checkpoint
 from deepmaxq.experiments.config import RunConfig, dump_config, load_config
 from deepmaxq.experiments.domains import get_domain
@@ -62,17 +62,20 @@ def build_agent(cfg: RunConfig, rng: np.random.Generator):
             share_tables=lc.share_tables,
             joint_context=lc.joint_context,
             leaf_alpha=lc.leaf_alpha,
+            init_tilde=lc.init_tilde,
             rng=rng,
             **extra,
             **common,
         )
     if cfg.mode == "neural":
+        if lc.init_tilde is not None:
+            raise ConfigError("config key 'learner.init_tilde': it is for the tabular mode only")
         from deepmaxq.learners.neural_maxq import build_neural_maxq
 
         encoder = dom.features(hierarchy, cfg.env.kwargs, 0)
         agent = build_neural_maxq(hierarchy, encoder=encoder, neural=cfg.neural, seed=cfg.seed, rng=rng, **common)
     else:
-        agent = MaxQQ(hierarchy, rng=rng, leaf_alpha=lc.leaf_alpha, **common)
+        agent = MaxQQ(hierarchy, rng=rng, leaf_alpha=lc.leaf_alpha, init_tilde=lc.init_tilde, **common)
     return agent if dom.name == "taxi" else Team([agent])
 
 

@@ -132,14 +132,26 @@ def plan(
     return out, jobs
 
 
+def _same_config(saved: Path, want: dict) -> bool:
+    """Whether a finished run's ``config.yaml`` is the config ``want``. Both are read through
+    today's schema, so a run saved before a key with a default existed still matches (its
+    value is the default), while one whose keys are no longer valid does not."""
+    if not saved.is_file():
+        return False
+    try:
+        have = load_config(saved)
+    except ConfigError:
+        return False
+    return dump_config(have) == dump_config(validate(want))
+
+
 def _check_existing(jobs: list[Job]) -> tuple[list[Job], list[Job], list[Path]]:
     """(finished, to run, unfinished dirs to remove); a finished run of another config is an error."""
     done, todo, stale = [], [], []
     for job in jobs:
         d = Path(job.out)
         if (d / "summary.json").is_file():
-            have = (d / "config.yaml").read_text() if (d / "config.yaml").is_file() else None
-            if have != dump_config(validate(job.config)):
+            if not _same_config(d / "config.yaml", job.config):
                 raise RunDirError(
                     f"run {str(d)!r} was made with a different config than this sweep's; "
                     "give the sweep another --out (or remove that run)"

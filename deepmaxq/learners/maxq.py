@@ -76,6 +76,10 @@ class MaxQQ:
     gamma: discount per primitive step (an ``observe(discount=...)`` overrides it, e.g.
         ``exp(-beta tau)`` in continuous time).
     epsilon: exploration schedule, per task node.
+    init, init_tilde: value of a never-updated entry; ``init_tilde`` (default ``init``) for the
+        C~ tables of tasks with a pseudo-reward (see :class:`TabularValues`): where the
+        pseudo-reward makes those values positive, an init of 0 is pessimistic and a route
+        never tried stays untried; an upper bound of the pseudo-reward is optimistic.
     rng: the run's ``numpy.random.Generator`` (all exploration draws come from it).
     joint_levels: stack depths whose Q nodes are joint (0 = single agent / selfish).
     context: ``context(depth) -> hashable`` — the other agents' subtasks at that depth.
@@ -94,6 +98,7 @@ class MaxQQ:
         epsilon: EpsilonSchedule | None = None,
         rng: np.random.Generator | None = None,
         init: float = 0.0,
+        init_tilde: float | None = None,
         leaf_alpha: str | None = None,
         joint_levels: int = 0,
         context: Callable[[int], Hashable] | None = None,
@@ -111,7 +116,7 @@ class MaxQQ:
         self.gamma = float(gamma)
         self.epsilon = epsilon or EpsilonSchedule()
         self.rng = rng if rng is not None else np.random.default_rng(0)
-        self.values = values if values is not None else TabularValues(hierarchy, init)
+        self.values = values if values is not None else TabularValues(hierarchy, init, init_tilde)
         self.joint_levels = int(joint_levels)
         self.context = context
         self.joint_key = joint_key
@@ -177,13 +182,13 @@ class MaxQQ:
 
     def _greedy(self, nid: int, s, depth: int, ctx):
         """argmax_j [V(j,s) + C~(i,s,j)] -> (slot, child, key, V(j,s), C(i,s,j)) or None."""
-        C, Ct, init = self.values.C[nid], self.values.Ct[nid], self.values.init
+        C, Ct, init, ct_init = self.values.C[nid], self.values.Ct[nid], self.values.init, self.values.ct_init[nid]
         best = None
         best_q = -math.inf
         for slot, child, key in self._info(nid, s):
             k = self._qkey(key, depth, ctx, child)
             v = self._evaluate(child, s, depth + 1, ctx)
-            q = v + Ct[slot].get(k, init)
+            q = v + Ct[slot].get(k, ct_init)
             if q > best_q:
                 best_q = q
                 best = (slot, child, k, v, C[slot].get(k, init))
@@ -415,15 +420,15 @@ class MaxQQ:
                 return
             slot1, _, k1, v1, c1 = best
             tgt_c = v1 + c1
-            tgt_ct = v1 + vals.Ct[nid][slot1].get(k1, vals.init)
+            tgt_ct = v1 + vals.Ct[nid][slot1].get(k1, vals.ct_init[nid])
         C = vals.C[nid][slot]
         Ct = vals.Ct[nid][slot]
         separate = Ct is not C
-        alpha, init = self.alpha, vals.init
+        alpha, init, ct_init = self.alpha, vals.init, vals.ct_init[nid]
         for key, g in visited:
             C[key] = (1.0 - alpha) * C.get(key, init) + alpha * g * tgt_c
             if separate:
-                Ct[key] = (1.0 - alpha) * Ct.get(key, init) + alpha * g * tgt_ct
+                Ct[key] = (1.0 - alpha) * Ct.get(key, ct_init) + alpha * g * tgt_ct
 
     def _clear_trajectory(self) -> None:
         self.offset += len(self.traj_s)

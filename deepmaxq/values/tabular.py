@@ -17,28 +17,35 @@ from deepmaxq.hierarchy import Hierarchy
 class TabularValues:
     """``C[i][slot]``, ``Ct[i][slot]`` (C~) and ``V[a]`` as dicts over abstract keys.
 
-    ``init`` is the value of a key never updated (0 is optimistic for negative rewards).
+    ``init`` is the value of a key never updated (0 is optimistic for negative rewards);
+    ``init_tilde`` (default ``init``) that of a C~ entry of a task with a pseudo-reward, whose
+    values are the pseudo-reward's scale rather than the task's (``ct_init[i]``: C~'s default
+    per node).
     C~ is kept separately only for tasks with a pseudo-reward; elsewhere ``Ct`` aliases ``C``
     (they obey the same update, so storing both would only double the count).
     """
 
-    def __init__(self, hierarchy: Hierarchy, init: float = 0.0):
+    def __init__(self, hierarchy: Hierarchy, init: float = 0.0, init_tilde: float | None = None):
         self.h = hierarchy
         self.init = float(init)
+        self.init_tilde = self.init if init_tilde is None else float(init_tilde)
         n = len(hierarchy.nodes)
+        self.ct_init = [self.init] * n
         self.C: list[list[dict]] = [[] for _ in range(n)]
         self.Ct: list[list[dict]] = [[] for _ in range(n)]
         self.V: list[dict] = [{} for _ in range(n)]
         for node in hierarchy.composites:
             self.C[node.id] = [{} for _ in node.slots]
             self.Ct[node.id] = [{} for _ in node.slots] if node.has_pseudo_reward else self.C[node.id]
+            if node.has_pseudo_reward:
+                self.ct_init[node.id] = self.init_tilde
 
     # ----------------------------------------------------------------- reading
     def completion(self, node: int, slot: int, key: Hashable) -> float:
         return self.C[node][slot].get(key, self.init)
 
     def completion_tilde(self, node: int, slot: int, key: Hashable) -> float:
-        return self.Ct[node][slot].get(key, self.init)
+        return self.Ct[node][slot].get(key, self.ct_init[node])
 
     def leaf(self, node: int, key: Hashable) -> float:
         return self.V[node].get(key, self.init)

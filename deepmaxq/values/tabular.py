@@ -28,7 +28,7 @@ class TabularValues:
     def __init__(self, hierarchy: Hierarchy, init: float = 0.0, init_tilde: float | None = None):
         self.h = hierarchy
         self.init = float(init)
-        self.init_tilde = self.init if init_tilde is None else float(init_tilde)
+        tilde = self.init if init_tilde is None else float(init_tilde)
         n = len(hierarchy.nodes)
         self.ct_init = [self.init] * n
         self.C: list[list[dict]] = [[] for _ in range(n)]
@@ -38,7 +38,7 @@ class TabularValues:
             self.C[node.id] = [{} for _ in node.slots]
             self.Ct[node.id] = [{} for _ in node.slots] if node.has_pseudo_reward else self.C[node.id]
             if node.has_pseudo_reward:
-                self.ct_init[node.id] = self.init_tilde
+                self.ct_init[node.id] = tilde
 
     # ----------------------------------------------------------------- reading
     def completion(self, node: int, slot: int, key: Hashable) -> float:

@@ -1,4 +1,4 @@
-# Cooperative MAXQ, slow travel, three learner choices not in the paper (issue 9):
+# Cooperative MAXQ, slow travel, four learner choices not in the paper (issue 9):
 # - learner.share_tables: one table set for all four AGVs. The agents are homogeneous and their
 #   observations never name the others, so one agent's experience is valid for all: four times
 #   the samples per value.
@@ -11,6 +11,13 @@
 #   start optimistic. Their values are that bonus discounted, so an init of 0 is pessimistic:
 #   a route never tried stayed untried (seed 1: Nav(P4) from the north never took the X -> Y
 #   cross-link; 5.1 % of its navigation moves were detours, 0.0 % with init_tilde).
+# - learner.root_average: 0.003: the greedy (evaluated) policy reads, at Root, a per-entry
+#   exponential average of C over its updates (rate 0.003) instead of the last value: alpha 0.5
+#   keeps Root's values following the others' deliveries, and the greedy fleet flipped between
+#   near-equal choices from one evaluation to the next (0.060-0.077 on one seed). Seeds 0-9,
+#   rate 1 (off) / 0.01 / 0.003 / 0.001: 0.068 / 0.070 / 0.072 / 0.059; with 3 AGVs 0.053 /
+#   0.058 / 0.058 / 0.054 (`deepmaxq sweep configs/agv_slow_coop_shared.yaml --seeds 10
+#   learner.root_average=...`). Learning itself is unchanged.
 # Seeds 0-1 at 120,000 s (`deepmaxq sweep configs/agv_slow_coop.yaml --seeds 2 ...`): per-agent
 # multiset 0.051 / 0.055, same 0.059 / 0.060, same + shared 0.074 / 0.058, + init_tilde 80
 # 0.076 / 0.068. What still costs throughput: AGVs sent from UD to fetch an assembly that an
@@ -28,6 +35,7 @@ learner:
   share_tables: true
   joint_context: same
   init_tilde: 80
+  root_average: 0.003
   epsilon: {start: 1.0, end: 0.05, decay_steps: 300}
 # Every slow learner gets the same budget (see configs/agv_slow_coop.yaml).
 budget:

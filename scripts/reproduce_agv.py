@@ -23,13 +23,17 @@ from deepmaxq.experiments.sweep import plan, sweep
 
 ROOT = Path(__file__).resolve().parent.parent
 
+# The slow coop configs' learner choices that are not about the others (configs/agv_slow_coop_shared.yaml),
+# given to selfish too, so that coop vs selfish compares the joint values alone.
+SELFISH_CHOICES = ["learner.share_tables=true", "learner.init_tilde=80", "learner.root_average=0.003"]
 # figure -> [(label, config, extra overrides)]
 FIGURES = {
     "fig8_fast": [("coop", "agv_coop", []), ("selfish", "agv_selfish", []), ("single", "agv_single", [])],
     "fig9_slow": [
         ("coop", "agv_slow_coop", []),
-        ("coop, shared + same-subtask + optimistic C~", "agv_slow_coop_shared", []),
+        ("coop, shared + same-subtask + optimistic C~ + averaged Root", "agv_slow_coop_shared", []),
         ("selfish", "agv_slow_selfish", []),
+        ("selfish, shared + optimistic C~ + averaged Root", "agv_slow_selfish", SELFISH_CHOICES),
     ],
     "fig10_flat": [
         ("flat Q, 1 AGV", "agv_flat", ["env.kwargs.n_agvs=1"]),
@@ -37,9 +41,21 @@ FIGURES = {
     ],
     "fig11_rules": [("coop", "agv_coop", [])],
     "fig12_levels": [("1 joint level", "agv_coop", []), ("2 joint levels", "agv_coop_2level", [])],
+    # not in the paper: a regime where the rules fall short of the bound (issue 9)
+    "slow_3agvs": [
+        ("coop", "agv_slow_coop", ["env.kwargs.n_agvs=3"]),
+        ("coop, shared + same-subtask + optimistic C~ + averaged Root", "agv_slow_3agv_coop", []),
+        ("selfish", "agv_slow_selfish", ["env.kwargs.n_agvs=3"]),
+        ("selfish, shared + optimistic C~ + averaged Root", "agv_slow_selfish", ["env.kwargs.n_agvs=3", *SELFISH_CHOICES]),
+    ],
 }
-# figure -> the rule configs drawn beside its learners (same regime)
-RULES = {"fig9_slow": ["agv_slow_fcfs", "agv_slow_hqf", "agv_slow_nsf"], "fig11_rules": ["agv_fcfs", "agv_hqf", "agv_nsf"]}
+SLOW_RULES = ["agv_slow_fcfs", "agv_slow_hqf", "agv_slow_nsf"]
+# figure -> the rule configs (with overrides) drawn beside its learners (same regime)
+RULES = {
+    "fig9_slow": [(c, ()) for c in SLOW_RULES],
+    "fig11_rules": [(c, ()) for c in ("agv_fcfs", "agv_hqf", "agv_nsf")],
+    "slow_3agvs": [(c, ("env.kwargs.n_agvs=3",)) for c in SLOW_RULES],
+}
 QUICK = ["budget.sim_time=2000", "eval.every=1000", "eval.horizon=500"]
 
 
@@ -67,7 +83,7 @@ def main(argv: list[str] | None = None) -> None:
     entries: list[tuple[str, tuple[str, ...]]] = []
     for fig in args.figures:
         entries += [(config, tuple(extra)) for _, config, extra in FIGURES[fig]]
-    entries += [(c, ()) for fig in args.figures for c in RULES.get(fig, [])]
+    entries += [rule for fig in args.figures for rule in RULES.get(fig, [])]
     entries = list(dict.fromkeys(entries))
     configs = [(ROOT / "configs" / f"{c}.yaml", list(extra)) for c, extra in entries]
     grid = ["logger.tensorboard=false"] + (QUICK if args.quick else [])
@@ -110,8 +126,8 @@ def main(argv: list[str] | None = None) -> None:
             bounds.setdefault(round(bound, 6), []).append(label)
             m, sd = _mean_std(finals)
             table.append(f"| {fig} | {label} | {m:.4f} ± {sd:.4f} | {m / bound:.2f} | {bound:.4f} | {statistics.mean(values):,.0f} |")
-        for config in RULES.get(fig, []):
-            evals = [summary[((config, ()), seed)]["eval"] for seed in seeds]
+        for rule in RULES.get(fig, []):
+            evals = [summary[(rule, seed)]["eval"] for seed in seeds]
             m, sd = _mean_std([e["throughput"] for e in evals])
             name = evals[0]["rule"].upper()
             fig_ax.axhline(m, ls="--", lw=1, color="gray")

@@ -562,3 +562,54 @@ def test_init_tilde_starts_only_the_pseudo_rewarded_c_tilde_tables_there():
     train_on_model(agent, P, list(range(CORRIDOR_STATES)), 300, np.random.default_rng(1))
     left = next(sl.index for sl in fetch.slots if sl.label == "L")
     assert agent.values.completion_tilde(fetch.id, left, cstate(1, 0)) == pytest.approx(-10.0)  # learned
+
+
+def test_root_average_is_an_exponential_average_the_greedy_policy_reads():
+    """root_average keeps, per entry of Root's C, the exponential average of its values over
+    its updates; learning is unchanged (the same tables as without it), the greedy policy
+    (training=False) reads the average, the learning policy the values; checkpoints keep it."""
+    h = corridor_hierarchy()
+    root = h.by_name["Root"]
+    agents = [MaxQQ(h, alpha=0.5, root_average=ra, epsilon=EpsilonSchedule(0.3, 0.3, 1), rng=np.random.default_rng(0))
+              for ra in (None, 0.2)]
+    history: dict = {}
+
+    class Recording(dict):  # every value written into Root's C, in order, per (slot, key)
+        def __init__(self, slot):
+            super().__init__()
+            self.slot = slot
+
+        def __setitem__(self, key, value):
+            history.setdefault((self.slot, key), []).append(value)
+            super().__setitem__(key, value)
+
+    averaged = agents[1]
+    for slot in root.slots:
+        averaged.values.C[root.id][slot.index] = Recording(slot.index)  # Ct aliases C at Root
+    P = corridor_model(slip=0.2)
+    for agent in agents:
+        train_on_model(agent, P, list(range(CORRIDOR_STATES)), 200, np.random.default_rng(1))
+    assert agents[0].values.state_dict()["C"] == averaged.values.state_dict()["C"]
+    assert len(history) >= 2 and max(len(v) for v in history.values()) > 20
+    for (slot, key), written in history.items():
+        expected = written[0]
+        for c in written[1:]:
+            expected += 0.2 * (c - expected)
+        assert averaged.values.avg[slot][key] == pytest.approx(expected, abs=1e-12)
+    # the greedy policy reads the average, the learning policy the values
+    s = cstate(2, 0)  # only Fetch can start
+    fetch = next(sl for sl in root.slots if sl.label == "Fetch")
+    averaged.values.C[root.id][fetch.index][fetch.key(s)] = -100.0
+    averaged.values.avg[fetch.index][fetch.key(s)] = 100.0
+    v_fetch = averaged._evaluate(fetch.node(s), s, 1, ())
+    averaged.training = True
+    assert averaged._greedy(root.id, s, 0, ())[4] == -100.0
+    assert averaged.value("Root", s) == pytest.approx(v_fetch - 100.0)
+    averaged.training = False
+    assert averaged._greedy(root.id, s, 0, ())[4] == 100.0
+    assert averaged.value("Root", s) == pytest.approx(v_fetch + 100.0)
+    copy = MaxQQ(h, root_average=0.2)
+    copy.values.load_state_dict(averaged.values.state_dict())
+    assert copy.values.avg == averaged.values.avg
+    with pytest.raises(ValueError, match="root_average"):
+        MaxQQ(h, root_average=0.0)

@@ -116,10 +116,11 @@ def test_coop_neural_team_equals_tabular_team_on_the_real_trash_map():
     assert joint >= 8  # joint Root keys ((key, (other's subtask,))) learned and compared
 
 
-def test_neural_team_refuses_shared_tables():
+@pytest.mark.parametrize("option, match", [(dict(share_tables=True), "share_tables"), (dict(root_average=0.01), "root_average")])
+def test_neural_team_refuses_tabular_only_options(option, match):
     h = trash_hierarchy()
-    with pytest.raises(ConfigError, match="share_tables"):
-        maxq_team(h, 2, mode="neural", share_tables=True, features=trash_features(h, TrashWorld(n_robots=2)))
+    with pytest.raises(ConfigError, match=match):
+        maxq_team(h, 2, mode="neural", features=trash_features(h, TrashWorld(n_robots=2)), **option)
 
 
 # ============================================================================ runs

@@ -16,7 +16,7 @@ def test_quick_reproduction_writes_every_figure_and_row(tmp_path, capsys):
     out = capsys.readouterr().out
     for fig in mod.FIGURES:
         assert (img / f"agv_{fig}_quick.png").stat().st_size > 1000
-    rows = [r for r in out.splitlines() if r.startswith("| fig") and not r.startswith("| figure")]
+    rows = [r for r in out.splitlines() if r.startswith("| ") and r.split(" | ")[0][2:] in mod.FIGURES]
     expected = [(fig, label) for fig, items in mod.FIGURES.items() for label, _, _ in items]
     expected += [(fig, rule) for fig, cs in mod.RULES.items() for rule in ("FCFS", "HQF", "NSF") if cs]
     got = [(cells[1], cells[2]) for cells in (re.split(r"\s*\|\s*", r) for r in rows)]

@@ -40,6 +40,13 @@ CASES = {
         CONFIGS / "agv_coop.yaml",
         ["budget.sim_time=600", "eval.every=150", "eval.horizon=100", "checkpoint.every=200", NO_TB],
     ),
+    # shared tables, the same-subtask context, init_tilde and root_average (its averages steer
+    # the evaluations after the resume, so they must come back from the checkpoint too)
+    "agv_shared": (
+        CONFIGS / "agv_slow_coop_shared.yaml",
+        ["budget.sim_time=3000", "eval.every=750", "eval.horizon=500", "checkpoint.every=1000",
+         "learner.root_average=0.2", NO_TB],
+    ),
 }
 
 
@@ -91,6 +98,7 @@ def reference(tmp_path_factory):
         ("taxi", "sigint@3500", ["checkpoint-2000.pt", "checkpoint-3500.pt"]),
         ("trash", "sigint@1750", ["checkpoint-1000.pt", "checkpoint-1750.pt"]),
         ("agv", "crash@450", ["checkpoint-200.pt", "checkpoint-400.pt"]),
+        ("agv_shared", "crash@2500", ["checkpoint-1000.pt", "checkpoint-2000.pt"]),
     ],
 )
 def test_resume_equals_the_uninterrupted_run(tmp_path, reference, name, fault, left):

@@ -48,6 +48,8 @@ class LearnerConfig(_Strict):
         (see ``MaxQQ``); default: ``alpha`` like every other table.
     init: value of a table entry never updated (optimism drives exploration).
     init_tilde: that of a C~ entry of a task with a pseudo-reward (default ``init``; tabular).
+    root_average: None, or the rate of the per-entry exponential average of the root's
+        completion values that the greedy policy reads (evaluation only; tabular; see ``MaxQQ``).
     joint_levels: levels below the root whose completion functions are joint (coop only).
     share_tables: one table set for all homogeneous agents (not in the paper).
     joint_context: how the others' subtasks key a joint completion value: ``multiset``
@@ -62,6 +64,7 @@ class LearnerConfig(_Strict):
     gamma: float = Field(1.0, ge=0.0, le=1.0)
     init: float = 0.0
     init_tilde: float | None = None
+    root_average: float | None = Field(None, gt=0.0, le=1.0)
     epsilon: EpsilonConfig = Field(default_factory=EpsilonConfig)
     joint_levels: int = Field(1, ge=0, le=2)
     share_tables: bool = False

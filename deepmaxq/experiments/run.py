@@ -63,19 +63,22 @@ def build_agent(cfg: RunConfig, rng: np.random.Generator):
             joint_context=lc.joint_context,
             leaf_alpha=lc.leaf_alpha,
             init_tilde=lc.init_tilde,
+            root_average=lc.root_average,
             rng=rng,
             **extra,
             **common,
         )
     if cfg.mode == "neural":
-        if lc.init_tilde is not None:
-            raise ConfigError("config key 'learner.init_tilde': it is for the tabular mode only")
+        for key in ("init_tilde", "root_average"):
+            if getattr(lc, key) is not None:
+                raise ConfigError(f"config key 'learner.{key}': it is for the tabular mode only")
         from deepmaxq.learners.neural_maxq import build_neural_maxq
 
         encoder = dom.features(hierarchy, cfg.env.kwargs, 0)
         agent = build_neural_maxq(hierarchy, encoder=encoder, neural=cfg.neural, seed=cfg.seed, rng=rng, **common)
     else:
-        agent = MaxQQ(hierarchy, rng=rng, leaf_alpha=lc.leaf_alpha, init_tilde=lc.init_tilde, **common)
+        agent = MaxQQ(hierarchy, rng=rng, leaf_alpha=lc.leaf_alpha, init_tilde=lc.init_tilde,
+                      root_average=lc.root_average, **common)
     return agent if dom.name == "taxi" else Team([agent])
 
 

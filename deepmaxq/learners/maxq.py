@@ -80,6 +80,12 @@ class MaxQQ:
         C~ tables of tasks with a pseudo-reward (see :class:`TabularValues`): where the
         pseudo-reward makes those values positive, an init of 0 is pessimistic and a route
         never tried stays untried; an upper bound of the pseudo-reward is optimistic.
+    root_average: None, or the rate of an exponential average, per entry, of the root's
+        completion values over their updates, which the greedy policy (``training=False``)
+        reads instead of the values themselves; learning and exploration use the values. A
+        constant alpha keeps the values following the noise of the last few samples (under
+        a team reward, the others' deliveries), so the greedy choice between near-equal
+        subtasks flips from one update to the next; the average follows the values' trend.
     rng: the run's ``numpy.random.Generator`` (all exploration draws come from it).
     joint_levels: stack depths whose Q nodes are joint (0 = single agent / selfish).
     context: ``context(depth) -> hashable`` — the other agents' subtasks at that depth.
@@ -99,6 +105,7 @@ class MaxQQ:
         rng: np.random.Generator | None = None,
         init: float = 0.0,
         init_tilde: float | None = None,
+        root_average: float | None = None,
         leaf_alpha: str | None = None,
         joint_levels: int = 0,
         context: Callable[[int], Hashable] | None = None,
@@ -116,7 +123,7 @@ class MaxQQ:
         self.gamma = float(gamma)
         self.epsilon = epsilon or EpsilonSchedule()
         self.rng = rng if rng is not None else np.random.default_rng(0)
-        self.values = values if values is not None else TabularValues(hierarchy, init, init_tilde)
+        self.values = values if values is not None else TabularValues(hierarchy, init, init_tilde, root_average)
         self.joint_levels = int(joint_levels)
         self.context = context
         self.joint_key = joint_key
@@ -182,7 +189,10 @@ class MaxQQ:
 
     def _greedy(self, nid: int, s, depth: int, ctx):
         """argmax_j [V(j,s) + C~(i,s,j)] -> (slot, child, key, V(j,s), C(i,s,j)) or None."""
-        C, Ct, init, ct_init = self.values.C[nid], self.values.Ct[nid], self.values.init, self.values.ct_init[nid]
+        vals = self.values
+        C, Ct, init, ct_init = vals.C[nid], vals.Ct[nid], vals.init, vals.ct_init[nid]
+        if vals.avg is not None and nid == self.h.root and not self.training:
+            C = Ct = vals.avg  # the greedy policy reads the averaged root values (TabularValues)
         best = None
         best_q = -math.inf
         for slot, child, key in self._info(nid, s):
@@ -425,10 +435,13 @@ class MaxQQ:
         Ct = vals.Ct[nid][slot]
         separate = Ct is not C
         alpha, init, ct_init = self.alpha, vals.init, vals.ct_init[nid]
+        averaged = vals.avg is not None and nid == self.h.root
         for key, g in visited:
             C[key] = (1.0 - alpha) * C.get(key, init) + alpha * g * tgt_c
             if separate:
                 Ct[key] = (1.0 - alpha) * Ct.get(key, ct_init) + alpha * g * tgt_ct
+            if averaged:
+                vals.update_average(slot, key)
 
     def _clear_trajectory(self) -> None:
         self.offset += len(self.traj_s)

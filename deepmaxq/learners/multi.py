@@ -152,6 +152,7 @@ def maxq_team(
     rng: np.random.Generator | None = None,
     init: float = 0.0,
     init_tilde: float | None = None,
+    root_average: float | None = None,
     cache_keys: bool = True,
     joint_context: str = "multiset",
     leaf_alpha: str | None = None,
@@ -177,7 +178,7 @@ def maxq_team(
     take the context, e.g. ``deepmaxq.envs.trash.features.trash_features``) with the
     ``neural`` config (a ``NeuralConfig`` or its dict); member j's torch generator is seeded
     from ``(seed, j)``. ``leaf_alpha`` is tabular only (a network regresses V(a, s) on the
-    rewards, which is a mean already); ``share_tables``, ``init_tilde`` and
+    rewards, which is a mean already); ``share_tables``, ``init_tilde``, ``root_average`` and
     ``joint_context="same"`` are tabular only.
     """
     if joint_context not in JOINT_CONTEXTS:
@@ -192,9 +193,11 @@ def maxq_team(
         raise ConfigError("config key 'learner.joint_context': 'same' is for the tabular mode only")
     if mode == "neural" and init_tilde is not None:
         raise ConfigError("config key 'learner.init_tilde': it is for the tabular mode only")
+    if mode == "neural" and root_average is not None:
+        raise ConfigError("config key 'learner.root_average': it is for the tabular mode only")
     levels = joint_levels if kind == "coop" else 0
     rngs = (rng if rng is not None else np.random.default_rng(0)).spawn(n_agents)
-    shared = TabularValues(hierarchy, init, init_tilde) if share_tables else None
+    shared = TabularValues(hierarchy, init, init_tilde, root_average) if share_tables else None
     agents: list[MaxQQ] = []
     common = dict(alpha=alpha, gamma=gamma, epsilon=epsilon, joint_levels=levels, cache_keys=cache_keys)
 
@@ -216,7 +219,8 @@ def maxq_team(
             agent = build_neural_maxq(hierarchy, encoder=features, neural=neural, init=init, rng=rngs[j],
                                       seed=member_seed, context=context, **common)
         else:
-            agent = MaxQQ(hierarchy, rng=rngs[j], init=init, init_tilde=init_tilde, leaf_alpha=leaf_alpha,
+            agent = MaxQQ(hierarchy, rng=rngs[j], init=init, init_tilde=init_tilde, root_average=root_average,
+                          leaf_alpha=leaf_alpha,
                           context=context, values=shared,
                           joint_key=same_subtask if joint_context == "same" else None, **common)
         agents.append(agent)

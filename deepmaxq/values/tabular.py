@@ -23,11 +23,21 @@ class TabularValues:
     per node).
     C~ is kept separately only for tasks with a pseudo-reward; elsewhere ``Ct`` aliases ``C``
     (they obey the same update, so storing both would only double the count).
+
+    ``root_average`` (a rate in (0, 1], default None: off): ``avg[slot]`` keeps, per entry of
+    the root's C~, an exponential average of its values over its updates (Polyak-Ruppert
+    averaging of a constant-step iterate), which the greedy policy reads at the root.
     """
 
-    def __init__(self, hierarchy: Hierarchy, init: float = 0.0, init_tilde: float | None = None):
+    def __init__(self, hierarchy: Hierarchy, init: float = 0.0, init_tilde: float | None = None,
+                 root_average: float | None = None):
+        if root_average is not None and not 0.0 < root_average <= 1.0:
+            raise ValueError(f"root_average must be in (0, 1] or None, got {root_average!r}")
         self.h = hierarchy
         self.init = float(init)
+        self.root_average = root_average
+        root = hierarchy.nodes[hierarchy.root]
+        self.avg: list[dict] | None = None if root_average is None else [{} for _ in root.slots]
         tilde = self.init if init_tilde is None else float(init_tilde)
         n = len(hierarchy.nodes)
         self.ct_init = [self.init] * n
@@ -49,6 +59,12 @@ class TabularValues:
 
     def leaf(self, node: int, key: Hashable) -> float:
         return self.V[node].get(key, self.init)
+
+    def update_average(self, slot: int, key: Hashable) -> None:
+        """After an update of the root's C~ at (slot, key): move its average towards it."""
+        c, avg = self.Ct[self.h.root][slot][key], self.avg[slot]
+        a = avg.get(key)
+        avg[key] = c if a is None else a + self.root_average * (c - a)
 
     # ----------------------------------------------------------------- counting
     def counts(self) -> dict[str, int]:
@@ -75,11 +91,14 @@ class TabularValues:
         def dump(table: dict) -> list:
             return [[repr(plain_key(k)), v] for k, v in table.items()]
 
-        return {
+        state = {
             "C": [[dump(t) for t in self.C[n.id]] for n in self.h.composites],
             "Ct": [[dump(t) for t in self.Ct[n.id]] if n.has_pseudo_reward else [] for n in self.h.composites],
             "V": [dump(self.V[n.id]) for n in self.h.primitives],
         }
+        if self.avg is not None:
+            state["avg"] = [dump(t) for t in self.avg]
+        return state
 
     def load_state_dict(self, state: dict) -> None:
         def load(rows: list) -> dict:
@@ -91,6 +110,8 @@ class TabularValues:
             self.Ct[n.id] = [load(t) for t in tables] if n.has_pseudo_reward else self.C[n.id]
         for n, rows in zip(self.h.primitives, state["V"]):
             self.V[n.id] = load(rows)
+        if self.avg is not None:
+            self.avg = [load(t) for t in state["avg"]]
 
 
 def plain_key(key):

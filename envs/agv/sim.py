@@ -138,6 +138,7 @@ def assembly(i: int) -> int:
 
 
 def load_name(code: int) -> str:
+    """A load code as words: ``"empty"``, ``"part i"`` or ``"assembly i"``."""
     if code == EMPTY:
         return "empty"
     return f"part {code}" if code <= N_TYPES else f"assembly {code - N_TYPES}"

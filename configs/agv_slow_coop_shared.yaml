@@ -15,7 +15,7 @@
 #   exponential average of C over its updates (rate 0.003) instead of the last value: alpha 0.5
 #   keeps Root's values following the others' deliveries, and the greedy fleet flipped between
 #   near-equal choices from one evaluation to the next (0.060-0.077 on one seed). Seeds 0-9,
-#   rate 1 (off) / 0.01 / 0.003 / 0.001: 0.068 / 0.070 / 0.072 / 0.059; with 3 AGVs 0.053 /
+#   rate 1 (off) / 0.01 / 0.003 / 0.001: 0.068 / 0.070 / 0.072 / 0.058; with 3 AGVs 0.053 /
 #   0.058 / 0.058 / 0.054 (`deepmaxq sweep configs/agv_slow_coop_shared.yaml --seeds 10
 #   learner.root_average=...`). Learning itself is unchanged.
 # Seeds 0-1 at 120,000 s (`deepmaxq sweep configs/agv_slow_coop.yaml --seeds 2 ...`): per-agent

@@ -191,10 +191,9 @@ def maxq_team(
         raise ConfigError("config key 'learner.share_tables': shared tables are for the tabular mode only")
     if mode == "neural" and joint_context == "same":
         raise ConfigError("config key 'learner.joint_context': 'same' is for the tabular mode only")
-    if mode == "neural" and init_tilde is not None:
-        raise ConfigError("config key 'learner.init_tilde': it is for the tabular mode only")
-    if mode == "neural" and root_average is not None:
-        raise ConfigError("config key 'learner.root_average': it is for the tabular mode only")
+    for key, value in (("init_tilde", init_tilde), ("root_average", root_average)):
+        if mode == "neural" and value is not None:
+            raise ConfigError(f"config key 'learner.{key}': it is for the tabular mode only")
     levels = joint_levels if kind == "coop" else 0
     rngs = (rng if rng is not None else np.random.default_rng(0)).spawn(n_agents)
     shared = TabularValues(hierarchy, init, init_tilde, root_average) if share_tables else None

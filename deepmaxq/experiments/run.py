@@ -25,14 +25,14 @@ from pathlib import Path
 
 import numpy as np
 
-from deepmaxq.errors import CheckpointError, ConfigError, DivergenceError, RunDirError
+from deepmaxq.errors import CheckpointError, DivergenceError, RunDirError
 from deepmaxq.experiments import checkpoint
 from deepmaxq.experiments.config import RunConfig, dump_config, load_config
 from deepmaxq.experiments.domains import get_domain
 from deepmaxq.experiments.drivers import plain
 from deepmaxq.learners.flat_q import FlatQ
 from deepmaxq.learners.maxq import EpsilonSchedule, MaxQQ
-from deepmaxq.learners.multi import Team, maxq_team
+from deepmaxq.learners.multi import Team, maxq_team, refuse_tabular_only
 
 
 def build_agent(cfg: RunConfig, rng: np.random.Generator):
@@ -69,9 +69,7 @@ def build_agent(cfg: RunConfig, rng: np.random.Generator):
             **common,
         )
     if cfg.mode == "neural":
-        for key in ("init_tilde", "root_average"):
-            if getattr(lc, key) is not None:
-                raise ConfigError(f"config key 'learner.{key}': it is for the tabular mode only")
+        refuse_tabular_only(init_tilde=lc.init_tilde, root_average=lc.root_average)
         from deepmaxq.learners.neural_maxq import build_neural_maxq
 
         encoder = dom.features(hierarchy, cfg.env.kwargs, 0)

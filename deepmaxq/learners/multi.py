@@ -139,6 +139,13 @@ class Team:
             a.load_state_dict(s)
 
 
+def refuse_tabular_only(**options) -> None:
+    """ConfigError for the first tabular-only learner option (``learner.<name>``) that is set."""
+    for key, value in options.items():
+        if value is not None:
+            raise ConfigError(f"config key 'learner.{key}': it is for the tabular mode only")
+
+
 def maxq_team(
     hierarchy: Hierarchy,
     n_agents: int,
@@ -191,9 +198,8 @@ def maxq_team(
         raise ConfigError("config key 'learner.share_tables': shared tables are for the tabular mode only")
     if mode == "neural" and joint_context == "same":
         raise ConfigError("config key 'learner.joint_context': 'same' is for the tabular mode only")
-    for key, value in (("init_tilde", init_tilde), ("root_average", root_average)):
-        if mode == "neural" and value is not None:
-            raise ConfigError(f"config key 'learner.{key}': it is for the tabular mode only")
+    if mode == "neural":
+        refuse_tabular_only(init_tilde=init_tilde, root_average=root_average)
     levels = joint_levels if kind == "coop" else 0
     rngs = (rng if rng is not None else np.random.default_rng(0)).spawn(n_agents)
     shared = TabularValues(hierarchy, init, init_tilde, root_average) if share_tables else None

@@ -11,11 +11,12 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from deepmaxq.learners.base import Learner, hashable
 from deepmaxq.learners.maxq import EpsilonSchedule
 from deepmaxq.values.tabular import plain_key
 
 
-class FlatQ:
+class FlatQ(Learner):
     """Tabular Q-learning with the same act/observe interface as :class:`MaxQQ`.
 
     ``actions``: the primitive actions; ``Q`` is a dict from state to a list of values, so the
@@ -66,7 +67,9 @@ class FlatQ:
         return row
 
     def act(self, obs, mask=None) -> Any:
-        """Epsilon-greedy (greedy when not training); ``mask`` marks the legal actions."""
+        """Epsilon-greedy (greedy when not training); ``mask`` marks the legal actions.
+        ``obs`` may be an ndarray or a list (made a tuple here)."""
+        obs = hashable(obs)
         # greedy evaluation reads without growing the table (an unseen state is all init)
         row = self._row(obs) if self.training else self.Q.get(obs) or [self.init] * len(self.actions)
         legal = range(len(row)) if mask is None else [i for i in range(len(row)) if mask[i]]
@@ -83,10 +86,13 @@ class FlatQ:
 
     def observe(self, reward: float, obs, terminated: bool, truncated: bool = False, *, discount=None, events=()) -> None:
         """The action chosen by ``act`` ended in ``obs`` with ``reward``: one Q-learning update (none when not training)."""
+        if self._last is None:
+            raise RuntimeError("observe() called without a preceding act()")
         s, i = self._last
         self._last = None
         if not self.training:
             return
+        obs = hashable(obs)
         g = self.gamma if discount is None else float(discount)
         reward = float(reward)  # numpy scalars would not load with weights_only=True
         target = reward if terminated else reward + g * max(self._row(obs))

@@ -30,6 +30,7 @@ import numpy as np
 
 from deepmaxq.errors import HierarchyError
 from deepmaxq.hierarchy import Hierarchy
+from deepmaxq.learners.base import Learner, hashable
 from deepmaxq.values.tabular import TabularValues, plain_key
 
 
@@ -61,7 +62,7 @@ class Frame:
         self.child_start = 0  # trajectory index where the child started
 
 
-class MaxQQ:
+class MaxQQ(Learner):
     """Tabular MAXQ-Q for one agent over a compiled :class:`Hierarchy`.
 
     Parameters
@@ -290,14 +291,26 @@ class MaxQQ:
             raise HierarchyError(f"task {self.nodes[nid].name!r} has no available child in state {s!r}")
         return best[0], best[1]
 
-    def act(self, obs, polled: bool = False) -> Any:
+    def act(self, obs, mask=None, polled: bool = False) -> Any:
         """The primitive action to execute in ``obs``: descend from the innermost active task.
 
-        ``polled=True`` (evaluation only) re-chooses greedily from the root at every step
-        (Dietterich's polled execution) instead of running subtasks to termination.
+        ``obs`` may be an ndarray or a list (made a tuple here, once). ``mask`` is accepted
+        for the common agent contract and not read: primitives say where they may run
+        through ``Primitive(available=...)``. A greedy agent (``training = False``) may be
+        called in a plain loop without ``observe``: the tasks whose termination predicate
+        holds in ``obs`` end first. Tasks that end on *events* end only through
+        ``observe(..., events=...)``. ``polled=True`` (evaluation only) re-chooses greedily
+        from the root at every step (Dietterich's polled execution) instead of running
+        subtasks to termination.
         """
+        obs = hashable(obs)
         if self._last is not None:
-            raise RuntimeError("act() called twice without observe()")
+            if self.training:
+                raise RuntimeError(
+                    "act() called twice without observe(): a learning agent needs "
+                    "observe(reward, obs, terminated, truncated) after every act() (or set training = False)"
+                )
+            self.observe(0.0, obs, False)  # no learning: ends the tasks whose T_i holds in obs
         if polled:
             if self.training:
                 raise RuntimeError("polled execution is for evaluation (training=False)")
@@ -344,6 +357,9 @@ class MaxQQ:
         ``truncated``: a time limit cut the episode; what completed at this step is learned
         from, the unfinished subtasks above are dropped without an update.
         """
+        if self._last is None:
+            raise RuntimeError("observe() called without a preceding act()")
+        obs = hashable(obs)
         prim, s, ctx = self._last
         self._last = None
         g = self.gamma if discount is None else float(discount)

@@ -3,6 +3,7 @@ compilation (parameterised tasks, depths, children-first order, state-bound para
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from deepmaxq.envs.taxi.hierarchy import (
@@ -16,6 +17,7 @@ from deepmaxq.envs.taxi.hierarchy import (
 )
 from deepmaxq.errors import DeepMaxQError, HierarchyError
 from deepmaxq.hierarchy import Child, Hierarchy, Primitive, Task
+from deepmaxq.learners.maxq import EpsilonSchedule, MaxQQ
 
 T = lambda s: s == 0  # noqa: E731  a terminal predicate for the toy graphs
 MOVES = [Primitive("Go", 0), Primitive("Back", 1)]
@@ -322,3 +324,153 @@ def test_describe_lists_the_graph(taxi):
     text = taxi.describe()
     assert text.splitlines()[0] == "Root"
     assert "Navigate(source) -> one of ['Navigate(R)', 'Navigate(G)', 'Navigate(Y)', 'Navigate(B)']" in text
+
+
+# ============================================================================ what each callable receives
+
+# A toy fetch world: s = (cell, source of item "a", source of item "b"), cells 0..2.
+# Get(p) fetches item p; its child Navigate is bound to the source of p -- a param callable
+# that needs the parent's parameter as well as the state.
+CELLS = (0, 1, 2)
+
+
+def fetch_definitions(source_of=lambda s, p: s[1] if p == "a" else s[2], **overrides):
+    """Root -> Get(a), Get(b); Get(p) -> Navigate(source of p), Pick; Navigate(c) -> Step.
+    ``overrides``: {"Task.field" or "Primitive.field" or "Child.field": callable} to swap in."""
+    o = dict(overrides)
+    get_children = [
+        Child("Navigate", param=o.pop("Child.param", source_of), abstraction=o.pop("Child.abstraction", lambda s, p: s[0]),
+              label="Navigate(source)"),
+        "Pick",
+    ]
+    get = dict(terminal=lambda s, p: False, abstraction=lambda s, p: s, pseudo_reward=lambda s, p: 0.0, ends_on=lambda ev, p: f"got_{p}" in ev)
+    get.update({k.split(".")[1]: o.pop(k) for k in list(o) if k.startswith("Task.")})
+    prim = dict(abstraction=lambda s: (), available=lambda s: True)
+    prim.update({k.split(".")[1]: o.pop(k) for k in list(o) if k.startswith("Primitive.")})
+    assert not o, o
+    return [
+        Task("Root", [Child("Get", param="a"), Child("Get", param="b")], terminal=lambda s: False),
+        Task("Get", get_children, params=["a", "b"], **get),
+        Task("Navigate", ["Step"], params=list(CELLS), terminal=lambda s, c: s[0] == c),
+        Primitive("Step", 0, **prim),
+        Primitive("Pick", 1),
+    ]
+
+
+def test_a_param_callable_inside_a_parameterised_task_gets_the_parents_parameter():
+    h = Hierarchy("Root", fetch_definitions())
+    for p, which in (("a", 1), ("b", 2)):
+        get = h.by_name[f"Get({p})"]
+        nav = next(s for s in get.slots if s.label == "Navigate(source)")
+        assert nav.target is None
+        assert sorted(h.nodes[i].name for i in h.slot_nodes(nav)) == [f"Navigate({c})" for c in CELLS]
+        for s in [(c, sa, sb) for c in CELLS for sa in CELLS for sb in CELLS]:
+            assert h.nodes[nav.node(s)].name == f"Navigate({s[which]})"
+            assert nav.key(s) == s[0]  # Child.abstraction(s, p), p bound
+        assert get.ends(None, frozenset({f"got_{p}"})) and not get.ends(None, frozenset({"got_x"}))
+
+
+def test_a_param_callable_inside_a_parameterised_task_runs_in_the_learner():
+    """Exploring from every state, each Get(p) the learner enters runs Navigate(source of p)
+    (or Pick): the (s, p) binder is called with the right parameter, with no TypeError."""
+    agent = MaxQQ(Hierarchy("Root", fetch_definitions()), epsilon=EpsilonSchedule(1.0, 1.0), rng=np.random.default_rng(0))
+    ran = set()
+    for s in [(c, sa, sb) for c in CELLS for sa in CELLS for sb in CELLS] * 4:
+        agent.reset()
+        agent.trace = []
+        agent.act(s)
+        entered = [name for kind, _, name in agent.trace if kind in ("enter", "act")]
+        get, below = entered[1], entered[2]
+        assert get in ("Get(a)", "Get(b)")
+        source = s[1] if get == "Get(a)" else s[2]
+        assert below in ("Pick", f"Navigate({source})"), (s, entered)
+        ran.add((get, below.startswith("Navigate")))
+    assert ran == {(g, n) for g in ("Get(a)", "Get(b)") for n in (True, False)}
+
+
+def test_a_param_callable_in_a_plain_task_still_gets_the_state_only(taxi):
+    # Taxi's Get is not parameterised: its Navigate(source) binder is source(s).
+    nav = next(s for s in taxi.by_name["Get"].slots if s.label == "Navigate(source)")
+    assert taxi.nodes[nav.node(encode(0, 0, 2, 0))].name == "Navigate(Y)"
+
+
+ONE, TWO = (lambda s: 0), (lambda s, p: 0)
+
+
+@pytest.mark.parametrize(
+    "where, fn, named, takes",
+    [
+        ("Task.terminal", ONE, "terminal", "(s, p)"),
+        ("Task.abstraction", ONE, "abstraction", "(s, p)"),
+        ("Task.pseudo_reward", (lambda: 0), "pseudo_reward", "(s, p)"),
+        ("Task.ends_on", (lambda ev: True), "ends_on", "(events, p)"),
+        ("Child.param", ONE, "param of child 'Navigate'", "(s, p)"),
+        ("Child.abstraction", (lambda s, p, q: 0), "abstraction of child 'Navigate'", "(s, p)"),
+        ("Primitive.abstraction", TWO, "abstraction", "(s)"),
+        ("Primitive.available", (lambda: True), "available", "(s)"),
+    ],
+)
+def test_a_callable_of_the_wrong_arity_is_rejected_at_construction(where, fn, named, takes):
+    owner = "primitive 'Step'" if where.startswith("Primitive") else "task 'Get'"
+    msg = reject("Root", fetch_definitions(**{where: fn}), match="must take")
+    assert msg.startswith(f"{owner}: {named} must take {takes}"), msg
+
+
+def test_the_arity_message_says_what_the_callable_takes_and_why():
+    msg = reject("Root", fetch_definitions(source_of=lambda s: s[1]), "Get", "Navigate")
+    assert msg == (
+        "task 'Get': param of child 'Navigate' must take (s, p) "
+        "(it is inside parameterised task 'Get'); it takes 1 argument"
+    )
+    msg = reject("Root", [Task("Root", ["Go"], terminal=lambda s, p: False), *MOVES], "Root", "terminal")
+    assert msg == "task 'Root': terminal must take (s); it takes 2 arguments"
+    msg = reject("Root", [Task("Root", ["Go"], terminal=lambda s, *, k: False), *MOVES], "Root")
+    assert msg.endswith("it takes 1 argument and requires keyword 'k'")
+
+
+@pytest.mark.parametrize(
+    "fn",
+    [lambda *a: a[0][1], lambda s, p, extra=None: s[1] if p == "a" else s[2], lambda s, *rest: s[1] if rest[0] == "a" else s[2]],
+)
+def test_star_args_and_defaults_pass_the_arity_check(fn):
+    h = Hierarchy("Root", fetch_definitions(source_of=fn))
+    nav = next(s for s in h.by_name["Get(a)"].slots if s.label == "Navigate(source)")
+    assert h.nodes[nav.node((0, 2, 1))].name == "Navigate(2)"
+
+
+def test_callables_without_a_signature_are_let_through():
+    # bool has no inspectable signature (ValueError): it is not checked, and works.
+    h = Hierarchy("Root", [Task("Root", ["Go"], terminal=bool), *MOVES])
+    assert h.by_name["Root"].terminal(1) and not h.by_name["Root"].terminal(0)
+
+
+def test_read_through_keeps_the_rules_and_decodes_for_every_callable():
+    # States encoded as ints cell * 9 + source_a * 3 + source_b.
+    decode = lambda i: (i // 9, i // 3 % 3, i % 3)  # noqa: E731
+    h = Hierarchy("Root", fetch_definitions()).read_through(decode)
+    get = h.by_name["Get(b)"]
+    nav = next(s for s in get.slots if s.label == "Navigate(source)")
+    for i in range(27):
+        cell, _, sb = decode(i)
+        assert h.nodes[nav.node(i)].name == f"Navigate({sb})"
+        assert nav.key(i) == cell
+        assert h.by_name[f"Navigate({cell})"].terminal(i)
+    # The wrapped callables keep the signature the arity check reads (functools.wraps).
+    with pytest.raises(HierarchyError, match="param of child 'Navigate' must take \\(s, p\\)"):
+        Hierarchy("Root", fetch_definitions(source_of=lambda s: 0)).read_through(decode)
+
+
+def test_a_state_with_no_available_child_names_task_and_state():
+    defs = [Task("Root", ["Go"], terminal=lambda s: False), Primitive("Go", 0, available=lambda s: s != 7)]
+    for training in (False, True):  # the greedy and the exploring choice
+        agent = MaxQQ(Hierarchy("Root", defs), epsilon=EpsilonSchedule(1.0, 1.0))
+        agent.training = training
+        with pytest.raises(HierarchyError, match="task 'Root' has no available child in state 7"):
+            agent.act(7)
+    # The idle pattern (docs/api.md): a Wait that is available exactly when nothing else is.
+    idle = [Task("Root", ["Go", "Wait"], terminal=lambda s: False), defs[1], Primitive("Wait", 9, available=lambda s: s == 7)]
+    agent = MaxQQ(Hierarchy("Root", idle))
+    agent.training = False
+    assert agent.act(7) == 9
+    agent.reset()
+    assert agent.act(3) == 0

@@ -12,13 +12,35 @@ abstraction. A *Q node* is a (parent, child) pair: the completion function
 Dietterich's safe abstractions (QNavigateForGet: 4 values, QPickup: 100, ...) can be
 written down exactly.
 
-Callables receive the state ``s`` (whatever the environment's agent observes). For a
-parameterised task (``params=`` given, e.g. ``Navigate(t)``) they receive ``(s, t)``.
+What each callable receives. ``s`` is the state (whatever the environment's agent
+observes); ``p`` is the parameter value of the task the callable belongs to -- for a
+:class:`Child`, its *parent's* parameter -- and is passed only when that task is
+parameterised (``params=`` given, e.g. ``Navigate(t)``):
+
+==============================  ==========================  ===========================
+callable                        in a task ``M``             in a parameterised ``M(p)``
+==============================  ==========================  ===========================
+``Task.terminal``               ``(s)``                     ``(s, p)``
+``Task.abstraction``            ``(s)``                     ``(s, p)``
+``Task.pseudo_reward``          ``(s')``                    ``(s', p)``
+``Task.ends_on`` (a callable)   ``(events)``                ``(events, p)``
+``Child.param`` (a callable)    ``(s)``                     ``(s, p)``
+``Child.abstraction``           ``(s)``                     ``(s, p)``
+``Primitive.abstraction``       ``(s)``                     --
+``Primitive.available``         ``(s)``                     --
+==============================  ==========================  ===========================
+
+``events`` is the non-empty frozenset of event names the primitive just executed emitted
+(``ends_on`` is not called when it emitted none). So ``Get(p)`` can bind its child to the
+source of ``p``: ``Child("Navigate", param=lambda s, p: source_of(p, s))``. Every callable is
+checked when the :class:`Hierarchy` is built: one that cannot take these positional
+arguments is a :class:`~deepmaxq.errors.HierarchyError` naming the task and the callable.
 """
 
 from __future__ import annotations
 
 import functools
+import inspect
 from dataclasses import dataclass, field, replace
 from typing import Any, Callable, Hashable, Iterable, Sequence
 
@@ -37,7 +59,7 @@ def _nothing(*_args) -> tuple:
 class Primitive:
     """A primitive action: executes ``action`` in the environment and ends at once.
 
-    ``abstraction`` maps a state to the variables that the expected one-step reward
+    ``abstraction(s)`` maps a state to the variables that the expected one-step reward
     ``V(a, s)`` depends on (default: the whole state).
     ``available(s)``: where the action may be chosen (an action mask; default: everywhere).
     Not in Dietterich's MAXQ, where an illegal action is only discouraged by its reward; a
@@ -55,9 +77,11 @@ class Child:
     """A Q node: one child of a task, as its parent sees it.
 
     ``param`` binds a parameterised child: a constant from the child's ``params``, or a
-    callable ``param(s)`` resolved when the child is chosen (Dietterich's
-    ``Navigate(t)`` with ``t`` bound to the passenger's source).
-    ``abstraction`` overrides the parent's abstraction for this Q node only.
+    callable resolved when the child is chosen (Dietterich's ``Navigate(t)`` with ``t``
+    bound to the passenger's source): ``param(s)``, or ``param(s, p)`` when the parent is a
+    parameterised task (``p`` the parent's parameter: ``Get(p)`` -> ``Navigate(source of p)``).
+    ``abstraction`` overrides the parent's abstraction for this Q node only; it receives
+    what the parent's ``abstraction`` does: ``(s)``, or ``(s, p)`` in a parameterised parent.
     """
 
     node: str
@@ -70,14 +94,21 @@ class Child:
 class Task:
     """A composite subtask ``M_i``.
 
-    terminal: state predicate ``T_i(s)``; the task cannot run in, and ends on, such states.
-    ends_on: event predicate ``ends_on(events)``, or a string / set of event names, or a
-        ``str.format`` pattern with ``{param}`` for parameterised tasks. The task ends when
-        the primitive just executed emitted a matching event (the paper's Sec. 1: DM1 ends on
-        "part 1 unloaded at machine 1's drop-off"). Events never make a task unavailable.
-    abstraction: the state variables the task's completion functions see (default: all).
-    pseudo_reward: ``R~_i(s')`` paid on reaching a terminal state; drives the task's own
-        policy through C~ but is never reported to the parent (C).
+    In a parameterised task (``params`` given) every callable below, and every callable of
+    its :class:`Child` entries, also receives the task's parameter ``p`` as a second argument.
+
+    terminal: state predicate ``T_i(s)`` / ``T_i(s, p)``; the task cannot run in, and ends
+        on, such states.
+    ends_on: event predicate ``ends_on(events)`` / ``ends_on(events, p)`` (``events``: the
+        non-empty frozenset of event names the primitive just executed emitted), or a string
+        / set of event names, or a ``str.format`` pattern with ``{param}`` for parameterised
+        tasks. The task ends when the primitive just executed emitted a matching event (the
+        paper's Sec. 1: DM1 ends on "part 1 unloaded at machine 1's drop-off"). Events never
+        make a task unavailable.
+    abstraction: ``abstraction(s)`` / ``abstraction(s, p)``, the state variables the task's
+        completion functions see (default: all).
+    pseudo_reward: ``R~_i(s')`` / ``R~_i(s', p)`` paid on reaching a terminal state; drives
+        the task's own policy through C~ but is never reported to the parent (C).
     params: the parameter domain of a parameterised task (one node per value is compiled).
     success_reward: a pseudo-reward paid (to C~ only) when the task ends through its
         ``ends_on`` events -- the success of an event-terminated task, which a state alone
@@ -232,8 +263,10 @@ class Hierarchy:
         for d in defs.values():
             if isinstance(d, Primitive):
                 for fname in ("abstraction", "available"):
-                    if getattr(d, fname) is not None and not callable(getattr(d, fname)):
+                    f = getattr(d, fname)
+                    if f is not None and not callable(f):
                         raise HierarchyError(f"primitive {d.name!r}: {fname} is not a function")
+                    _check_arity(f, ("s",), f"primitive {d.name!r}: {fname}")
                 continue
             self._validate_task(d)
         # Cycles: depth-first search over the child relation.
@@ -268,6 +301,13 @@ class Hierarchy:
             raise HierarchyError(f"task {t.name!r} has neither a terminal predicate nor ends_on events")
         if t.params is not None and (isinstance(t.params, (str, bytes)) or len(t.params) == 0):
             raise HierarchyError(f"task {t.name!r}: params must be a non-empty list of values")
+        par = t.params is not None
+        why = f" (task {t.name!r} is parameterised)" if par else ""
+        for fname in ("terminal", "abstraction", "pseudo_reward"):
+            _check_arity(getattr(t, fname), ("s", "p") if par else ("s",), f"task {t.name!r}: {fname}", why)
+        if callable(t.ends_on):
+            _check_arity(t.ends_on, ("events", "p") if par else ("events",), f"task {t.name!r}: ends_on", why)
+        inside = f" (it is inside parameterised task {t.name!r})" if par else ""
         seen = set()
         for c in t.children:
             child = c if isinstance(c, Child) else Child(c) if isinstance(c, str) else None
@@ -289,6 +329,10 @@ class Hierarchy:
                 raise HierarchyError(
                     f"task {t.name!r}: parameter {child.param!r} of {child.node!r} is not in {list(target.params)}"
                 )
+            args = ("s", "p") if par else ("s",)
+            if callable(child.param):
+                _check_arity(child.param, args, f"task {t.name!r}: param of child {child.node!r}", inside)
+            _check_arity(child.abstraction, args, f"task {t.name!r}: abstraction of child {child.node!r}", inside)
             label = _slot_label(child)
             if label in seen:
                 raise HierarchyError(f"task {t.name!r}: child {label!r} listed twice")
@@ -328,7 +372,7 @@ class Hierarchy:
             if isinstance(target_def, Task) and target_def.params is not None:
                 if callable(child.param):
                     ids = {p: self._compile(child.node, p) for p in target_def.params}
-                    resolve = _resolver(ids, child.param, name, child.node)
+                    resolve = _resolver(ids, _bind(child.param, param, par), node.name, child.node)
                     target = None
                 else:
                     target, resolve = self._compile(child.node, child.param), None
@@ -395,6 +439,9 @@ class Hierarchy:
     def read_through(self, decode: Callable[[State], State]) -> "Hierarchy":
         """The same task graph with every state callable reading ``decode(s)`` instead of ``s``.
 
+        A parameter ``p`` passes through unchanged (``f(s, p)`` becomes ``f(decode(s), p)``);
+        ``ends_on``, which reads events, is kept as it is.
+
         Lets a hierarchy written over observation tuples run where states are encoded ints,
         e.g. through the exact solver's model (``P`` over ``encode_state`` indices).
         """
@@ -453,7 +500,46 @@ def _slot_label(child: Child) -> str:
     return f"{child.node}({p})"
 
 
+def _check_arity(fn: Callable | None, args: tuple[str, ...], what: str, why: str = "") -> None:
+    """Raise HierarchyError unless ``fn`` accepts ``len(args)`` positional arguments.
+
+    ``what`` names the task (or primitive) and the callable; ``why`` says why it gets these
+    arguments. A callable without an inspectable signature (some builtins) is let through.
+    """
+    if fn is None:
+        return
+    try:
+        sig = inspect.signature(fn)
+    except (TypeError, ValueError):
+        return
+    try:
+        sig.bind(*([None] * len(args)))
+    except TypeError:
+        raise HierarchyError(f"{what} must take ({', '.join(args)}){why}; it takes {_takes(sig)}") from None
+
+
+def _takes(sig: inspect.Signature) -> str:
+    """What a signature accepts, in words: "1 argument", "2 to 3 arguments", ..."""
+    ps = sig.parameters.values()
+    positional = [p for p in ps if p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)]
+    need = sum(p.default is p.empty for p in positional)
+    most = len(positional)
+    if any(p.kind is p.VAR_POSITIONAL for p in ps):
+        text = f"at least {need} argument{'s' * (need != 1)}"
+    elif need == most:
+        text = f"{most} argument{'s' * (most != 1)}"
+    else:
+        text = f"{need} to {most} arguments"
+    kw = [p.name for p in ps if p.kind is p.KEYWORD_ONLY and p.default is p.empty]
+    if kw:
+        text += f" and requires keyword {', '.join(repr(k) for k in kw)}"
+    return text
+
+
 def _resolver(ids: dict, bind: Callable, parent: str, child: str):
+    """``resolve(s)``: the node id of ``child`` for the parameter ``bind(s)`` chooses (the
+    parent's own parameter, if any, is already bound into ``bind``)."""
+
     def resolve(s):
         p = bind(s)
         try:

@@ -80,7 +80,8 @@ class DeepMARLConfig:
     hidden: int = 64
     """Width of the two hidden layers of the shared Q network."""
     lr: float = 3e-4
-    """Adam learning rate (1e-3 made the greedy policy collapse to no deliveries more often)."""
+    """Adam learning rate, kept small for a stable greedy policy (what a larger one did:
+    ``docs/results.md``)."""
     batch_size: int = 64
     """Transitions per gradient step."""
     buffer_size: int = 50_000

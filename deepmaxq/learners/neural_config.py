@@ -14,9 +14,8 @@ from deepmaxq.errors import ConfigError
 class NeuralConfig:
     """Hyperparameters of the neural mode (the ``neural:`` section of a config).
 
-    The defaults were chosen on Taxi-v4 (gamma = 1, epsilon per node ``(1.0, 0.05, 100)``):
-    all of 5 seeds had an exactly optimal greedy policy (7.93) from 8,000 primitive steps
-    on; 10,000 is the budget we recommend (``scripts/ablate_tabular_neural.py``).
+    The defaults were chosen on Taxi-v4 (gamma = 1, epsilon per node ``(1.0, 0.05, 100)``);
+    the measurements behind them are in ``docs/results.md``.
     """
 
     # ---- model
@@ -24,7 +23,7 @@ class NeuralConfig:
     """Hidden widths of each Q node's MLP (C and C~ outputs). ``()`` = a linear layer: over
     the one-hot of a single variable that is a table, whose untried keys stay exactly at
     ``output_init`` (``configs/trash_coop_neural.yaml`` uses it: trash's Nav sees the cell
-    alone, and a hidden layer shared by the 124 cells lost the table's optimism)."""
+    alone, so its Q nodes become exact tables)."""
     leaf_hidden: tuple[int, ...] | None = ()
     """Hidden widths of each primitive's MLP for V(a, s); None = same as ``hidden``.
     Default linear: V(a, s) is an expected one-step reward over a small abstracted key."""
@@ -36,8 +35,7 @@ class NeuralConfig:
     no bias is shared), so a key the network has never been trained on keeps an output near
     its init 0 -- optimistic, like the table's unvisited entries, so the greedy policy
     still tries it. With ReLU or biases an untried key inherits the average of the trained
-    ones, and on Taxi 2 of 5 seeds got stuck: a never-tried direct move looked worse than a
-    detour, or a never-tried move into a wall looked good and the taxi bumped forever."""
+    ones (what that did on Taxi: ``docs/results.md``)."""
     output_init: float | None = 0.0
     """Every network starts out constant at this value (last layer W = 0, b = value; without
     biases, W = value) -- 0 is the tabular init (optimistic for negative rewards).
@@ -75,8 +73,8 @@ class NeuralConfig:
     learning_starts: int = 500
     """Primitive steps before the first gradient step."""
     train_every: int = 1
-    """Primitive steps between gradient steps (the cost knob: on trash, 4 gave 267 instead
-    of 85 env steps/s; the trash and AGV neural configs use 4 and 8)."""
+    """Primitive steps between gradient steps: the cost knob (the trash and AGV neural
+    configs use 4 and 8)."""
     updates_per_step: int = 1
     """Gradient steps each time training is due."""
     target_every: int = 100
@@ -91,7 +89,7 @@ class NeuralConfig:
     num_threads: int | None = 1
     """torch intra-op threads, set for the process when the learner is built. The per-node
     networks are tiny: one thread is fastest, and on a busy machine several threads
-    spin-waiting on each other made a training step up to 30x slower. None = leave as is."""
+    spin-wait on each other. None = leave as is."""
 
     def validate(self) -> None:
         """Raise :class:`ConfigError` (one clear line) on a bad value."""

@@ -33,13 +33,10 @@ running task ends when it becomes true):
   work-conserving, as the dispatching rules are. ``Root`` never terminates.
 
 So an AGV carrying part i whose drop-off buffer is full can only Wait; an empty AGV with
-nothing to fetch can only Wait; an AGV with something to do cannot. Why Wait is restricted
-(measured, issue 9): the task is continuing and the reward is the team's, so Q(Root, Wait)
-is the team's value a second later, bootstrapped from the max over the other choices'
-noisy values at almost the same state, and it drifts above the work that earns it. With
-Wait always on offer, greedy fast-regime fleets that had sat on the bound for 20,000 s fell
-into waiting at the end of training (seeds 2 and 3 of ``configs/agv_coop.yaml``: 0.070 and
-0.099 assemblies/s against 0.160-0.162 for seeds 0, 1, 4; 74 % of AGV time in Wait).
+nothing to fetch can only Wait; an AGV with something to do cannot. Why Wait is restricted:
+the task is continuing and the reward is the team's, so Q(Root, Wait) is the team's value a
+second later, bootstrapped from the max over the other choices' noisy values at almost the
+same state, and it drifts above the work that earns it (what that did: ``docs/results.md``).
 
 Inside a non-terminal DMi / DAi some child is always available (checked by the tests).
 ``DMi`` ends on the event ``"unloaded_part:i"`` and ``DAi`` on ``"delivered_assembly:i"``,
@@ -102,12 +99,10 @@ def pseudo_reward(config: AGVConfig) -> float:
     best. It must outweigh what a subtask could earn by *not* ending: with the team reward,
     every delivery of another AGV during the subtask enters its C~ through the primitives' V,
     and a Nav that circles the one-way loop for ever collects r / beta (r the team's delivery
-    rate, at most about the capacity bound). With a pseudo-reward of 1 that was the better
-    "policy" once r > beta (slow regime: r ~ 0.03/s against beta = 0.01/s): greedy AGVs
-    circled with a part on board and the shop delivered nothing (measured: issue 9). Ten times
-    bound / beta keeps the quickest route best by a wide margin; with beta = 0 there is no
-    time preference to express and 1 is used. It drives C~ (the subtask's own policy) only;
-    C, reported upward, stays pseudo-reward free, so its size changes no parent's values.
+    rate, at most about the capacity bound; what a pseudo-reward of 1 did: ``docs/results.md``).
+    Ten times bound / beta keeps the quickest route best by a wide margin; with beta = 0 there
+    is no time preference to express and 1 is used. It drives C~ (the subtask's own policy)
+    only; C, reported upward, stays pseudo-reward free, so its size changes no parent's values.
     """
     if config.beta <= 0:
         return 1.0

@@ -30,9 +30,10 @@ With no serviceable request the AGV waits where it is (primitive WAIT).
 
 ``RuleDriver(sim, rule).act(decision) -> action`` drives :class:`AGVSim` through its core API;
 ``macro=True`` (default) drives each trip as one ``goto`` event, ``macro=False`` as primitive
-FORWARD/BRANCH moves -- the two give the identical run (tested), the first is ~4x faster.
-``AGVSim.run_policy(driver.decide)`` gives the same run again without building Decision
-objects (what ``evaluate_rule`` uses; ~2x faster than going through ``step``).
+FORWARD/BRANCH moves -- the two give the identical run (tested), the first with far fewer
+events. ``AGVSim.run_policy(driver.decide)`` gives the same run again without building
+Decision objects (what ``evaluate_rule`` uses, being faster than going through ``step``).
+Their speeds: ``docs/results.md``.
 """
 
 from __future__ import annotations

@@ -14,9 +14,9 @@ learner:
   gamma: 1.0
   joint_levels: 1
   epsilon: {start: 1.0, end: 0.05, decay_steps: 300}
-# A gradient step every 8 primitive steps on minibatches of 16 from each of the 19 tasks'
-# buffers (10,000 transitions each, so that checkpoints stay small): 247 env steps/s over
-# the first 1,000 s (seed 0, shared 2-core machine); the rest are the NeuralConfig defaults.
+# A gradient step every 8 primitive steps (for speed: docs/results.md) on minibatches of 16 from
+# each of the 19 tasks' buffers (10,000 transitions each, so that checkpoints stay small); the
+# rest are the NeuralConfig defaults.
 neural: {train_every: 8, batch_size: 16, buffer_size: 10000}
 budget:
   sim_time: 30000

@@ -11,8 +11,8 @@ learner:
   epsilon: {start: 1.0, end: 0.05, decay_steps: 200000}
 budget:
   sim_time: 70000
-# Greedy evaluations run 5000 s from an empty shop: on 2000 s the start-up cost NSF 6 % of its
-# 20,000 s throughput with slow travel (0.0665 vs 0.0708) and ~55 deliveries made the number noisy.
+# Greedy evaluations run 5000 s from an empty shop: long enough that neither the start-up nor
+# too few deliveries dominate the number (docs/results.md).
 eval:
   every: 10000
   horizon: 5000

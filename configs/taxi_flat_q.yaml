@@ -1,6 +1,6 @@
 # Flat Q-learning on gymnasium Taxi-v4, gamma = 1: the baseline without a hierarchy.
-# Optimistic init (20 = the delivery reward) is what makes it reach the optimum at all:
-# with init 0 it had not after 300k steps (scripts/bench_taxi.py).
+# Optimistic init (20 = the delivery reward) is what makes it reach the optimum at all
+# (docs/results.md).
 seed: 0
 mode: tabular
 env:

@@ -5,11 +5,12 @@ STAMP := $(VENV)/.installed
 
 .PHONY: setup demo test test-slow bench clean
 
-$(STAMP): pyproject.toml requirements-torch.txt
+$(STAMP): pyproject.toml requirements-torch.txt examples/user_domain/pyproject.toml
 	test -x $(PY) || python3 -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q -r requirements-torch.txt
 	$(PY) -m pip install -q -e ".[dev,ray]"
+	$(PY) -m pip install -q --no-deps -e examples/user_domain
 	touch $(STAMP)
 
 setup: $(STAMP)

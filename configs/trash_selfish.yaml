@@ -7,7 +7,6 @@ learner:
   name: selfish
   alpha: 0.5
   gamma: 1.0
-  joint_levels: 1
   epsilon: {start: 1.0, end: 0.0, decay_steps: 200}
 budget:
   steps: 100000

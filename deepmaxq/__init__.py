@@ -14,11 +14,16 @@ __version__ = "0.1.0"
 _EXPORTS = {
     # define a hierarchy
     **dict.fromkeys(("Task", "Primitive", "Child", "Hierarchy", "Node", "Slot"), "deepmaxq.hierarchy.graph"),
+    # domains: a user's env under every tool
+    **dict.fromkeys(("Domain", "register_domain", "get_domain", "evaluate_episodes", "trace_episode", "EVAL_SEED"),
+                    "deepmaxq.domain"),
     # learners
+    "Learner": "deepmaxq.learners.base",
     **dict.fromkeys(("MaxQQ", "EpsilonSchedule"), "deepmaxq.learners.maxq"),
     **dict.fromkeys(("NeuralMaxQ", "build_neural_maxq"), "deepmaxq.learners.neural_maxq"),
     "NeuralConfig": "deepmaxq.learners.neural_config",
-    **dict.fromkeys(("FeatureMap", "factored_one_hot", "infer_factored", "exact_one_hot"), "deepmaxq.values.features"),
+    **dict.fromkeys(("FeatureMap", "factored_one_hot", "infer_factored", "exact_one_hot", "traced_one_hot",
+                     "joint_context_encoders", "derived_features", "check_joint_features"), "deepmaxq.values.features"),
     "FlatQ": "deepmaxq.learners.flat_q",
     # teams
     **dict.fromkeys(("Team", "maxq_team"), "deepmaxq.learners.multi"),
@@ -27,8 +32,8 @@ _EXPORTS = {
     # experiments layer
     **dict.fromkeys(("train", "resume", "load", "evaluate", "trace", "build_agent"), "deepmaxq.experiments.run"),
     **dict.fromkeys(
-        ("RunConfig", "EnvConfig", "LearnerConfig", "EpsilonConfig", "BudgetConfig", "EvalConfig", "LoggerConfig",
-         "CheckpointConfig", "load_config"),
+        ("RunConfig", "EnvConfig", "LearnerConfig", "MaxQConfig", "CoopConfig", "SelfishConfig", "FlatQConfig",
+         "RuleConfig", "EpsilonConfig", "BudgetConfig", "EvalConfig", "LoggerConfig", "CheckpointConfig", "load_config"),
         "deepmaxq.experiments.config",
     ),
     **dict.fromkeys(("sweep", "SweepError"), "deepmaxq.experiments.sweep"),

@@ -23,7 +23,7 @@ def _parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
     t = sub.add_parser("train", help="train the learner a config names; writes a run directory")
     t.add_argument("config", nargs="?", help="a YAML config (see configs/); not with --resume")
-    t.add_argument("overrides", nargs="*", help="key=value overrides, e.g. learner.alpha=0.5 seed=3")
+    t.add_argument("overrides", nargs="*", help="key=value overrides, e.g. learner.alpha=0.5 seed=3; ~key removes a key")
     t.add_argument("--out", help="run directory (default: runs/<env>__<learner>__<mode>__seed<k>__<time>)")
     t.add_argument("--seed", type=int, help="same as seed=N")
     t.add_argument("--no-progress", action="store_true", help="no progress bar even on a terminal")
@@ -50,11 +50,16 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+def _override(x: str) -> bool:
+    """``key=value``, or ``~key`` (remove the key)."""
+    return x.startswith("~") or ("=" in x and not x.startswith("-"))
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = _parser()
     args, extra = parser.parse_known_args(argv)
     # key=value overrides may come after options (argparse stops collecting them there)
-    if extra and (args.command not in ("train", "sweep") or any("=" not in x or x.startswith("-") for x in extra)):
+    if extra and (args.command not in ("train", "sweep") or any(not _override(x) for x in extra)):
         parser.error(f"unrecognized arguments: {' '.join(extra)}")
     if extra:
         args.overrides = list(args.overrides) + extra
@@ -101,8 +106,8 @@ def _run(args) -> int:
     elif args.command == "sweep":
         from deepmaxq.experiments.sweep import SweepError, sweep
 
-        configs = [x for x in args.overrides if "=" not in x]
-        grid = [x for x in args.overrides if "=" in x]
+        configs = [x for x in args.overrides if not _override(x)]
+        grid = [x for x in args.overrides if _override(x)]
         seeds = list(range(args.seed_start, args.seed_start + args.seeds)) if args.seeds >= 1 else []
         res = sweep(configs, seeds, grid, out=args.out, workers=args.workers, backend=args.backend,
                     address=args.address, progress=False if args.no_progress else None)

@@ -19,9 +19,10 @@ from collections import Counter
 from pathlib import Path
 
 from deepmaxq.envs.agv.layout import LAYOUT
-from deepmaxq.envs.agv.sim import OBS_LOAD, OBS_LOC, AGVSim, load_name
-from deepmaxq.experiments.domains import EVAL_SEED, _agv_config
-from deepmaxq.experiments.drivers import EventDriver
+from deepmaxq.domain import EVAL_SEED
+from deepmaxq.envs.agv.domain import make_env, parse_kwargs
+from deepmaxq.envs.agv.sim import OBS_LOAD, OBS_LOC, load_name
+from deepmaxq.experiments.drivers import AECDriver
 from deepmaxq.experiments.run import load
 
 
@@ -33,9 +34,9 @@ def _instrument(agent, choices: Counter, started: Counter, succeeded: Counter, u
     agent.trace = []
     nav: list = []  # [start cell, target cell, moves] of the navigation under way
 
-    def counting_act(obs, **kw):
+    def counting_act(obs, *args, **kw):
         n = len(agent.trace)
-        action = act(obs, **kw)
+        action = act(obs, *args, **kw)
         for kind, depth, name in agent.trace[n:]:
             if depth == 1 and kind in ("enter", "act"):
                 choices[(LAYOUT.name(obs[OBS_LOC]), load_name(obs[OBS_LOAD]), name)] += 1
@@ -69,14 +70,15 @@ def policy_stats(run_dir: str | Path, horizon: float = 5000.0) -> dict:
     cfg = team.config
     if cfg.env.id != "agv" or not hasattr(team.agents[0], "h"):
         raise SystemExit(f"{run_dir}: not a hierarchical AGV run")
-    sim = AGVSim(_agv_config(cfg.env.kwargs), EVAL_SEED + cfg.seed, horizon=horizon)
+    env = make_env(parse_kwargs(cfg.env.kwargs), horizon, EVAL_SEED + cfg.seed)
     counts: dict[str, Counter] = {k: Counter() for k in ("choices", "started", "succeeded", "unfinished", "moves")}
     for agent in team.agents:
         _instrument(agent, **counts)
-    driver = EventDriver(sim, team)
+    driver = AECDriver(env, team, clock="sim_time")
     driver.reset()
-    while not driver.step()[1]:
+    while not driver.step(auto_reset=False)[1]:
         pass
+    sim = env.sim
     return {"throughput": sim.delivered / sim.time, "delivered": sim.delivered, "sim_time": sim.time, **counts}
 
 

@@ -7,7 +7,7 @@
 Every learner gets the same simulated-time budget (``--sim-time``) on the fast regime with four
 AGVs (``configs/agv_coop.yaml``'s task); every ``--eval-every`` simulated seconds its greedy
 policy is evaluated on a fresh ``--eval-horizon`` from an empty shop with the evaluation seed
-``EVAL_SEED + seed`` (MAXQ's own AGV evaluation, ``deepmaxq/experiments/domains.py``; the rules
+``EVAL_SEED + seed`` (MAXQ's own AGV evaluation, ``envs/agv/domain.py``; the rules
 and the deep baselines are evaluated on that same horizon). Cooperative MAXQ runs through
 ``deepmaxq.experiments.run.train`` with ``configs/agv_coop.yaml`` (budget and evaluation
 overridden to match). Writes ``results.json`` and ``table.md`` under ``--out`` and the learning
@@ -47,7 +47,7 @@ def _one_thread() -> None:
 
 def run_deep(label: str, seed: int, args) -> dict:
     """One deep baseline run: its curve (greedy throughput at each evaluation) and wall time."""
-    from deepmaxq.baselines.deep_marl import DeepMARLConfig, train
+    from deepmaxq.envs.agv.deep_marl import DeepMARLConfig, train
     from deepmaxq.envs.agv.config import AGVConfig
 
     algo, actions = DEEP[label]
@@ -91,7 +91,7 @@ def run_maxq(label: str, seed: int, args) -> dict:
 def run_rule(rule: str, seed: int, args) -> dict:
     from deepmaxq.envs.agv.config import AGVConfig
     from deepmaxq.envs.agv.rules import evaluate_rule
-    from deepmaxq.experiments.domains import EVAL_SEED
+    from deepmaxq.domain import EVAL_SEED
 
     res = evaluate_rule(AGVConfig(regime="fast", n_agvs=4, buffer_capacity=3), rule, args.eval_horizon, EVAL_SEED + seed)
     return {"throughput": res["throughput"], "wall_s": res["wall_s"]}
@@ -157,7 +157,7 @@ def plot(results: dict, args, bound: float, path: Path) -> None:
 
 
 def main() -> None:
-    from deepmaxq.baselines.deep_marl import DeepMARLConfig
+    from deepmaxq.envs.agv.deep_marl import DeepMARLConfig
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seeds", type=int, default=5, help="seeds 0..N-1 for every learner and rule")

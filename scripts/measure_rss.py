@@ -23,7 +23,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from deepmaxq.experiments import run  # noqa: E402
 from deepmaxq.experiments.config import load_config  # noqa: E402
-from deepmaxq.experiments.domains import get_domain  # noqa: E402
+from deepmaxq.domain import get_domain  # noqa: E402
 
 PAGE = os.sysconf("SC_PAGE_SIZE")
 
@@ -41,7 +41,7 @@ def main() -> None:
     ap.add_argument("--interval", type=float, default=0.5)
     args = ap.parse_args()
     cfg = load_config(args.config, args.overrides)
-    key = get_domain(cfg.env.id).budget_key
+    key = get_domain(cfg.env.id).budget
     budget = getattr(cfg.budget, key) * args.factor
     cfg = load_config(args.config, [*args.overrides, f"budget.{key}={budget}", "logger.tensorboard=false",
                                     f"eval.every={budget / 10}"])

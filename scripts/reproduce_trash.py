@@ -92,12 +92,12 @@ def exact_single_robot_steps() -> float:
     """Mean steps to goal of the recursively optimal single-robot policy (exact DP) over the
     evaluation start states: the floor the ``single`` curve should reach."""
     from deepmaxq.envs.trash import TrashWorld, trash_hierarchy, transition_model
+    from deepmaxq.envs.trash.domain import TrashKwargs, start_states
     from deepmaxq.exact.solver import solve
-    from deepmaxq.experiments.domains import _trash_starts
 
     world = TrashWorld(n_robots=1)
     sol = solve(trash_hierarchy(world).read_through(world.decode_state), transition_model(world), world.n_states)
-    starts = _trash_starts({"n_robots": 1})
+    starts = start_states(TrashKwargs(n_robots=1))
     return float(np.mean([-sol.value("Root", s) for s in starts]))
 
 
@@ -121,11 +121,11 @@ def picks_per_robot(agent, start) -> list[set[str]]:
 
 def split_fraction(run_dir: str) -> float:
     """Fraction of the evaluation start states in which each robot picks exactly one, different, can."""
-    from deepmaxq.experiments.domains import _trash_starts
+    from deepmaxq.envs.trash.domain import TrashKwargs, start_states
     from deepmaxq.experiments.run import load
 
     agent = load(run_dir)
-    starts = _trash_starts(agent.config.env.kwargs)
+    starts = start_states(TrashKwargs(**agent.config.env.kwargs))
     ok = 0
     for start in starts:
         a, b = picks_per_robot(agent, start)

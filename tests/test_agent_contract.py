@@ -1,10 +1,17 @@
 """The one agent contract: a greedy agent is a plain policy; observations may be ndarrays."""
 
+import json
+from pathlib import Path
+
 import numpy as np
 import pytest
 
+import deepmaxq
 from deepmaxq import FlatQ, Hierarchy, MaxQQ, Primitive, Task
 from deepmaxq.learners.base import Learner, hashable
+
+CONFIGS = Path(__file__).resolve().parent.parent / "configs"
+NO_TB = ["logger.tensorboard=false", "checkpoint.every=null"]
 
 
 def corridor():
@@ -55,3 +62,69 @@ def test_learning_agent_refuses_act_twice():
     agent.act(np.array([0]))
     with pytest.raises(RuntimeError, match="observe"):
         agent.act(np.array([1]))
+
+
+# --------------------------------------------------------------------------- trained agents in plain loops
+
+
+def _train(tmp_path, config: str, *overrides: str):
+    cfg = deepmaxq.load_config(CONFIGS / config, [*overrides, *NO_TB])
+    deepmaxq.train(cfg, tmp_path / "run", progress=False)
+    return deepmaxq.load(tmp_path / "run")
+
+
+def test_loaded_taxi_agent_is_optimal_from_all_300_starts_without_observe(tmp_path):
+    import gymnasium as gym
+
+    from deepmaxq.envs.taxi.hierarchy import start_states
+
+    agent = _train(tmp_path, "taxi_maxq.yaml", "budget.steps=15000", "eval.every=15000")
+    env = gym.make("Taxi-v4")
+    returns = []
+    for i, s in enumerate(start_states()):
+        env.reset(seed=i)
+        env.unwrapped.s = s
+        obs, ret, done = s, 0.0, False
+        agent.reset()
+        while not done:
+            obs, r, term, trunc, _ = env.step(agent.act(obs))
+            ret += r
+            done = term or trunc
+        returns.append(ret)
+    assert len(returns) == 300 and round(float(np.mean(returns)), 2) == 7.93
+
+
+def test_loaded_trash_team_collects_through_the_pettingzoo_face_without_observe(tmp_path):
+    from deepmaxq.envs.trash import TrashParallelEnv
+
+    team = _train(tmp_path, "trash_coop.yaml", "budget.steps=60000", "eval.every=60000")
+    env = TrashParallelEnv(max_steps=300)
+    finished = 0
+    for seed in range(10):
+        obs, _ = env.reset(seed=seed)  # a dict of ndarrays
+        team.reset()
+        while env.agents:
+            obs, rew, term, trunc, info = env.step(team.act(obs))
+        finished += all(term.values())
+    assert finished >= 8
+
+
+def test_loaded_agv_team_runs_through_the_aec_face_on_ndarray_observations(tmp_path):
+    """AGV subtasks end on events, so the greedy team observes (``events=``) without learning;
+    the plain loop delivers exactly what the project's own evaluation counts."""
+    from deepmaxq.envs.agv import AGVAECEnv, AGVConfig
+
+    team = _train(tmp_path, "agv_coop.yaml", "budget.sim_time=2000", "eval.every=2000", "eval.horizon=500")
+    expected = json.loads((tmp_path / "run" / "summary.json").read_text())["eval"]
+    env = AGVAECEnv(AGVConfig(), horizon=500.0, seed=deepmaxq.EVAL_SEED + 0)
+    env.reset()
+    acted = set()
+    for name in env.agent_iter():
+        obs, r, term, trunc, info = env.last()
+        agent = team.agents[env.possible_agents.index(name)]
+        assert isinstance(obs, np.ndarray)
+        if name in acted:
+            agent.observe(r, obs, term, trunc, discount=info["discount"], events=info["events"])
+        acted.add(name)
+        env.step(None if term or trunc else agent.act(obs))
+    assert env.sim.delivered == expected["delivered"] > 0

@@ -227,11 +227,12 @@ def test_full_root_state_keys_root_by_the_whole_observation_and_nothing_else_cha
 
 def test_root_state_is_an_env_kwarg_checked_when_the_config_loads():
     from deepmaxq.experiments.config import load_config
-    from deepmaxq.experiments.domains import get_domain
+    from deepmaxq.domain import get_domain
 
     root = Path(__file__).resolve().parent.parent
     cfg = load_config(root / "configs" / "agv_coop.yaml", ["env.kwargs.root_state=full"])
-    h = get_domain("agv").hierarchy(cfg.env.kwargs)
+    dom = get_domain("agv")
+    h = dom.hierarchy(dom.parse_kwargs(cfg.env.kwargs))
     assert h.nodes[h.root].slots[0].key(obs(loc=5)) == obs(loc=5)
     with pytest.raises(ConfigError, match="env.kwargs.root_state"):
         load_config(root / "configs" / "agv_coop.yaml", ["env.kwargs.root_state=all"])

@@ -1,4 +1,4 @@
-"""Deep flat MARL baselines on AGV (deepmaxq/baselines/deep_marl.py) and the TorchRL face."""
+"""Deep flat MARL baselines on AGV (envs/agv/deep_marl.py) and the TorchRL face."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ from torch import nn
 from torchrl.envs.utils import check_env_specs
 from torchrl.modules import EGreedyModule
 
-from deepmaxq.baselines.deep_marl import (
+from deepmaxq.envs.agv.deep_marl import (
     AgentTransitions,
     DeepMARLConfig,
     evaluate,

@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 import torch
 
-from deepmaxq.envs.trash import NORTH, WEST, TrashWorld, trash_hierarchy
+from deepmaxq.envs.trash import NORTH, WEST, TrashParallelEnv, TrashWorld, trash_hierarchy
 from deepmaxq.errors import ConfigError
 from deepmaxq.experiments.drivers import ParallelDriver
 from deepmaxq.learners.maxq import EpsilonSchedule, MaxQQ
@@ -31,11 +31,11 @@ LINE = "#############\n#1a...D...b2#\n#############"
 ROOT_CHILDREN = {"Nav(T1)", "Nav(T2)", "Nav(Dump)", "Pick", "Put"}
 
 
-def line_world(**kw) -> TrashWorld:
-    return TrashWorld(n_robots=2, layout=LINE, **kw)
+def line_world(**kw) -> TrashParallelEnv:
+    return TrashParallelEnv(n_robots=2, layout=LINE, **kw)
 
 
-WORLD = line_world()
+WORLD = TrashWorld(n_robots=2, layout=LINE)
 H = trash_hierarchy(WORLD)
 ROOT = H.root
 ROOT_SLOTS = {s.label: s.index for s in H.nodes[ROOT].slots}
@@ -69,11 +69,11 @@ def train(team: Team, seed: int, steps: int) -> Team:
     world = line_world(seed=seed, max_steps=60)
     coin = np.random.default_rng(1000 + seed)
     driver = ParallelDriver(world, team)
-    driver.reset(start=STARTS[coin.integers(2)])
+    driver.reset(options={"start": STARTS[coin.integers(2)]})
     for _ in range(steps):
         _, ended = driver.step(auto_reset=False)
         if ended:
-            driver.reset(start=STARTS[coin.integers(2)])
+            driver.reset(options={"start": STARTS[coin.integers(2)]})
     return team
 
 
@@ -81,7 +81,7 @@ def greedy_steps(team: Team, start, cap: int = 60) -> int:
     """Steps until both items are in the Dump under the greedy policies (``cap``: gave up)."""
     team.training = False
     driver = ParallelDriver(line_world(max_steps=cap), team)
-    driver.reset(start=start)
+    driver.reset(options={"start": start})
     t = 0
     while True:
         _, ended = driver.step(auto_reset=False)
@@ -184,7 +184,7 @@ def test_coop_update_keys_the_start_and_bootstraps_from_the_end_subtask():
     C[ROOT_SLOTS["Pick"]][((t1, 0, 0), ("Nav(T2)",))] = 20.0
     other.started[0] = "Nav(T2)"
 
-    world = line_world()
+    world = TrashWorld(n_robots=2, layout=LINE)
     obs, _ = world.reset(start=(start, WORLD.dump, 0, 0))
     steps = 0
     while True:
@@ -259,7 +259,7 @@ def _drive(kind: str, other_view: str, steps: int = 2500):
     Returns robot 0's actions and tables."""
     team = team_of(kind, seed=3)
     me, other = team.agents
-    world = line_world(seed=0, max_steps=60)
+    world = TrashWorld(n_robots=2, layout=LINE, seed=0, max_steps=60)
     coin, noise = np.random.default_rng(5), np.random.default_rng(11 if other_view == "true" else 12)
 
     def view(o):

@@ -55,12 +55,12 @@ def test_agv_features_match_the_observation_space_and_encode_every_key_seen():
     # every key a short tabular coop run stores encodes without error
     team = maxq_team(h, config.n_agvs, kind="coop", alpha=0.5, epsilon=EpsilonSchedule(1.0, 0.1, 50),
                      rng=np.random.default_rng(0))
-    from deepmaxq.envs.agv.sim import AGVSim
-    from deepmaxq.experiments.drivers import EventDriver
+    from deepmaxq.envs.agv.faces import AGVAECEnv
+    from deepmaxq.experiments.drivers import AECDriver
 
-    driver = EventDriver(AGVSim(config, 0, horizon=300.0), team)
+    driver = AECDriver(AGVAECEnv(config, horizon=300.0, seed=0), team, clock="sim_time")
     driver.reset()
-    while not driver.step()[1]:
+    while not driver.step(auto_reset=False)[1]:
         pass
     n = 0
     for a in team.agents:
@@ -160,7 +160,8 @@ def test_neural_coop_trash_run_resumes_exactly(tmp_path):
 
 @pytest.mark.parametrize("learner", ["selfish", "maxq"])
 def test_neural_selfish_and_single_runs_on_trash(tmp_path, learner):
-    extra = ["learner.name=" + learner, "budget.steps=300", "eval.every=300", "checkpoint.every=null"]
+    extra = ["learner.name=" + learner, "~learner.joint_levels", "budget.steps=300", "eval.every=300",
+             "checkpoint.every=null"]
     if learner == "maxq":
         extra.append("env.kwargs.n_robots=1")
     cfg = load_config(CONFIGS / "trash_coop_neural.yaml", [*TRASH, *extra])
@@ -179,12 +180,16 @@ def test_neural_coop_agv_run(tmp_path):
 
 
 def test_config_check_accepts_neural_maxq_learners_only():
-    from deepmaxq.experiments.domains import check_config
+    from deepmaxq.experiments.checks import check_config
 
-    for name in ("trash_coop.yaml", "trash_selfish.yaml", "agv_coop.yaml", "agv_selfish.yaml"):
+    for name in ("trash_coop.yaml", "trash_selfish.yaml", "agv_coop_neural.yaml"):
         check_config(load_config(CONFIGS / name, ["mode=neural"]))  # no error
     with pytest.raises(ConfigError, match="neural mode runs the MAXQ learners"):
-        check_config(load_config(CONFIGS / "trash_flat.yaml", ["mode=neural"]))
+        load_config(CONFIGS / "trash_flat.yaml", ["mode=neural"])
+    for option in ("learner.leaf_alpha=mean", "learner.init_tilde=80", "learner.root_average=0.01",
+                   "learner.share_tables=true", "learner.joint_context=same"):  # tabular-only: refused, never dropped
+        with pytest.raises(ConfigError, match=f"config key '{option.split('=')[0]}'"):
+            load_config(CONFIGS / "agv_coop_neural.yaml", [option])
 
 
 def test_trash_neural_config_keeps_untried_nav_moves_optimistic(tmp_path):

@@ -47,6 +47,11 @@ CASES = {
         ["budget.sim_time=3000", "eval.every=750", "eval.horizon=500", "checkpoint.every=1000",
          "learner.root_average=0.2", NO_TB],
     ),
+    # a user's own domain (examples/user_domain), through its entry point
+    "user": (
+        ROOT / "examples" / "user_domain" / "configs" / "coop.yaml",
+        ["budget.steps=3000", "checkpoint.every=1000", "eval.every=750", "eval.episodes=20", NO_TB],
+    ),
 }
 
 
@@ -99,6 +104,7 @@ def reference(tmp_path_factory):
         ("trash", "sigint@1750", ["checkpoint-1000.pt", "checkpoint-1750.pt"]),
         ("agv", "crash@450", ["checkpoint-200.pt", "checkpoint-400.pt"]),
         ("agv_shared", "crash@2500", ["checkpoint-1000.pt", "checkpoint-2000.pt"]),
+        ("user", "crash@2500", ["checkpoint-1000.pt", "checkpoint-2000.pt"]),
     ],
 )
 def test_resume_equals_the_uninterrupted_run(tmp_path, reference, name, fault, left):
@@ -333,6 +339,7 @@ def test_neural_taxi_resumes_exactly_mid_episode(tmp_path):
     import gymnasium as gym
     import numpy as np
 
+    from deepmaxq.envs.taxi.domain import get_env_state, set_env_state
     from deepmaxq.envs.taxi.hierarchy import taxi_hierarchy
     from deepmaxq.experiments.drivers import GymDriver, plain
     from deepmaxq.learners.maxq import EpsilonSchedule
@@ -344,7 +351,7 @@ def test_neural_taxi_resumes_exactly_mid_episode(tmp_path):
         agent = NeuralMaxQ(h, features=taxi_features(h), config=NeuralConfig(hidden=(16,), batch_size=16),
                            alpha=1.0, gamma=1.0, epsilon=EpsilonSchedule(1.0, 0.05, 100),
                            rng=np.random.default_rng(0), seed=0)
-        return agent, GymDriver(gym.make("Taxi-v4"), agent)
+        return agent, GymDriver(gym.make("Taxi-v4"), agent, env_state=(get_env_state, set_env_state))
 
     a, da = make()
     da.reset(seed=0)

@@ -75,9 +75,10 @@ def test_pettingzoo_episode_to_the_goal():
     w = env.world
     obs, infos = env.reset(seed=0, options={"start": (w.dump, w.T2, 1, 0)})
     assert env.agents == ["robot_0", "robot_1"]
-    assert {a: env.decode(o) for a, o in obs.items()} == {"robot_0": (w.dump, 1, 0), "robot_1": (w.T2, 2, 0)}
+    assert {a: tuple(o) for a, o in obs.items()} == {"robot_0": (w.dump, 1, 0), "robot_1": (w.T2, 2, 0)}
+    assert all(env.decode(env.encode(o)) == tuple(o) for o in obs.values())
     obs, rew, term, trunc, info = env.step({"robot_0": PUT, "robot_1": PICK})
-    assert {a: env.decode(o) for a, o in obs.items()} == {"robot_0": (w.dump, 3, 2), "robot_1": (w.T2, 3, 1)}
+    assert {a: tuple(o) for a, o in obs.items()} == {"robot_0": (w.dump, 3, 2), "robot_1": (w.T2, 3, 1)}
     assert rew == {"robot_0": -1.0, "robot_1": -1.0}
     assert info["robot_0"]["events"] == frozenset({"put:T1"})
     assert info["robot_1"]["events"] == frozenset({"pick:T2"})
@@ -104,9 +105,21 @@ def test_pettingzoo_bad_actions_and_spaces():
         with pytest.raises(EnvError, match=message):
             env.step(bad)
     assert env.observation_space("robot_0") is env.observation_space("robot_0")
-    assert env.observation_space("robot_1") == gym.spaces.Discrete(124 * 16)
+    assert env.observation_space("robot_1") == gym.spaces.MultiDiscrete([124, 4, 4])
     with pytest.raises(EnvError, match="unknown agent"):
         env.action_space("robot_7")
+
+
+def test_pettingzoo_state_round_trips_an_episode():
+    env = TrashParallelEnv(seed=3)
+    env.reset(seed=3)
+    for _ in range(5):
+        env.step({a: 0 for a in env.agents})
+    saved = env.get_state()
+    first = [env.step({a: k % 6 for a in env.agents})[0] for k in range(20)]
+    env.set_state(saved)
+    again = [env.step({a: k % 6 for a in env.agents})[0] for k in range(20)]
+    assert [[tuple(o) for o in x.values()] for x in first] == [[tuple(o) for o in x.values()] for x in again]
 
 
 def test_pettingzoo_seeding_is_reproducible():
@@ -117,7 +130,7 @@ def test_pettingzoo_seeding_is_reproducible():
         out = []
         for _ in range(100):
             obs, *_ = env.step({a: int(rng.integers(6)) for a in env.agents})
-            out.append(tuple(obs.values()))
+            out.append(tuple(tuple(o) for o in obs.values()))
         return out
 
     assert run() == run()

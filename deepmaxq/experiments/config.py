@@ -9,11 +9,12 @@ message names the field and what is allowed.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal, Union
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from deepmaxq.domain import EVAL_SEED
 from deepmaxq.errors import ConfigError
 
 
@@ -37,39 +38,77 @@ class EnvConfig(_Strict):
     kwargs: dict[str, Any] = Field(default_factory=dict)
 
 
-class LearnerConfig(_Strict):
-    """The learner and its tabular hyper-parameters.
+class _LearnerConfig(_Strict):
+    """What every learner has: the learning rate ``alpha``, the discount ``gamma`` per
+    primitive step (continuous-time domains use ``exp(-beta tau)`` from the env instead), the
+    value ``init`` of a never-updated entry (optimism drives exploration) and ``epsilon``."""
 
-    name: ``maxq`` (single-agent MAXQ-Q), ``flat_q``, ``coop`` / ``selfish`` (multi-agent
-        MAXQ), ``rule`` (a fixed dispatching rule; no learning).
-    alpha: learning rate; gamma: discount per primitive step (continuous-time domains use
-        ``exp(-beta tau)`` from the environment instead).
+    alpha: float = Field(0.25, gt=0.0, le=1.0)
+    gamma: float = Field(1.0, ge=0.0, le=1.0)
+    init: float = 0.0
+    epsilon: EpsilonConfig = Field(default_factory=EpsilonConfig)
+
+
+class MaxQConfig(_LearnerConfig):
+    """``name: maxq``: single-agent MAXQ-Q (Dietterich 2000).
+
     leaf_alpha: ``mean``: learn each primitive's V(a, s) as the sample mean of its rewards
-        (see ``MaxQQ``); default: ``alpha`` like every other table.
-    init: value of a table entry never updated (optimism drives exploration).
-    init_tilde: that of a C~ entry of a task with a pseudo-reward (default ``init``; tabular).
+        (see ``MaxQQ``); default: ``alpha`` like every other table. Tabular only.
+    init_tilde: value of a never-updated C~ entry of a task with a pseudo-reward (default
+        ``init``). Tabular only.
     root_average: None, or the rate of the per-entry exponential average of the root's
-        completion values that the greedy policy reads (evaluation only; tabular; see ``MaxQQ``).
-    joint_levels: levels below the root whose completion functions are joint (coop only).
-    share_tables: one table set for all homogeneous agents (not in the paper).
+        completion values that the greedy policy reads (evaluation only; tabular only).
+    """
+
+    name: Literal["maxq"]
+    leaf_alpha: Literal["mean"] | None = None
+    init_tilde: float | None = None
+    root_average: float | None = Field(None, gt=0.0, le=1.0)
+
+
+class SelfishConfig(MaxQConfig):
+    """``name: selfish``: one MAXQ-Q learner per agent, no knowledge of the others.
+    share_tables: one table set for all homogeneous agents (not in the paper; tabular only)."""
+
+    name: Literal["selfish"]  # type: ignore[assignment]
+    share_tables: bool = False
+
+
+class CoopConfig(SelfishConfig):
+    """``name: coop``: cooperative multi-agent MAXQ (the paper's Sec. 3).
+
+    joint_levels: levels below the root whose completion functions are joint.
     joint_context: how the others' subtasks key a joint completion value: ``multiset``
         (sorted; exact for homogeneous agents), ``ordered`` (the paper's Eq. 2 literally) or
         ``same`` (how many others run the Q node's own subtask; tabular only).
-    rule: the dispatching rule's name when ``name: rule``.
     """
 
-    name: Literal["maxq", "flat_q", "coop", "selfish", "rule"]
-    alpha: float = Field(0.25, gt=0.0, le=1.0)
-    leaf_alpha: Literal["mean"] | None = None
-    gamma: float = Field(1.0, ge=0.0, le=1.0)
-    init: float = 0.0
-    init_tilde: float | None = None
-    root_average: float | None = Field(None, gt=0.0, le=1.0)
-    epsilon: EpsilonConfig = Field(default_factory=EpsilonConfig)
+    name: Literal["coop"]  # type: ignore[assignment]
     joint_levels: int = Field(1, ge=0, le=2)
-    share_tables: bool = False
     joint_context: Literal["multiset", "ordered", "same"] = "multiset"
-    rule: str | None = None
+
+
+class FlatQConfig(_LearnerConfig):
+    """``name: flat_q``: flat Q-learning over primitive actions (one learner per agent)."""
+
+    name: Literal["flat_q"]
+
+
+class RuleConfig(_Strict):
+    """``name: rule``: a fixed policy of the domain's (``rule``: its name); no learning."""
+
+    name: Literal["rule"]
+    rule: str
+
+
+#: The ``learner:`` section: one schema per learner, chosen by ``name``, so that an option a
+#: learner does not have (``joint_levels`` on ``maxq``) is an error, not ignored.
+LearnerConfig = Annotated[
+    Union[MaxQConfig, SelfishConfig, CoopConfig, FlatQConfig, RuleConfig], Field(discriminator="name")
+]
+
+#: Options only the tabular mode has, with the value that means "not used".
+TABULAR_ONLY = {"leaf_alpha": None, "init_tilde": None, "root_average": None, "share_tables": False}
 
 
 class BudgetConfig(_Strict):
@@ -86,10 +125,16 @@ class BudgetConfig(_Strict):
 
 
 class EvalConfig(_Strict):
-    """Greedy evaluation: every ``every`` budget units during training, and at the end."""
+    """Greedy evaluation: every ``every`` budget units during training, and at the end.
+
+    The default evaluation (a domain may have its own) runs ``episodes`` episodes, episode i
+    reset with seed ``seed + i``, each for at most ``horizon`` budget units (default 1,000);
+    ``polled``: re-choose from the root at every step (Dietterich's polled execution)."""
 
     every: float = Field(5000, gt=0)
-    horizon: float | None = Field(None, gt=0.0)  # AGV: simulated seconds per evaluation
+    horizon: float | None = Field(None, gt=0.0)
+    episodes: int = Field(100, ge=1)
+    seed: int = Field(EVAL_SEED, ge=0)
     polled: bool = False
 
 
@@ -120,12 +165,22 @@ class RunConfig(_Strict):
     checkpoint: CheckpointConfig = Field(default_factory=CheckpointConfig)
 
 
+LEARNERS = ("maxq", "coop", "selfish", "flat_q", "rule")
+
+
 def _format_error(e: ValidationError) -> str:
     err = e.errors()[0]
-    where = ".".join(str(p) for p in err["loc"]) or "config"
+    loc = list(err["loc"])
     kind = err["type"]
+    learner = None
+    if loc[:1] == ["learner"] and len(loc) > 1 and loc[1] in LEARNERS:
+        learner = loc.pop(1)  # the union's tag: the learner's name, not a key
+    where = ".".join(str(p) for p in loc) or "config"
+    if kind in ("union_tag_invalid", "union_tag_not_found"):
+        got = err["input"].get("name") if isinstance(err.get("input"), dict) else None
+        return f"config key 'learner.name': must be one of {', '.join(LEARNERS)}" + (f" (got {got!r})" if got else "")
     if kind == "extra_forbidden":
-        return f"unknown config key {where!r}"
+        return f"unknown config key {where!r}" + (f" for learner {learner}" if learner else "")
     if kind == "missing":
         return f"config key {where!r} is required"
     msg = err["msg"].replace("Value error, ", "")
@@ -187,10 +242,31 @@ def read_yaml(path: str | Path) -> dict:
 
 
 def load_config(path: str | Path | None = None, overrides: list[str] | None = None, data: dict | None = None) -> RunConfig:
-    """Read, merge overrides into, and validate a run config."""
+    """Read, merge overrides into, and validate a run config. An override ``~key`` removes
+    ``key`` (e.g. ``learner.name=selfish ~learner.joint_levels`` turns a coop config selfish)."""
     raw = data if data is not None else read_yaml(path)
-    raw = merge(raw, parse_overrides(overrides or []))
+    overrides = list(overrides or [])
+    for item in (o for o in overrides if o.startswith("~")):
+        raw = _without(raw, item[1:].split("."), item)
+    raw = merge(raw, parse_overrides([o for o in overrides if not o.startswith("~")]))
     return validate(raw)
+
+
+def _without(raw: dict, parts: list[str], item: str) -> dict:
+    """``raw`` without the nested key ``parts`` (ConfigError if it is not there)."""
+    if not all(parts):
+        raise ConfigError(f"override {item!r}: empty key")
+    node = raw.get(parts[0]) if isinstance(raw, dict) else None
+    if node is None and parts[0] not in raw:
+        raise ConfigError(f"override {item!r}: the config has no key {'.'.join(parts)!r} to remove")
+    out = dict(raw)
+    if len(parts) == 1:
+        del out[parts[0]]
+    elif isinstance(node, dict):
+        out[parts[0]] = _without(node, parts[1:], item)
+    else:
+        raise ConfigError(f"override {item!r}: the config has no key {'.'.join(parts)!r} to remove")
+    return out
 
 
 def validate(raw: dict) -> RunConfig:
@@ -199,7 +275,7 @@ def validate(raw: dict) -> RunConfig:
         cfg = RunConfig.model_validate(raw)
     except ValidationError as e:
         raise ConfigError(_format_error(e)) from None
-    from deepmaxq.experiments.domains import check_config  # domain-specific checks
+    from deepmaxq.experiments.checks import check_config  # the checks that need the domain
 
     check_config(cfg)
     return cfg

@@ -1,14 +1,23 @@
 """Drivers: the loop that feeds an environment's steps to its learner(s), one step at a time.
 
-``step()`` executes one decision round and returns ``(units, episode_ended)``, where units
-are what the budget counts (primitive steps, or simulated seconds in continuous time).
+One driver per env API, none per domain: :class:`GymDriver` (a ``gymnasium.Env``, one
+learner), :class:`ParallelDriver` (a PettingZoo ``ParallelEnv``, a team acting together) and
+:class:`AECDriver` (a PettingZoo ``AECEnv``, a team taking turns: asynchronous decisions,
+each agent deciding when its own action ends). ``step()`` executes one decision and returns
+``(units, episode_ended)``; units are what the budget counts: 1 per decision, or the
+simulated seconds elapsed (``info["time"]``) for ``clock="sim_time"``. What the learners get
+from ``info``: ``action_mask`` (if the domain passes masks), ``discount`` (continuous time:
+``exp(-beta tau)``) and ``events`` (event-terminated subtasks).
 """
 
 from __future__ import annotations
 
+import sys
 from typing import Any
 
 import numpy as np
+
+from deepmaxq.errors import ConfigError, EnvError
 
 
 def plain(x: Any) -> Any:
@@ -29,196 +38,226 @@ def plain(x: Any) -> Any:
     return x
 
 
-def _set_rng(rng: np.random.Generator, state: dict) -> None:
-    rng.bit_generator.state = state
+def make_driver(env, agent, domain=None):
+    """The driver for ``env``'s API (gymnasium / PettingZoo Parallel / AEC), with the
+    domain's clock, mask and env-state settings (defaults without a domain)."""
+    from gymnasium import Env
+    from pettingzoo import AECEnv, ParallelEnv
+
+    opts = {}
+    if domain is not None:
+        opts = dict(clock=domain.budget, masks=domain.action_mask, env_state=domain.env_state)
+    if isinstance(env, AECEnv):
+        return AECDriver(env, agent, **opts)
+    if isinstance(env, ParallelEnv):
+        return ParallelDriver(env, agent, **opts)
+    if isinstance(env, Env):
+        return GymDriver(env, agent, **opts)
+    name = domain.name if domain is not None else "the domain"
+    raise ConfigError(
+        f"{name}: make_env gave {type(env).__name__}; it must be a gymnasium.Env, a PettingZoo ParallelEnv or AECEnv"
+    )
 
 
-class GymDriver:
-    """One learner on a gymnasium env (Taxi)."""
+class _Driver:
+    """What the three drivers share: the clock, masks and the env's state for checkpoints."""
 
-    def __init__(self, env, agent):
+    def __init__(self, env, agent, clock: str = "steps", masks: bool = True, env_state=None):
+        if clock not in ("steps", "sim_time"):
+            raise ValueError(f"clock must be 'steps' or 'sim_time', got {clock!r}")
         self.env, self.agent = env, agent
-        self.obs = None
+        self.clock, self.masks = clock, masks
+        self._get, self._set = env_state or (_env_get, _env_set)
+        self.primitive_steps = 0  # decisions taken (every agent's)
+        self.last_reward = 0.0  # the last step's reward (the mean over agents for a team)
+        self.last_terminated = False  # whether the last episode end was a termination
 
-    def reset(self, seed: int | None = None, **options) -> None:
+    def _mask(self, info: dict):
+        return info.get("action_mask") if self.masks else None
+
+    def env_state(self):
+        """The env's state as plain python (None if the env cannot give it)."""
+        state = self._get(self.env)
+        return None if state is None else plain(state)
+
+    def restore_env(self, state, seed: int) -> None:
+        """Put the env back in ``state``; an env without state starts a fresh episode (seeded
+        with ``seed``) and says so: the resumed run then differs from an uninterrupted one."""
+        if state is not None:
+            self._set(self.env, state)
+            return
+        print(
+            f"deepmaxq: warning: {type(self.env.unwrapped).__name__} has no get_state/set_state: "
+            "the resumed run starts a fresh episode (it will differ from an uninterrupted run)",
+            file=sys.stderr,
+        )
+        self.reset(seed=seed)
+
+
+def _env_get(env):
+    get = getattr(env.unwrapped, "get_state", None)
+    return None if get is None else get()
+
+
+def _env_set(env, state) -> None:
+    env.unwrapped.set_state(state)
+
+
+class GymDriver(_Driver):
+    """One learner on a gymnasium env."""
+
+    def reset(self, seed: int | None = None, options: dict | None = None) -> None:
         """Start an episode of the env and the learner."""
-        self.obs, _ = self.env.reset(seed=seed, options=options or None)
+        self.obs, self.info = self.env.reset(seed=seed, options=options)
         self.agent.reset()
 
-    def step(self) -> tuple[float, bool]:
-        """One primitive step; resets at the episode's end. Returns ``(1.0, episode_ended)``."""
-        obs, r, term, trunc, _ = self.env.step(self.agent.act(self.obs))
-        self.agent.observe(r, obs, term, trunc)
-        self.last = (r, term, trunc)
-        if term or trunc:
-            self.reset()
-            return 1.0, True
-        self.obs = obs
-        return 1.0, False
-
-    # Checkpoints: everything the next step() depends on, as plain python.
-    def _wrappers(self):
-        w = self.env
-        while True:
-            yield w
-            if not hasattr(w, "env"):
-                return
-            w = w.env
-
-    def state_dict(self) -> dict:
-        """The env's state, generator and time limits and the current observation, for checkpoints."""
-        u = self.env.unwrapped
-        env = {
-            k: plain(getattr(u, k))
-            for k in ("s", "lastaction", "fickle_step", "taxi_orientation")
-            if hasattr(u, k)
-        }
-        env["np_random"] = plain(u.np_random.bit_generator.state)
-        env["elapsed"] = [plain(getattr(w, "_elapsed_steps", None)) for w in self._wrappers()]
-        return {"kind": "gym", "obs": plain(self.obs), "env": env}
-
-    def load_state_dict(self, state: dict) -> None:
-        """Restore what :meth:`state_dict` returned."""
-        if state.get("kind") != "gym":
-            raise ValueError("not a GymDriver state")
-        self.env.reset(seed=0)  # passes the wrappers' order checks; everything is overwritten below
-        u, env = self.env.unwrapped, dict(state["env"])
-        _set_rng(u.np_random, env.pop("np_random"))
-        for w, n in zip(self._wrappers(), env.pop("elapsed")):
-            if n is not None:
-                w._elapsed_steps = n
-        for k, v in env.items():
-            setattr(u, k, v)
-        self.obs = state["obs"]
-
-
-class ParallelDriver:
-    """A team on a world where every agent acts at every step (trash collection).
-
-    ``world.step(actions) -> (observations, reward, terminated, truncated, info)`` with
-    ``info["events"][k]`` the events of agent k.
-    """
-
-    def __init__(self, world, team):
-        self.world, self.team = world, team
-        self.obs = None
-        self.last = None
-
-    def reset(self, seed: int | None = None, start=None) -> None:
-        """Start an episode of the world (from ``start`` if given) and the team."""
-        self.obs, _ = self.world.reset(seed=seed, start=start)
-        self.team.reset()
-
     def step(self, auto_reset: bool = True) -> tuple[float, bool]:
-        """One joint step; returns ``(1.0, episode_ended)`` (and resets then, if ``auto_reset``)."""
-        obs, r, term, trunc, info = self.world.step(self.team.act(self.obs))
-        self.team.observe(r, obs, term, trunc, events=info.get("events"))
-        self.last = (r, term, trunc)
-        self.obs = obs
+        """One primitive step (a new episode after the end, if ``auto_reset``)."""
+        t0 = self.info.get("time", 0.0)
+        obs, r, term, trunc, info = self.env.step(self.agent.act(self.obs, self._mask(self.info)))
+        self.agent.observe(r, obs, term, trunc, discount=info.get("discount"), events=info.get("events", frozenset()))
+        self.primitive_steps += 1
+        self.last_reward = float(r)
+        self.obs, self.info = obs, info
+        units = 1.0 if self.clock == "steps" else info["time"] - t0
         if term or trunc:
+            self.last_terminated = bool(term)
             if auto_reset:
                 self.reset()
-            return 1.0, True
-        return 1.0, False
+            return units, True
+        return units, False
 
     def state_dict(self) -> dict:
-        """The world's state, step count and generator, for checkpoints."""
-        w = self.world
-        return {
-            "kind": "parallel",
-            "obs": plain(self.obs),
-            "last": plain(self.last),
-            "world": {"state": plain(w.state), "t": w.t, "done": w._done, "rng": plain(w.rng.bit_generator.state)},
-        }
+        """The current observation and info, the env's state and the counter, for checkpoints."""
+        return {"kind": "gym", "obs": plain(self.obs), "info": plain(self.info), "env": self.env_state(),
+                "primitive_steps": self.primitive_steps}
 
-    def load_state_dict(self, state: dict) -> None:
+    def load_state_dict(self, state: dict, seed: int = 0) -> None:
         """Restore what :meth:`state_dict` returned."""
-        if state.get("kind") != "parallel":
-            raise ValueError("not a ParallelDriver state")
-        w, ws = self.world, state["world"]
-        w.state, w.t, w._done = ws["state"], ws["t"], ws["done"]
-        _set_rng(w.rng, ws["rng"])
-        self.obs, self.last = state["obs"], state["last"]
+        _kind(state, "gym")
+        self.restore_env(state["env"], seed)
+        if state["env"] is not None:
+            self.obs, self.info = state["obs"], state["info"]
+        self.primitive_steps = state["primitive_steps"]
 
 
-class EventDriver:
-    """A team on an asynchronous discrete-event simulator (AGV): only agents whose action
-    ended decide. ``sim.step({agent: action}) -> [Decision]`` (see ``envs/agv/sim.py``); a
-    Decision carries the reward accrued over its interval tau and ``discount = exp(-beta tau)``.
-    Learners that take an action mask (flat Q) get the Decision's mask.
-    """
+class ParallelDriver(_Driver):
+    """A team on a PettingZoo parallel env: every agent acts at every step. Each agent learns
+    from its own reward, next observation and ``info["events"]``; agents must stay until the
+    episode ends (an env that removes some earlier is refused)."""
 
-    def __init__(self, sim, team):
-        self.sim, self.team = sim, team
-        self.masked = [_takes_mask(a) for a in team.agents]
-        self.pending: list = []
-        self.acted: set[int] = set()
-        self.primitive_steps = 0
+    def __init__(self, env, team, **opts):
+        super().__init__(env, team, **opts)
+        self.names = list(env.possible_agents)
 
-    def reset(self, seed: int | None = None) -> None:
-        """An empty shop at time 0 and fresh episodes for the team."""
-        self.pending = self.sim.reset(seed)
-        self.team.reset()
+    def reset(self, seed: int | None = None, options: dict | None = None) -> None:
+        """Start an episode of the env and the team."""
+        obs, infos = self.env.reset(seed=seed, options=options)
+        self.obs = [obs[a] for a in self.names]
+        self.infos = [infos.get(a, {}) for a in self.names]
+        self.agent.reset()
+
+    def step(self, auto_reset: bool = True) -> tuple[float, bool]:
+        """One joint step (a new episode after the end, if ``auto_reset``)."""
+        names = self.names
+        t0 = self.infos[0].get("time", 0.0)
+        masks = [self._mask(i) for i in self.infos] if self.masks else None
+        actions = self.agent.act(self.obs, masks)
+        obs, rewards, terms, truncs, infos = self.env.step(dict(zip(names, actions)))
+        if set(obs) != set(names) and (set(self.env.agents) or set(obs)):
+            raise EnvError(f"ParallelDriver: agents must stay until the episode ends; got observations for {sorted(obs)}")
+        self.obs = [obs[a] for a in names]
+        self.infos = [infos.get(a, {}) for a in names]
+        reward = [rewards[a] for a in names]
+        term = [bool(terms[a]) for a in names]
+        trunc = [bool(truncs[a]) for a in names]
+        self.agent.observe(reward, self.obs, term, trunc, discount=[i.get("discount") for i in self.infos],
+                           events=[i.get("events", frozenset()) for i in self.infos])
+        self.primitive_steps += 1
+        self.last_reward = float(np.mean(reward))
+        units = 1.0 if self.clock == "steps" else self.infos[0]["time"] - t0
+        if all(t or u for t, u in zip(term, trunc)):
+            self.last_terminated = all(term)
+            if auto_reset:
+                self.reset()
+            return units, True
+        return units, False
+
+    def state_dict(self) -> dict:
+        """The current observations and infos, the env's state and the counter, for checkpoints."""
+        return {"kind": "parallel", "obs": plain(self.obs), "infos": plain(self.infos), "env": self.env_state(),
+                "primitive_steps": self.primitive_steps}
+
+    def load_state_dict(self, state: dict, seed: int = 0) -> None:
+        """Restore what :meth:`state_dict` returned."""
+        _kind(state, "parallel")
+        self.restore_env(state["env"], seed)
+        if state["env"] is not None:
+            self.obs, self.infos = state["obs"], state["infos"]
+        self.primitive_steps = state["primitive_steps"]
+
+
+class AECDriver(_Driver):
+    """A team on a PettingZoo AEC env: agents take turns (``agent_selection``), each when its
+    own action has ended, as in a discrete-event simulator. At its turn an agent first learns
+    from what ended (the reward accrued since it acted, ``info["discount"]``,
+    ``info["events"]``), then chooses its next action."""
+
+    def __init__(self, env, team, **opts):
+        super().__init__(env, team, **opts)
+        self.names = list(env.possible_agents)
+        self.index = {a: k for k, a in enumerate(self.names)}
+        self.acted: set[str] = set()
+
+    def reset(self, seed: int | None = None, options: dict | None = None) -> None:
+        """Start an episode of the env and the team."""
+        self.env.reset(seed=seed, options=options)
+        self.agent.reset()
         self.acted = set()
-        self._mark = (0.0, 0)
 
-    def online(self) -> dict:
-        """Throughput while learning (exploration included) since the last call: the curve
-        the paper's figures plot."""
-        t0, d0 = self._mark
-        t, d = self.sim.time, self.sim.delivered
-        self._mark = (t, d)
-        return {"online_throughput": (d - d0) / (t - t0) if t > t0 else 0.0}
+    def _now(self) -> float:
+        env = self.env
+        return env.infos[env.agent_selection].get("time", 0.0) if env.agents else 0.0
 
-    def step(self) -> tuple[float, bool]:
-        """One decision round: the deciding agents learn from what ended, then act. Returns ``(simulated seconds, horizon reached)``."""
-        t0 = self.sim.time
-        agents = self.team.agents
-        for d in self.pending:  # every agent that decides now first learns from what ended
-            if d.agent in self.acted:
-                agents[d.agent].observe(d.reward, d.obs, False, discount=d.discount, events=d.events)
-        if self.sim.done:
-            return 0.0, True
-        actions = {}
-        for d in self.pending:
-            a = agents[d.agent]
-            actions[d.agent] = a.act(d.obs, mask=d.mask) if self.masked[d.agent] else a.act(d.obs)
-            self.acted.add(d.agent)
-        self.primitive_steps += len(actions)
-        self.pending = self.sim.step(actions)
-        return self.sim.time - t0, False
-
-    _DECISION = ("agent", "obs", "tau", "reward", "discount", "events", "mask")
+    def step(self, auto_reset: bool = True) -> tuple[float, bool]:
+        """The turn of ``env.agent_selection`` (a new episode after the end, if ``auto_reset``)."""
+        env, learners, n = self.env, self.agent.agents, len(self.names)
+        t0 = self._now()
+        self.last_reward = 0.0
+        while True:
+            name = env.agent_selection
+            obs, r, term, trunc, info = env.last()
+            learner = learners[self.index[name]]
+            if name in self.acted:  # its action ended: learn from it
+                learner.observe(r, obs, term, trunc, discount=info.get("discount"), events=info.get("events", frozenset()))
+                self.last_reward += float(r) / n
+            if not (term or trunc):
+                break
+            self.acted.discard(name)  # this agent's episode is over
+            self.last_terminated = bool(term)
+            env.step(None)
+            if not env.agents:
+                if auto_reset:
+                    self.reset()
+                return 0.0, True
+        env.step(learner.act(obs, self._mask(info)))
+        self.acted.add(name)
+        self.primitive_steps += 1
+        return (1.0 if self.clock == "steps" else self._now() - t0), False
 
     def state_dict(self) -> dict:
-        """The simulator, the pending decisions and the counters, for checkpoints."""
-        pending = [{k: plain(getattr(d, k)) for k in self._DECISION} for d in self.pending]
-        return {
-            "kind": "event",
-            "sim": self.sim.get_state(),
-            "pending": pending,
-            "acted": sorted(self.acted),
-            "primitive_steps": self.primitive_steps,
-            "mark": list(self._mark),
-        }
+        """Who has acted, the env's state and the counter, for checkpoints."""
+        return {"kind": "aec", "acted": sorted(self.acted), "env": self.env_state(), "primitive_steps": self.primitive_steps}
 
-    def load_state_dict(self, state: dict) -> None:
+    def load_state_dict(self, state: dict, seed: int = 0) -> None:
         """Restore what :meth:`state_dict` returned."""
-        if state.get("kind") != "event":
-            raise ValueError("not an EventDriver state")
-        from deepmaxq.envs.agv.sim import Decision
-
-        self.sim.set_state(state["sim"])
-        self.pending = [
-            Decision(**{**d, "events": frozenset(d["events"]), "mask": np.asarray(d["mask"], dtype=np.int8)})
-            for d in state["pending"]
-        ]
-        self.acted = set(state["acted"])
-        self.primitive_steps = int(state["primitive_steps"])
-        self._mark = tuple(state["mark"])
+        _kind(state, "aec")
+        self.restore_env(state["env"], seed)
+        if state["env"] is not None:
+            self.acted = set(state["acted"])
+        self.primitive_steps = state["primitive_steps"]
 
 
-def _takes_mask(agent) -> bool:
-    import inspect
-
-    return "mask" in inspect.signature(agent.act).parameters
+def _kind(state: dict, kind: str) -> None:
+    if state.get("kind") != kind:
+        raise ValueError(f"not a {kind} driver state (got {state.get('kind')!r})")

@@ -25,42 +25,50 @@ from pathlib import Path
 
 import numpy as np
 
-from deepmaxq.errors import CheckpointError, DivergenceError, RunDirError
+import gymnasium as gym
+
+from deepmaxq.domain import _close, get_domain
+from deepmaxq.errors import CheckpointError, ConfigError, DivergenceError, RunDirError
 from deepmaxq.experiments import checkpoint
 from deepmaxq.experiments.config import RunConfig, dump_config, load_config
-from deepmaxq.experiments.domains import get_domain
-from deepmaxq.experiments.drivers import plain
+from deepmaxq.experiments.drivers import make_driver, plain
 from deepmaxq.learners.flat_q import FlatQ
 from deepmaxq.learners.maxq import EpsilonSchedule, MaxQQ
-from deepmaxq.learners.multi import Team, maxq_team, refuse_tabular_only
+from deepmaxq.learners.multi import Team, maxq_team
+from deepmaxq.values.features import derived_features
 
 
 def build_agent(cfg: RunConfig, rng: np.random.Generator):
-    """The learner (or team of learners) a config names, exploring with draws from ``rng``."""
+    """The learner (or team of learners) a config names, exploring with draws from ``rng``: one
+    learner on a gymnasium env, a :class:`Team` on a PettingZoo one."""
     dom = get_domain(cfg.env.id)
+    kw = dom.parse_kwargs(cfg.env.kwargs)
     lc = cfg.learner
-    n = dom.n_agents(cfg.env.kwargs)
+    n = dom.agents(kw)
+    env = dom.make_env(kw)
+    team = not isinstance(env, gym.Env)
+    obs_space, act_space = _spaces(env)
+    _close(env)
     eps = EpsilonSchedule(**lc.epsilon.model_dump())
     common = dict(alpha=lc.alpha, gamma=lc.gamma, epsilon=eps, init=lc.init)
     if lc.name == "flat_q":
-        actions = dom.actions(cfg.env.kwargs)
-        if n == 1 and dom.name == "taxi":
-            return FlatQ(actions, rng=rng, **common)
-        return Team([FlatQ(actions, rng=r, **common) for r in rng.spawn(n)])
-    hierarchy = dom.hierarchy(cfg.env.kwargs)
+        actions = list(range(int(act_space.n)))
+        return Team([FlatQ(actions, rng=r, **common) for r in rng.spawn(n)]) if team else FlatQ(actions, rng=rng, **common)
+    hierarchy = dom.hierarchy(kw)
+    levels = lc.joint_levels if lc.name == "coop" else 0
+    features = None
+    if cfg.mode == "neural":
+        features = dom.features(hierarchy, kw, levels) if dom.features else derived_features(
+            hierarchy, obs_space, joint_levels=levels, n_others=n - 1)
     if lc.name in ("coop", "selfish"):
-        levels = lc.joint_levels if lc.name == "coop" else 0
-        extra = {}
-        if cfg.mode == "neural":
-            extra = dict(mode="neural", features=dom.features(hierarchy, cfg.env.kwargs, levels), neural=cfg.neural,
-                          seed=cfg.seed)
+        extra = dict(mode="neural", features=features, neural=cfg.neural, seed=cfg.seed) if cfg.mode == "neural" else {}
         return maxq_team(
             hierarchy,
             n,
             kind=lc.name,
-            joint_levels=lc.joint_levels,
+            joint_levels=levels,
             share_tables=lc.share_tables,
-            joint_context=lc.joint_context,
+            joint_context=getattr(lc, "joint_context", "multiset"),
             leaf_alpha=lc.leaf_alpha,
             init_tilde=lc.init_tilde,
             root_average=lc.root_average,
@@ -69,15 +77,21 @@ def build_agent(cfg: RunConfig, rng: np.random.Generator):
             **common,
         )
     if cfg.mode == "neural":
-        refuse_tabular_only(init_tilde=lc.init_tilde, root_average=lc.root_average)
         from deepmaxq.learners.neural_maxq import build_neural_maxq
 
-        encoder = dom.features(hierarchy, cfg.env.kwargs, 0)
-        agent = build_neural_maxq(hierarchy, encoder=encoder, neural=cfg.neural, seed=cfg.seed, rng=rng, **common)
+        agent = build_neural_maxq(hierarchy, encoder=features, neural=cfg.neural, seed=cfg.seed, rng=rng, **common)
     else:
         agent = MaxQQ(hierarchy, rng=rng, leaf_alpha=lc.leaf_alpha, init_tilde=lc.init_tilde,
                       root_average=lc.root_average, **common)
-    return agent if dom.name == "taxi" else Team([agent])
+    return Team([agent]) if team else agent
+
+
+def _spaces(env) -> tuple:
+    """(observation space, action space) of a gymnasium env, or of a PettingZoo env's first agent."""
+    if isinstance(env, gym.Env):
+        return env.observation_space, env.action_space
+    first = env.possible_agents[0]
+    return env.observation_space(first), env.action_space(first)
 
 
 @contextmanager
@@ -207,12 +221,13 @@ def _train(cfg: RunConfig, run_dir: Path, progress: bool | None, resumed: dict |
     from tqdm import tqdm
 
     dom = get_domain(cfg.env.id)
+    kw = dom.parse_kwargs(cfg.env.kwargs)
     if cfg.learner.name == "rule":
-        return _write_summary(run_dir, cfg, {"primitive_steps": 0, "wall_s": 0.0, "eval": dom.run_rule(cfg)})
+        return _write_summary(run_dir, cfg, {"primitive_steps": 0, "wall_s": 0.0, "eval": dom.rules[cfg.learner.rule](kw, cfg)})
     rng = np.random.default_rng(cfg.seed)
     agent = build_agent(cfg, rng)
-    driver = dom.make_driver(cfg.env.kwargs, agent, cfg.seed)
-    budget = float(getattr(cfg.budget, dom.budget_key))
+    driver = make_driver(dom.make_env(kw), agent, dom)
+    budget = float(getattr(cfg.budget, dom.budget))
     every = float(cfg.eval.every)
     ckpt_every = float(cfg.checkpoint.every) if cfg.checkpoint.every else None
     if resumed is None:
@@ -225,7 +240,7 @@ def _train(cfg: RunConfig, run_dir: Path, progress: bool | None, resumed: dict |
         r = resumed["resume"]
         agent.load_state_dict(resumed["agent"])
         agent.set_episode_state(r["episode"])
-        driver.load_state_dict(r["driver"])
+        driver.load_state_dict(r["driver"], seed=cfg.seed + int(r["loop"]["episodes"]) + 1)
         loop = dict(r["loop"])
         wall0, eval_wall = float(r["wall_s"]), float(r["eval_wall_s"])
         metrics = run_dir / "metrics.jsonl"
@@ -235,7 +250,7 @@ def _train(cfg: RunConfig, run_dir: Path, progress: bool | None, resumed: dict |
     logger = _Logger(run_dir, cfg.logger.tensorboard, purge_step=purge)
     show = sys.stderr.isatty() if progress is None else progress
     bar = tqdm(
-        total=budget, initial=loop["done"], disable=not show, unit=dom.budget_key, desc=f"{cfg.env.id}/{cfg.learner.name}"
+        total=budget, initial=loop["done"], disable=not show, unit=dom.budget, desc=f"{cfg.env.id}/{cfg.learner.name}"
     )
     t0 = time.perf_counter()
     done, steps, episodes = loop["done"], loop["steps"], loop["episodes"]
@@ -268,13 +283,11 @@ def _train(cfg: RunConfig, run_dir: Path, progress: bool | None, resumed: dict |
     def check_finite() -> None:
         """A neural learner's losses (``losses/*`` in its metrics) must be finite: a NaN / inf
         stops the run before it reaches a checkpoint, so the newest one on disk is good."""
-        if not hasattr(agent, "metrics"):
-            return
         bad = sorted(k for k, v in agent.metrics().items() if k.startswith("losses/") and not math.isfinite(v))
         if bad:
             good = checkpoint.checkpoints(run_dir)
             raise DivergenceError(
-                f"non-finite loss ({', '.join(bad)}) at {dom.budget_key} {done:g}; the last good checkpoint is "
+                f"non-finite loss ({', '.join(bad)}) at {dom.budget} {done:g}; the last good checkpoint is "
                 + (f"{good[-1]}" if good else "none (the run diverged before its first checkpoint)")
             )
 
@@ -294,14 +307,13 @@ def _train(cfg: RunConfig, run_dir: Path, progress: bool | None, resumed: dict |
                 te = time.perf_counter()
                 check_finite()
                 with greedy(agent):
-                    last_eval = dom.evaluate(agent, cfg.env.kwargs, cfg)
+                    last_eval = dom.greedy_evaluation(agent, kw, cfg)
                 eval_wall += time.perf_counter() - te
-                row = {dom.budget_key: done, "episodes": episodes, "wall_s": wall0 + time.perf_counter() - t0, **last_eval}
+                row = {dom.budget: done, "episodes": episodes, "wall_s": wall0 + time.perf_counter() - t0, **last_eval}
                 row["charts/values_stored"] = agent.num_values()
-                if hasattr(driver, "online"):
-                    row.update(driver.online())
-                if hasattr(agent, "metrics"):
-                    row.update(agent.metrics())
+                if dom.train_metrics is not None:
+                    row.update(dom.train_metrics(driver.env.unwrapped))
+                row.update(agent.metrics())
                 logger.log(int(done), row)
                 bar.set_postfix({k: round(v, 3) for k, v in last_eval.items() if isinstance(v, float)})
             if next_ckpt is not None and done >= next_ckpt and done < budget:
@@ -327,8 +339,8 @@ def _train(cfg: RunConfig, run_dir: Path, progress: bool | None, resumed: dict |
         run_dir,
         cfg,
         {
-            "primitive_steps": steps if dom.budget_key == "steps" else driver.primitive_steps,
-            dom.budget_key: done,
+            "primitive_steps": steps if dom.budget == "steps" else driver.primitive_steps,
+            dom.budget: done,
             "episodes": episodes,
             "wall_s": wall,
             "train_steps_per_s": steps / max(wall - eval_wall, 1e-9),
@@ -358,7 +370,9 @@ def read_run_config(run_dir: Path) -> RunConfig:
 
 
 def load(run_dir: str | Path):
-    """The trained agent of a run, greedy (``training = False``), with ``reset``/``act``."""
+    """The trained agent of a run, greedy (``training = False``): a plain policy, ``reset()``
+    then ``act(obs)`` at every step (a :class:`Team` takes one observation per agent, or a
+    PettingZoo dict). Its config is ``agent.config``."""
     cfg = read_run_config(Path(run_dir))
     agent = build_agent(cfg, np.random.default_rng(cfg.seed))
     state, _ = checkpoint.load_latest(Path(run_dir))
@@ -372,7 +386,8 @@ def evaluate(run_dir: str | Path) -> dict:
     """Greedy evaluation of a run's trained agent: the summary's ``eval`` dict (what ``deepmaxq eval`` prints)."""
     agent = load(run_dir)
     cfg = agent.config
-    return get_domain(cfg.env.id).evaluate(agent, cfg.env.kwargs, cfg)
+    dom = get_domain(cfg.env.id)
+    return dom.greedy_evaluation(agent, dom.parse_kwargs(cfg.env.kwargs), cfg)
 
 
 def trace(run_dir: str | Path, seed: int = 0) -> str:
@@ -381,4 +396,7 @@ def trace(run_dir: str | Path, seed: int = 0) -> str:
     cfg = agent.config
     if not all(isinstance(a, MaxQQ) for a in getattr(agent, "agents", [agent])):
         raise RunDirError(f"{str(run_dir)!r} is a flat learner: it has no hierarchy to trace")
-    return "\n".join(get_domain(cfg.env.id).trace(agent, cfg.env.kwargs, seed))
+    if seed < 0:
+        raise ConfigError(f"trace: --seed must be >= 0 (got {seed})")
+    dom = get_domain(cfg.env.id)
+    return "\n".join(dom.greedy_trace(agent, dom.parse_kwargs(cfg.env.kwargs), seed))

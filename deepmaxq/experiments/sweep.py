@@ -109,7 +109,8 @@ def plan(
     seed_list = list(range(seeds)) if isinstance(seeds, int) else list(seeds)
     if not seed_list or any(s < 0 for s in seed_list):
         raise ConfigError("--seeds must be at least 1 (and seeds non-negative)")
-    axes = parse_grid(list(grid or []))
+    removed = [x for x in grid or [] if x.startswith("~")]  # ~key: removed from every run's config
+    axes = parse_grid([x for x in grid or [] if not x.startswith("~")])
     entries = [(c[0], list(c[1])) if isinstance(c, (tuple, list)) else (c, []) for c in configs]
     for _, extra in entries:
         for x in extra:
@@ -123,7 +124,7 @@ def plan(
     jobs = []
     for (path, extra), stem in zip(entries, stems):
         for combo in itertools.product(*[vs for _, vs in axes]):
-            overrides = extra + [f"{k}={v}" for (k, _), v in zip(axes, combo)]
+            overrides = extra + removed + [f"{k}={v}" for (k, _), v in zip(axes, combo)]
             tag = [_safe(f"{k}-{v}") for (k, _), v in zip(axes, combo) if k in named]
             for seed in seed_list:
                 cfg = load_config(path, overrides + [f"seed={seed}"])

@@ -24,13 +24,15 @@ situation that costs no extra message.
 from __future__ import annotations
 
 import ast
-from typing import Sequence
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 
 from deepmaxq.errors import ConfigError
 from deepmaxq.hierarchy import Hierarchy
+from deepmaxq.learners.base import Learner
 from deepmaxq.learners.maxq import EpsilonSchedule, MaxQQ
+from deepmaxq.values.features import FeatureMap, check_joint_features
 from deepmaxq.values.tabular import TabularValues
 
 KINDS = ("coop", "selfish")
@@ -42,8 +44,8 @@ def same_subtask(child: str, others: tuple) -> int:
     return others.count(child)
 
 
-class Team:
-    """Learners acting side by side (any with the ``act``/``observe`` interface).
+class Team(Learner):
+    """Learners acting side by side (any :class:`~deepmaxq.learners.base.Learner`).
 
     With ``shared=True`` every agent holds the same value tables: the state dict keeps them
     once, and the values are counted once.
@@ -56,14 +58,26 @@ class Team:
         self.share_tables = shared
 
     # -------------------------------------------------------------- team-wide views
-    def act(self, observations: Sequence) -> list:
-        """One action per agent, each from its own observation."""
-        return [a.act(o) for a, o in zip(self.agents, observations)]
+    def act(self, observations: Sequence | Mapping, mask: Sequence | None = None) -> list | dict:
+        """One action per agent, each from its own observation (and mask). ``observations``
+        may be a list in agent order, or a PettingZoo dict ``{agent: obs}`` in agent order:
+        then the actions come back as a dict with the same keys, ready for ``env.step``."""
+        if isinstance(observations, Mapping):
+            names = list(observations)
+            return dict(zip(names, self.act(list(observations.values()), mask)))
+        masks = mask if mask is not None else [None] * len(self.agents)
+        return [a.act(o, m) for a, o, m in zip(self.agents, observations, masks)]
 
-    def observe(self, reward, observations: Sequence, terminated: bool, truncated: bool = False, *, events=None) -> None:
-        """Every agent sees the team reward and its own next observation and events."""
+    def observe(self, reward, observations: Sequence, terminated, truncated=False, *, discount=None,
+                events=None) -> None:
+        """Every agent learns from its reward, next observation and events. ``reward``,
+        ``terminated``, ``truncated`` and ``discount`` are one value for the whole team (a
+        team reward) or one per agent; ``events`` one set per agent."""
+        n = len(self.agents)
+        reward, terminated, truncated, discount = (_per_agent(x, n) for x in (reward, terminated, truncated, discount))
         for k, (a, o) in enumerate(zip(self.agents, observations)):
-            a.observe(reward, o, terminated, truncated, events=events[k] if events else frozenset())
+            a.observe(reward[k], o, terminated[k], truncated[k], discount=discount[k],
+                      events=events[k] if events else frozenset())
 
     @property
     def training(self) -> bool:
@@ -91,9 +105,10 @@ class Team:
         out: dict[str, float] = {}
         grad_steps = train_time = 0.0
         for k, a in enumerate(self.agents):
-            if not hasattr(a, "metrics"):
+            m = a.metrics()
+            if not m:
                 continue
-            out.update({f"{tag}/agent{k}": v for tag, v in a.metrics().items()})
+            out.update({f"{tag}/agent{k}": v for tag, v in m.items()})
             grad_steps += a.grad_steps
             train_time += a.train_time
         if out:
@@ -137,6 +152,15 @@ class Team:
             return
         for a, s in zip(self.agents, state["agents"]):
             a.load_state_dict(s)
+
+
+def _per_agent(x: Any, n: int) -> list:
+    """A team-wide value repeated for each of ``n`` agents; a per-agent sequence as it is."""
+    if isinstance(x, (list, tuple)):
+        if len(x) != n:
+            raise ValueError(f"expected one value per agent ({n}), got {len(x)}")
+        return list(x)
+    return [x] * n
 
 
 def refuse_tabular_only(**options) -> None:
@@ -201,6 +225,8 @@ def maxq_team(
     if mode == "neural":
         refuse_tabular_only(init_tilde=init_tilde, root_average=root_average)
     levels = joint_levels if kind == "coop" else 0
+    if mode == "neural" and isinstance(features, FeatureMap):
+        check_joint_features(hierarchy, features, levels)
     rngs = (rng if rng is not None else np.random.default_rng(0)).spawn(n_agents)
     shared = TabularValues(hierarchy, init, init_tilde, root_average) if share_tables else None
     agents: list[MaxQQ] = []

@@ -1,5 +1,5 @@
 """The ``neural:`` section of a run config: :class:`NeuralConfig`, kept free of torch so a
-config can be checked (``deepmaxq.experiments.domains.check_config``) without loading it."""
+config can be checked (``deepmaxq.experiments.checks.check_config``) without loading it."""
 
 from __future__ import annotations
 

@@ -364,3 +364,41 @@ def joint_context_encoders(hierarchy: Hierarchy, joint_levels: int, n_others: in
     """At each joint depth, one-hot of the subtask each of the ``n_others`` other agents runs
     there (``deepmaxq.learners.multi``'s context: a tuple, ordered or sorted)."""
     return [Values(context_vocab(hierarchy, d), n=n_others) for d in range(joint_levels)]
+
+
+def derived_features(hierarchy: Hierarchy, observation_space, *, joint_levels: int = 0, n_others: int = 0) -> FeatureMap:
+    """The feature map neural mode uses when a domain gives none: factored one-hots of every
+    Q node's and primitive's key, with the cardinalities traced through the hierarchy's
+    abstractions for a ``MultiDiscrete`` observation space (:func:`traced_one_hot`) or read
+    off the enumerated states of a ``Discrete`` one (:func:`infer_factored`); at the joint
+    levels the others' subtasks join each Q node's input (:func:`joint_context_encoders`)."""
+    from gymnasium import spaces
+
+    context = joint_context_encoders(hierarchy, joint_levels, n_others) if joint_levels else None
+    if isinstance(observation_space, spaces.MultiDiscrete):
+        return traced_one_hot(hierarchy, [int(n) for n in observation_space.nvec.ravel()],
+                              joint_levels=joint_levels, context=context)
+    if isinstance(observation_space, spaces.Discrete):
+        states = range(int(observation_space.start), int(observation_space.start + observation_space.n))
+        return infer_factored(hierarchy, states, joint_levels=joint_levels, context=context)
+    raise ConfigError(
+        f"neural mode derives features for Discrete or MultiDiscrete observations, not {type(observation_space).__name__}; "
+        "give the domain a features= function (see docs/api.md, 'Train neural')"
+    )
+
+
+def check_joint_features(hierarchy: Hierarchy, features: FeatureMap, joint_levels: int) -> None:
+    """ConfigError where an encoder cannot take the keys its Q node will get: at the joint
+    levels the key is ``(key, others' subtasks)``, which a factored :class:`OneHot` cannot
+    encode; elsewhere it is the plain key, which a :class:`Joint` encoder cannot."""
+    features.check(hierarchy)
+    joint = joint_nodes(hierarchy, joint_levels)
+    for n in hierarchy.composites:
+        for s in n.slots:
+            enc = features.qnodes[(n.id, s.index)]
+            if (n.id in joint and isinstance(enc, OneHot)) or (n.id not in joint and isinstance(enc, Joint)):
+                want = "a Joint encoder (key, others' subtasks)" if n.id in joint else "a plain encoder"
+                raise ConfigError(
+                    f"feature map does not fit joint_levels={joint_levels}: Q node {n.name}/{s.label} needs {want}; "
+                    "build it with joint_levels and context=joint_context_encoders(...), or use derived_features"
+                )

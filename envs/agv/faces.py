@@ -54,7 +54,7 @@ class AGVAECEnv(AECEnv):
     def __init__(
         self,
         config: AGVConfig | None = None,
-        horizon: float = 1000.0,
+        horizon: float | None = 1000.0,
         render_mode: str | None = None,
         seed: int | None = None,
     ):
@@ -69,6 +69,7 @@ class AGVAECEnv(AECEnv):
         self._obs_space = spaces.MultiDiscrete(obs_nvec(self.config), dtype=np.int64)
         self._act_space = spaces.Discrete(N_ACTIONS)
         self.agents: list[str] = []
+        self._mark = (0.0, 0)
 
     def observation_space(self, agent: str) -> spaces.MultiDiscrete:
         """The 14-entry local observation of one AGV (``Decision.obs``)."""
@@ -91,6 +92,7 @@ class AGVAECEnv(AECEnv):
         self.terminations = {a: False for a in self.agents}
         self.truncations = {a: False for a in self.agents}
         self.infos = {a: {} for a in self.agents}
+        self._mark = (0.0, 0)
         self._take(ds)
 
     def _take(self, ds: list[Decision]) -> None:
@@ -114,6 +116,43 @@ class AGVAECEnv(AECEnv):
             return
         self._cumulative_rewards[agent] = 0.0
         self._take(self.sim.step({self._index[agent]: action}))
+
+    def online_throughput(self) -> float:
+        """Assemblies delivered per simulated second since the last call (or the reset): the
+        throughput while learning, exploration included, that the paper's figures plot."""
+        t0, d0 = self._mark
+        t, d = self.sim.time, self.sim.delivered
+        self._mark = (t, d)
+        return (d - d0) / (t - t0) if t > t0 else 0.0
+
+    def get_state(self) -> dict:
+        """The run in progress as plain python: the simulator and the turn bookkeeping."""
+        infos = {a: {**i, "action_mask": i["action_mask"].tolist(), "events": sorted(i["events"])} if i else {}
+                 for a, i in self.infos.items()}
+        return {
+            "sim": self.sim.get_state(),
+            "agents": list(self.agents),
+            "agent_selection": self.agent_selection,
+            "rewards": dict(self.rewards),
+            "cumulative": dict(self._cumulative_rewards),
+            "terminations": dict(self.terminations),
+            "truncations": dict(self.truncations),
+            "infos": infos,
+            "mark": list(self._mark),
+        }
+
+    def set_state(self, state: dict) -> None:
+        """Restore what :meth:`get_state` returned."""
+        self.sim.set_state(state["sim"])
+        self.agents = list(state["agents"])
+        self.agent_selection = state["agent_selection"]
+        self.rewards = dict(state["rewards"])
+        self._cumulative_rewards = dict(state["cumulative"])
+        self.terminations = dict(state["terminations"])
+        self.truncations = dict(state["truncations"])
+        self.infos = {a: {**i, "action_mask": np.asarray(i["action_mask"], dtype=np.int8), "events": frozenset(i["events"])}
+                      if i else {} for a, i in state["infos"].items()}
+        self._mark = tuple(state["mark"])
 
     def render(self) -> str | None:
         """The shop floor as text (``render_mode="ansi"``)."""

@@ -9,11 +9,13 @@
   Action: ``Discrete(6)`` (North, South, East, West, Pick, Put).
 * :class:`TrashParallelEnv` -- a PettingZoo ``ParallelEnv`` (passes ``parallel_api_test``),
   agents ``"robot_0"``, ``"robot_1"`` acting simultaneously. Each agent observes its local
-  state only, as ``Discrete(n_cells * 16)`` = ``Discrete(1984)``: :meth:`TrashWorld.encode`
-  of ``(cell, status_T1, status_T2)`` with statuses 0 at can, 1 carried by me, 2 carried by
-  the other robot, 3 in the Dump (``env.decode(i)`` inverts). Both agents get the team
-  reward -1 per step. ``state()`` is the full state ``(cell_0, cell_1, item_T1, item_T2)``
-  for centralised critics.
+  state only, ``(cell, status_T1, status_T2)`` as an int64 vector in
+  ``MultiDiscrete([n_cells, 4, 4])``, with statuses 0 at can, 1 carried by me, 2 carried by
+  the other robot, 3 in the Dump: the tuple ``trash_hierarchy()`` reads (deepmaxq's learners
+  turn the vector into that tuple). ``env.encode(obs)`` / ``env.decode(i)`` map it to and
+  from one int (:meth:`TrashWorld.encode`). Both agents get the team reward -1 per step.
+  ``state()`` is the full state ``(cell_0, cell_1, item_T1, item_T2)`` for centralised
+  critics; ``get_state()`` / ``set_state()`` save and restore an episode exactly.
 
 Both faces take ``options={"start": ...}`` in ``reset`` (``"standard"``, ``"random"``, a
 full-state tuple or an encoded state; default random) and ignore other option keys.
@@ -123,7 +125,8 @@ class TrashParallelEnv(ParallelEnv):
         self.world = TrashWorld(n_robots=n_robots, seed=seed, max_steps=max_steps, layout=layout)
         self.possible_agents = [f"robot_{k}" for k in range(self.world.n_robots)]
         self.agents: list[str] = []
-        self._obs_spaces = {a: spaces.Discrete(self.world.n_obs) for a in self.possible_agents}
+        obs_space = spaces.MultiDiscrete([self.world.n_cells, 4, 4], dtype=np.int64)
+        self._obs_spaces = {a: obs_space for a in self.possible_agents}
         self._act_spaces = {a: spaces.Discrete(N_ACTIONS) for a in self.possible_agents}
         n = self.world.n_robots
         self.state_space = spaces.MultiDiscrete([self.world.n_cells] * n + [4, 4])
@@ -143,8 +146,8 @@ class TrashParallelEnv(ParallelEnv):
             raise EnvError(f"unknown agent {agent!r}; agents are {self.possible_agents}") from None
 
     def encode(self, obs) -> int:
-        """A robot's observation ``(cell, status_T1, status_T2)`` as its int index."""
-        return self.world.encode(obs)
+        """A robot's observation ``(cell, status_T1, status_T2)`` (tuple or vector) as one int."""
+        return self.world.encode(tuple(int(x) for x in obs))
 
     def decode(self, i: int) -> tuple[int, int, int]:
         """Inverse of :meth:`encode`."""
@@ -185,8 +188,21 @@ class TrashParallelEnv(ParallelEnv):
             print(self.world.render())
         return out
 
-    def _obs(self, obs) -> dict[str, int]:
-        return {a: self.world.encode(o) for a, o in zip(self.possible_agents, obs)}
+    def _obs(self, obs) -> dict[str, np.ndarray]:
+        return {a: np.array(o, dtype=np.int64) for a, o in zip(self.possible_agents, obs)}
+
+    def get_state(self) -> dict:
+        """The episode in progress as plain python (world state, step, generator, live agents)."""
+        w = self.world
+        return {"state": w.state, "t": w.t, "done": w._done, "rng": w.rng.bit_generator.state, "agents": list(self.agents)}
+
+    def set_state(self, state: dict) -> None:
+        """Restore what :meth:`get_state` returned."""
+        w = self.world
+        w.state = None if state["state"] is None else tuple(state["state"])
+        w.t, w._done = state["t"], state["done"]
+        w.rng.bit_generator.state = state["rng"]
+        self.agents = list(state["agents"])
 
     def state(self) -> np.ndarray:
         """The full state ``(cell_0, .., item_T1, item_T2)`` (item codes: 0 can, 1/2 robot, 3 Dump)."""

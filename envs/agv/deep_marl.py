@@ -25,7 +25,7 @@ order env -> model -> buffer -> loss -> target update -> loop:
 Exploration decays linearly in *simulated* time (the same schedule whatever the action space).
 Evaluation: the greedy policy on a fresh horizon, ``AGVSim(config, EVAL_SEED + seed, horizon)``,
 throughput = deliveries / simulated time: the recipe of MAXQ's AGV evaluation
-(``deepmaxq/experiments/domains.py``).
+(``envs/agv/domain.py``).
 """
 
 from __future__ import annotations
@@ -49,7 +49,7 @@ from torchrl.objectives import DQNLoss, QMixerLoss, SoftUpdate, ValueEstimators
 from deepmaxq.envs.agv.bound import capacity_bound
 from deepmaxq.envs.agv.config import AGVConfig
 from deepmaxq.envs.agv.torchrl_face import AGVTorchRLEnv
-from deepmaxq.experiments.domains import EVAL_SEED
+from deepmaxq.domain import EVAL_SEED
 
 ALGOS = ("iql", "vdn")
 GROUP = "agents"

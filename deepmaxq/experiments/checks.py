@@ -1,0 +1,53 @@
+"""The config checks that need the domain: its kwargs, the learner it can run, the budget unit,
+the joint levels, and the options a mode does not have. All raise ConfigError naming the key."""
+
+from __future__ import annotations
+
+from deepmaxq.domain import Domain, get_domain
+from deepmaxq.errors import ConfigError
+from deepmaxq.experiments.config import TABULAR_ONLY
+
+
+def check_config(cfg) -> None:
+    """Check a schema-valid :class:`RunConfig` against its domain."""
+    dom = get_domain(cfg.env.id)
+    kw = dom.parse_kwargs(cfg.env.kwargs)
+    lc = cfg.learner
+    n = dom.agents(kw)
+    if lc.name in ("coop", "selfish") and n < 2:
+        raise ConfigError(f"config key 'learner.name': {lc.name} needs at least 2 agents (this env has {n})")
+    if lc.name == "maxq" and n != 1:
+        raise ConfigError(f"config key 'learner.name': maxq is single-agent; use coop or selfish for {n} agents")
+    allowed = dom.learners(kw)
+    if lc.name not in allowed:
+        raise ConfigError(f"config key 'learner.name': {lc.name!r} does not run on {dom.name} (allowed: {', '.join(allowed)})")
+    if getattr(cfg.budget, dom.budget) is None:
+        raise ConfigError(f"config key 'budget.{dom.budget}' is required for {dom.name}")
+    if lc.name == "coop":
+        _check_joint_levels(dom, kw, lc.joint_levels)
+    if lc.name == "rule" and lc.rule not in dom.rules:
+        raise ConfigError(f"config key 'learner.rule': {lc.rule!r} is not a rule of {dom.name} (allowed: {', '.join(dom.rules)})")
+    from deepmaxq.learners.neural_config import neural_config
+
+    neural_config(cfg.neural)  # checked in tabular mode too: a typo there is not silently ignored
+    if cfg.mode == "neural":
+        if lc.name not in ("maxq", "coop", "selfish"):
+            raise ConfigError(f"config key 'mode': neural mode runs the MAXQ learners (maxq, coop, selfish), not {lc.name}")
+        for key, unused in TABULAR_ONLY.items():
+            if getattr(lc, key, unused) != unused:
+                raise ConfigError(f"config key 'learner.{key}': it is for the tabular mode only")
+        if getattr(lc, "joint_context", None) == "same":
+            raise ConfigError("config key 'learner.joint_context': 'same' is for the tabular mode only")
+
+
+def _check_joint_levels(dom: Domain, kw, levels: int) -> None:
+    """Agents exchange subtasks, never primitives: every joint level must have a composite
+    subtask among its children."""
+    h = dom.hierarchy(kw)
+    for d in range(levels):
+        tasks = [n for n in h.composites if h.depth[n.id] == d]
+        if not any(not h.nodes[c].primitive for n in tasks for slot in n.slots for c in h.slot_nodes(slot)):
+            raise ConfigError(
+                f"config key 'learner.joint_levels': {levels} is too many for {dom.name}: "
+                f"level {d + 1} holds only primitive actions, which agents never tell each other"
+            )

@@ -1,0 +1,100 @@
+"""AGV scheduling as a deepmaxq domain, through its PettingZoo AEC face (asynchronous decisions).
+
+``env.kwargs`` are the :class:`~deepmaxq.envs.agv.config.AGVConfig` fields plus ``root_state``
+(``paper`` or ``full``: what Root's Q nodes key by, see ``agv_hierarchy``). The budget counts
+simulated seconds. Evaluation: the greedy fleet's throughput over ``eval.horizon`` simulated
+seconds (default 2,000) of a fresh shop, on the arrival stream ``EVAL_SEED + seed``, with the
+capacity bound. Fixed rules (FCFS, HQF, NSF) run as ``learner: {name: rule, rule: ...}``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from deepmaxq.domain import EVAL_SEED, Domain, format_trace
+from deepmaxq.envs.agv.bound import capacity_bound
+from deepmaxq.envs.agv.config import AGVConfig
+from deepmaxq.envs.agv.faces import AGVAECEnv
+from deepmaxq.envs.agv.hierarchy import ROOT_STATES, agv_hierarchy
+from deepmaxq.envs.agv.rules import RULES, evaluate_rule
+from deepmaxq.errors import ConfigError
+from deepmaxq.experiments.drivers import AECDriver
+
+
+
+@dataclass(frozen=True)
+class AGVKwargs:
+    """Validated ``env.kwargs``: the shop and what Root's Q nodes see."""
+
+    config: AGVConfig
+    root_state: str = "paper"
+
+
+def parse_kwargs(raw: dict) -> AGVKwargs:
+    """``env.kwargs`` -> :class:`AGVKwargs` (ConfigError / EnvError naming the bad key)."""
+    raw = dict(raw)
+    root_state = raw.pop("root_state", "paper")
+    if root_state not in ROOT_STATES:
+        raise ConfigError(f"config key 'env.kwargs.root_state': must be one of {list(ROOT_STATES)} (got {root_state!r})")
+    return AGVKwargs(AGVConfig.from_dict(raw), root_state)
+
+
+def make_env(kw: AGVKwargs, horizon: float | None = None, seed: int | None = None) -> AGVAECEnv:
+    """The AEC face over a shop that runs for ever (training) or for ``horizon`` seconds."""
+    return AGVAECEnv(kw.config, horizon=horizon, seed=seed)
+
+
+def _greedy_run(agent, kw: AGVKwargs, horizon: float, seed: int) -> AGVAECEnv:
+    env = make_env(kw, horizon, seed)
+    driver = AECDriver(env, agent, clock="sim_time")
+    driver.reset()  # the shop's first run draws from the stream the env was seeded with
+    while not driver.step(auto_reset=False)[1]:
+        pass
+    return env
+
+
+def evaluate(agent, kw: AGVKwargs, cfg) -> dict:
+    """Throughput of the greedy policy on a fresh horizon, with the capacity bound (both in
+    assemblies delivered per simulated second)."""
+    sim = _greedy_run(agent, kw, cfg.eval.horizon or 2000.0, EVAL_SEED + cfg.seed).sim
+    bound = capacity_bound(kw.config)
+    tp = sim.delivered / sim.time
+    return {"throughput": tp, "capacity_bound": bound, "fraction_of_bound": tp / bound, "delivered": sim.delivered}
+
+
+def trace(agent, kw: AGVKwargs, seed: int, horizon: float = 120.0) -> list[str]:
+    """Each AGV's subtasks over the first ``horizon`` simulated seconds of a fresh run."""
+    for a in agent.agents:
+        a.trace = []
+    sim = _greedy_run(agent, kw, horizon, EVAL_SEED + seed).sim
+    lines = []
+    for k, a in enumerate(agent.agents):
+        lines.append(f"Learned policy for AGV {k} (first {horizon:g} s)")
+        lines += format_trace(a.trace, indent=1)
+    lines.append(f"delivered {sim.delivered} assemblies in {sim.time:g} s")
+    return lines
+
+
+def _rule(name: str):
+    def run(kw: AGVKwargs, cfg) -> dict:
+        res = evaluate_rule(kw.config, name, cfg.budget.sim_time, EVAL_SEED + cfg.seed)
+        res["fraction_of_bound"] = res["throughput"] / res["capacity_bound"]
+        return res
+
+    return run
+
+
+def domain() -> Domain:
+    """The AGV scheduling domain (entry point ``agv``)."""
+    return Domain(
+        name="agv",
+        make_env=make_env,
+        hierarchy=lambda kw: agv_hierarchy(kw.config, root_state=kw.root_state),
+        n_agents=lambda kw: kw.config.n_agvs,
+        kwargs=parse_kwargs,
+        budget="sim_time",
+        evaluate=evaluate,
+        trace=trace,
+        rules={name: _rule(name) for name in RULES},
+        train_metrics=lambda env: {"online_throughput": env.online_throughput()},
+    )

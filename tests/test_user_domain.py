@@ -1,0 +1,117 @@
+"""A user's own environment is a first-class domain: ``examples/user_domain`` (an installed
+package with an entry point, a two-agent PettingZoo env of its own with ndarray observations)
+gets every tool by ``env.id`` -- train, eval, trace, sweep, compare, neural mode -- and so
+does a domain registered in process or named by ``module:factory``. (Resume: tests/test_resume.py.)"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import deepmaxq
+from deepmaxq import cli
+from deepmaxq.errors import ConfigError
+
+ROOT = Path(__file__).resolve().parent.parent
+CONFIGS = ROOT / "examples" / "user_domain" / "configs"
+FAST = ["budget.steps=4000", "eval.every=2000", "eval.episodes=20", "checkpoint.every=null", "logger.tensorboard=false"]
+
+
+def main(*args) -> int:
+    return cli.main([str(a) for a in args])
+
+
+@pytest.fixture(scope="module")
+def coop_run(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("user") / "coop"
+    assert main("train", CONFIGS / "coop.yaml", *FAST, "--out", out, "--no-progress") == 0
+    return out
+
+
+def test_train_eval_trace_by_entry_point(coop_run, capsys):
+    summary = json.loads((coop_run / "summary.json").read_text())
+    assert summary["env"] == "firefighters" and summary["primitive_steps"] == 4000
+    ev = summary["eval"]
+    assert ev["episodes"] == 20 and ev["finished"] == 1.0 and ev["mean_steps"] < 12
+    capsys.readouterr()
+    assert main("eval", coop_run) == 0
+    assert json.loads(capsys.readouterr().out) == ev  # fixed evaluation seeds: the same numbers again
+    assert main("trace", coop_run, "--seed", "3") == 0
+    text = capsys.readouterr().out
+    assert "Learned policy for agent 1" in text and "GoTo(" in text and "end: return" in text
+
+
+def test_loaded_agent_is_a_plain_policy_on_the_pettingzoo_env(coop_run):
+    from firefighters import FirefightersEnv
+
+    agent = deepmaxq.load(coop_run)
+    env = FirefightersEnv()
+    lengths = []
+    for seed in range(20):
+        obs, _ = env.reset(seed=10_000 + seed)
+        agent.reset()
+        for t in range(1, 101):
+            obs, rew, term, trunc, _ = env.step(agent.act(obs))  # a dict of ndarrays in, a dict of actions out
+            if all(term.values()) or all(trunc.values()):
+                break
+        assert all(term.values())
+        lengths.append(t)
+    assert np.mean(lengths) < 12
+
+
+def test_sweep_and_compare(tmp_path, capsys):
+    out = tmp_path / "sweep"
+    assert main("sweep", CONFIGS / "coop.yaml", CONFIGS / "selfish.yaml", *FAST, "--seeds", "2", "--out", out,
+                "--no-progress") == 0
+    assert main("compare", out, "--no-plots") == 0
+    table = (out / "compare.md").read_text()
+    assert "coop" in table and "selfish" in table and "mean_return" in table
+
+
+def test_neural_mode_with_derived_features(tmp_path):
+    cfg = deepmaxq.load_config(CONFIGS / "coop_neural.yaml", ["budget.steps=600", "eval.every=600", "eval.episodes=5",
+                                                               "logger.tensorboard=false"])
+    summary = deepmaxq.train(cfg, tmp_path / "run", progress=False)
+    assert summary["mode"] == "neural" and summary["eval"]["episodes"] == 5
+    team = deepmaxq.load(tmp_path / "run")
+    assert team.agents[0].joint_levels == 1
+
+
+def test_module_factory_id_and_register_domain(tmp_path):
+    from firefighters.domain import domain
+
+    overrides = [*FAST, "budget.steps=500", "eval.every=500", "eval.episodes=3"]
+    by_path = deepmaxq.load_config(CONFIGS / "coop.yaml", ["env.id=firefighters.domain:domain", *overrides])
+    deepmaxq.register_domain("my_fire", domain())
+    by_name = deepmaxq.load_config(CONFIGS / "coop.yaml", ["env.id=my_fire", *overrides])
+    a = deepmaxq.train(by_path, tmp_path / "a", progress=False)
+    b = deepmaxq.train(by_name, tmp_path / "b", progress=False)
+    assert a["eval"] == b["eval"]
+    with pytest.raises(ConfigError, match="registered already"):
+        deepmaxq.register_domain("my_fire", domain)
+
+
+@pytest.mark.parametrize("override, message", [
+    ("env.kwargs.length=abc", "config key 'env.kwargs.length'"),
+    ("env.kwargs.lenght=9", "config key 'env.kwargs.lenght': unknown for firefighters"),
+    ("env.id=firefighters.nowhere:domain", "cannot import 'firefighters.nowhere'"),
+    ("env.id=no_such_domain", "unknown environment 'no_such_domain'"),
+    ("learner.name=maxq", "unknown config key 'learner.joint_levels' for learner maxq"),
+    ("learner.name=maxq ~learner.joint_levels", "maxq is single-agent"),
+])
+def test_bad_user_config_is_one_line(override, message, capsys):
+    assert main("train", CONFIGS / "coop.yaml", *override.split()) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and "\n" not in err
+
+
+def test_the_example_package_is_installed_by_the_projects_own_setup():
+    """``make setup`` installs examples/user_domain: its entry point is what ``env.id`` finds."""
+    out = subprocess.run([sys.executable, "-c", "from deepmaxq.domain import known_domains; print(known_domains())"],
+                         capture_output=True, text=True, check=True).stdout
+    assert "firefighters" in out

@@ -84,3 +84,14 @@ def test_torchrl_agv_trains_a_dqn_through_the_gym_face():
     for label in ("DQN (greedy)", "random legal actions"):
         assert 0.0 <= figure(out, label) <= bound + 1e-9
     assert 0.0 < figure(out, "NSF rule") <= bound + 1e-9
+
+
+def test_torchrl_taxi_policy_rolls_out_the_greedy_evaluation():
+    out = run_example("torchrl_taxi.py")
+    greedy = figure(out, "greedy evaluation")
+    assert greedy == pytest.approx(7.93, abs=1e-9)  # 15,000 steps (--quick) reach the optimum
+    assert figure(out, "TorchRL rollout") == greedy  # the same 300 start states through env.rollout
+    assert figure(out, "Collector episodes") >= 50  # 1,000 frames of ~13-step optimal episodes
+    collected = figure(out, "Collector mean return")
+    assert 3.0 <= collected <= 15.0  # sampled start states, optimal returns
+    assert figure(out, "plain loop mean return") == collected  # the same seeded episodes, act by act

@@ -253,7 +253,7 @@ def evaluate_episodes(domain: Domain, agent, kw: Any, cfg) -> dict:
         "std_return": float(r.std()),
         "mean_steps": float(np.mean(steps)),
         "finished": finished / len(r),
-        "episodes": len(r),
+        "eval_episodes": len(r),
     }
 
 

@@ -37,7 +37,7 @@ def test_train_eval_trace_by_entry_point(coop_run, capsys):
     summary = json.loads((coop_run / "summary.json").read_text())
     assert summary["env"] == "firefighters" and summary["primitive_steps"] == 4000
     ev = summary["eval"]
-    assert ev["episodes"] == 20 and ev["finished"] == 1.0 and ev["mean_steps"] < 12
+    assert ev["eval_episodes"] == 20 and ev["finished"] == 1.0 and ev["mean_steps"] < 12
     capsys.readouterr()
     assert main("eval", coop_run) == 0
     assert json.loads(capsys.readouterr().out) == ev  # fixed evaluation seeds: the same numbers again
@@ -77,7 +77,7 @@ def test_neural_mode_with_derived_features(tmp_path):
     cfg = deepmaxq.load_config(CONFIGS / "coop_neural.yaml", ["budget.steps=600", "eval.every=600", "eval.episodes=5",
                                                                "logger.tensorboard=false"])
     summary = deepmaxq.train(cfg, tmp_path / "run", progress=False)
-    assert summary["mode"] == "neural" and summary["eval"]["episodes"] == 5
+    assert summary["mode"] == "neural" and summary["eval"]["eval_episodes"] == 5
     team = deepmaxq.load(tmp_path / "run")
     assert team.agents[0].joint_levels == 1
 

@@ -49,7 +49,7 @@ def evaluate(agent, kw: TaxiKwargs, cfg) -> dict:
     env.close()
     returns = np.asarray(returns)
     return {"mean_return": float(returns.mean()), "min_return": float(returns.min()), "start_states": len(returns),
-            "episodes": len(returns)}
+            "eval_episodes": len(returns)}
 
 
 def trace(agent, kw: TaxiKwargs, seed: int) -> list[str]:

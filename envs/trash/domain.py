@@ -62,7 +62,7 @@ def evaluate(agent, kw: TrashKwargs, cfg) -> dict:
         steps.append(t)
     n = len(steps)
     return {"steps_to_goal": float(np.mean(steps)), "finished": finished / n, "race_fraction": races / n,
-            "start_states": n, "episodes": n}
+            "start_states": n, "eval_episodes": n}
 
 
 def trace(agent, kw: TrashKwargs, seed: int) -> list[str]:

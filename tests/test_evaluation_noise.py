@@ -1,0 +1,58 @@
+"""Evaluations draw independent, reproducible noise per episode (fixed evaluation seeds, not
+one seed reused): on rainy Taxi the exactly optimal policy scores its true value, ~3.96."""
+
+import gymnasium as gym
+import numpy as np
+
+from deepmaxq import EVAL_SEED, Learner, load_config
+from deepmaxq.domain import get_domain
+from deepmaxq.exact.solver import model_arrays, value_iteration
+from deepmaxq.envs.taxi.hierarchy import start_states
+
+
+class Greedy(Learner):
+    """A fixed policy behind the agent contract."""
+
+    training = False
+
+    def __init__(self, policy):
+        self.policy = policy
+
+    def reset(self):
+        pass
+
+    def act(self, obs, mask=None, polled=False):
+        return int(self.policy[int(obs)])
+
+    def observe(self, reward, obs, terminated, truncated=False, *, discount=None, events=frozenset()):
+        pass
+
+    def state_dict(self):
+        return {}
+
+    def load_state_dict(self, state):
+        pass
+
+    def episode_state(self):
+        return None
+
+    def set_episode_state(self, state):
+        pass
+
+
+def test_rainy_taxi_optimum_scores_its_true_value():
+    P = gym.make("Taxi-v4", is_rainy=True).unwrapped.P
+    V = value_iteration(P, 500, 6)
+    R, M = model_arrays(P, 500, range(6), 1.0)
+    Vx = np.append(V, 0.0)
+    policy = np.stack([R[a] + M[a] @ Vx for a in range(6)]).argmax(axis=0)
+    exact = float(np.mean([V[s] for s in start_states()]))
+    cfg = load_config(data={"env": {"id": "taxi", "kwargs": {"is_rainy": True}}, "learner": {"name": "maxq"},
+                            "budget": {"steps": 1}})
+    dom = get_domain("taxi")
+    ev = dom.greedy_evaluation(Greedy(policy), dom.parse_kwargs(cfg.env.kwargs), cfg)
+    assert ev["eval_episodes"] == 300
+    # 300 independent episodes: the sample mean is within a few standard errors of the exact value
+    assert abs(ev["mean_return"] - exact) < 1.0, (ev, exact)
+    assert ev == dom.greedy_evaluation(Greedy(policy), dom.parse_kwargs(cfg.env.kwargs), cfg)  # reproducible
+    assert EVAL_SEED == cfg.eval.seed

@@ -175,6 +175,11 @@ def _entry_points() -> dict:
     return {ep.name: ep for ep in entry_points(group=ENTRY_POINT_GROUP)}
 
 
+def in_process_only(env_id: str) -> bool:
+    """Whether ``env_id`` is known only through :func:`register_domain` in this process."""
+    return env_id in _REGISTRY and ":" not in env_id and env_id not in _entry_points()
+
+
 def known_domains() -> list[str]:
     """Names ``env.id`` can take without a ``module:factory`` path."""
     return sorted(set(_REGISTRY) | set(_entry_points()))

@@ -94,6 +94,8 @@ def test_module_factory_id_and_register_domain(tmp_path):
     assert a["eval"] == b["eval"]
     with pytest.raises(ConfigError, match="registered already"):
         deepmaxq.register_domain("my_fire", domain)
+    with pytest.raises(ConfigError, match="registered in this process only"):  # spawned workers cannot see it
+        deepmaxq.sweep([(CONFIGS / "coop.yaml", ["env.id=my_fire"])], seeds=2, out=tmp_path / "sw", workers=2)
 
 
 @pytest.mark.parametrize("override, message", [

@@ -72,8 +72,26 @@ class _Driver:
         self.last_reward = 0.0  # the last step's reward (the mean over agents for a team)
         self.last_terminated = False  # whether the last episode end was a termination
 
+    kind = ""  # names the driver in its checkpoint state
+    _saved: tuple[str, ...] = ()  # what an episode in progress needs besides the env's own state
+
     def _mask(self, info: dict):
         return info.get("action_mask") if self.masks else None
+
+    def state_dict(self) -> dict:
+        """The env's state, the episode's pending values and the counter, for checkpoints."""
+        return {"kind": self.kind, "env": self.env_state(), "primitive_steps": self.primitive_steps,
+                **{k: plain(getattr(self, k)) for k in self._saved}}
+
+    def load_state_dict(self, state: dict, seed: int = 0) -> None:
+        """Restore what :meth:`state_dict` returned (``seed``: see :meth:`restore_env`)."""
+        if state.get("kind") != self.kind:
+            raise ValueError(f"not a {self.kind} driver state (got {state.get('kind')!r})")
+        self.restore_env(state["env"], seed)
+        if state["env"] is not None:
+            for k in self._saved:
+                setattr(self, k, state[k])
+        self.primitive_steps = state["primitive_steps"]
 
     def env_state(self):
         """The env's state as plain python (None if the env cannot give it)."""
@@ -106,6 +124,8 @@ def _env_set(env, state) -> None:
 class GymDriver(_Driver):
     """One learner on a gymnasium env."""
 
+    kind, _saved = "gym", ("obs", "info")
+
     def reset(self, seed: int | None = None, options: dict | None = None) -> None:
         """Start an episode of the env and the learner."""
         self.obs, self.info = self.env.reset(seed=seed, options=options)
@@ -127,24 +147,14 @@ class GymDriver(_Driver):
             return units, True
         return units, False
 
-    def state_dict(self) -> dict:
-        """The current observation and info, the env's state and the counter, for checkpoints."""
-        return {"kind": "gym", "obs": plain(self.obs), "info": plain(self.info), "env": self.env_state(),
-                "primitive_steps": self.primitive_steps}
-
-    def load_state_dict(self, state: dict, seed: int = 0) -> None:
-        """Restore what :meth:`state_dict` returned."""
-        _kind(state, "gym")
-        self.restore_env(state["env"], seed)
-        if state["env"] is not None:
-            self.obs, self.info = state["obs"], state["info"]
-        self.primitive_steps = state["primitive_steps"]
 
 
 class ParallelDriver(_Driver):
     """A team on a PettingZoo parallel env: every agent acts at every step. Each agent learns
     from its own reward, next observation and ``info["events"]``; agents must stay until the
     episode ends (an env that removes some earlier is refused)."""
+
+    kind, _saved = "parallel", ("obs", "infos")
 
     def __init__(self, env, team, **opts):
         super().__init__(env, team, **opts)
@@ -183,18 +193,6 @@ class ParallelDriver(_Driver):
             return units, True
         return units, False
 
-    def state_dict(self) -> dict:
-        """The current observations and infos, the env's state and the counter, for checkpoints."""
-        return {"kind": "parallel", "obs": plain(self.obs), "infos": plain(self.infos), "env": self.env_state(),
-                "primitive_steps": self.primitive_steps}
-
-    def load_state_dict(self, state: dict, seed: int = 0) -> None:
-        """Restore what :meth:`state_dict` returned."""
-        _kind(state, "parallel")
-        self.restore_env(state["env"], seed)
-        if state["env"] is not None:
-            self.obs, self.infos = state["obs"], state["infos"]
-        self.primitive_steps = state["primitive_steps"]
 
 
 class AECDriver(_Driver):
@@ -202,6 +200,8 @@ class AECDriver(_Driver):
     own action has ended, as in a discrete-event simulator. At its turn an agent first learns
     from what ended (the reward accrued since it acted, ``info["discount"]``,
     ``info["events"]``), then chooses its next action."""
+
+    kind, _saved = "aec", ("acted",)
 
     def __init__(self, env, team, **opts):
         super().__init__(env, team, **opts)
@@ -245,19 +245,7 @@ class AECDriver(_Driver):
         self.primitive_steps += 1
         return (1.0 if self.clock == "steps" else self._now() - t0), False
 
-    def state_dict(self) -> dict:
-        """Who has acted, the env's state and the counter, for checkpoints."""
-        return {"kind": "aec", "acted": sorted(self.acted), "env": self.env_state(), "primitive_steps": self.primitive_steps}
-
     def load_state_dict(self, state: dict, seed: int = 0) -> None:
         """Restore what :meth:`state_dict` returned."""
-        _kind(state, "aec")
-        self.restore_env(state["env"], seed)
-        if state["env"] is not None:
-            self.acted = set(state["acted"])
-        self.primitive_steps = state["primitive_steps"]
-
-
-def _kind(state: dict, kind: str) -> None:
-    if state.get("kind") != kind:
-        raise ValueError(f"not a {kind} driver state (got {state.get('kind')!r})")
+        super().load_state_dict(state, seed)
+        self.acted = set(self.acted)

@@ -307,6 +307,20 @@ def _run_ray(jobs, workers, address, out, on_done, on_fail):
 # --------------------------------------------------------------------------- the sweep
 
 
+def _check_importable(jobs: list[Job]) -> None:
+    """Workers are fresh processes: a domain registered only in this one is unknown there."""
+    from deepmaxq.domain import in_process_only
+
+    for job in jobs:
+        env_id = job.config["env"]["id"]
+        if in_process_only(env_id):
+            raise ConfigError(
+                f"config key 'env.id': {env_id!r} is registered in this process only (register_domain), so the "
+                "sweep's worker processes cannot find it: use an entry point or env.id 'package.module:factory', "
+                "or --workers 1"
+            )
+
+
 def sweep(
     configs: list[str | Path | tuple[str | Path, list[str]]],
     seeds: int | list[int] = 1,
@@ -326,6 +340,8 @@ def sweep(
     if backend == "ray" and not ray_available():
         raise ConfigError("the ray backend needs Ray: pip install 'deepmaxq[ray]'")
     out, jobs = plan(configs, seeds, grid, out)
+    if workers > 1 or backend == "ray":
+        _check_importable(jobs)
     done, todo, stale = _check_existing(jobs)
     from tqdm import tqdm
 

@@ -1,0 +1,77 @@
+# What each shipped learner config achieves, on seeds no setting was chosen on (10 and up).
+# scripts/check_configs.py trains each config on `seeds` seeds from 10 and checks every bound
+# of its final greedy evaluation: `min` / `max` on a metric, or `at_least` the same metric of a
+# rule config on the same seed (paired). `why`: the bound's source, in a line.
+taxi_maxq.yaml:
+  seeds: 10
+  expect: {mean_return: {min: 7.93}}
+  why: "optimal from all 300 start states (value iteration on the env's model)"
+taxi_flat_q.yaml:
+  seeds: 10
+  expect: {mean_return: {min: 7.93}}
+  why: "flat Q reaches the same optimum, more slowly (its budget)"
+taxi_maxq_neural.yaml:
+  seeds: 10
+  expect: {mean_return: {min: 7.93}}
+  why: "the neural learner reaches the tabular optimum"
+trash_coop.yaml:
+  seeds: 10
+  expect: {finished: {min: 1.0}, steps_to_goal: {max: 55}}
+  why: "every start finishes; 55 steps is 1.1x the best two-robot figure measured (50.5)"
+trash_selfish.yaml:
+  seeds: 10
+  expect: {finished: {min: 1.0}}
+  why: "every start finishes (selfish robots may race for one can: no bound on steps)"
+trash_single.yaml:
+  seeds: 10
+  expect: {finished: {min: 1.0}}
+  why: "every start finishes"
+trash_coop_neural.yaml:
+  seeds: 3
+  expect: {finished: {min: 1.0}, steps_to_goal: {max: 60}}
+  why: "within 1.2x of the best two-robot figure (3 seeds: 200k neural steps take ~10 min)"
+agv_coop.yaml:
+  seeds: 10
+  expect: {fraction_of_bound: {min: 0.95}}
+  why: "fast travel: every dispatcher can saturate the capacity bound"
+agv_coop_2level.yaml:
+  seeds: 10
+  expect: {fraction_of_bound: {min: 0.95}}
+  why: "as agv_coop, with joint values at two levels"
+agv_selfish.yaml:
+  seeds: 10
+  expect: {fraction_of_bound: {min: 0.95}}
+  why: "fast travel leaves transport to spare"
+agv_single.yaml:
+  seeds: 10
+  expect: {fraction_of_bound: {min: 0.5}}
+  why: "one AGV is transport-bound; NSF reaches 0.91 of its bound, single MAXQ 0.63 (README)"
+agv_coop_neural.yaml:
+  seeds: 3
+  expect: {fraction_of_bound: {min: 0.9}}
+  why: "the neural coop learner near the bound (3 seeds: neural AGV is slow)"
+agv_slow_coop_shared.yaml:
+  seeds: 10
+  expect: {throughput: {at_least: agv_slow_nsf.yaml}}
+  why: "slow travel: at or above the best rule, seed by seed"
+agv_slow_3agv_coop.yaml:
+  seeds: 10
+  expect: {throughput: {at_least: agv_slow_nsf.yaml}}
+  why: "three AGVs, slow travel (the rule run with env.kwargs.n_agvs=3)"
+  rule_overrides: [env.kwargs.n_agvs=3]
+trash_flat.yaml:
+  seeds: 10
+  expect: {finished: {max: 0.1}}
+  why: "flat Q learns far slower (the paper's point): almost no start finishes at its budget"
+agv_flat.yaml:
+  seeds: 3
+  expect: {throughput: {max: 0.01}}
+  why: "flat Q learns far slower: no delivery by 70,000 s (the paper: 0.07)"
+agv_slow_coop.yaml:
+  seeds: 10
+  expect: {throughput: {min: 0.045}}
+  why: "the paper's literal coop with slow travel: 0.052 on seeds 0-4, below NSF (0.069)"
+agv_slow_selfish.yaml:
+  seeds: 10
+  expect: {throughput: {min: 0.055}}
+  why: "selfish with slow travel: 0.062 on seeds 0-4"

@@ -1,0 +1,111 @@
+"""Check that every shipped learner config learns on seeds it was never tuned on.
+
+    python scripts/check_configs.py                      # every config of configs/expectations.yaml
+    python scripts/check_configs.py taxi_maxq.yaml --seeds 2 --workers 2
+    python scripts/check_configs.py --quick              # CI-sized: two configs, two seeds, short budgets
+
+Trains each config of ``configs/expectations.yaml`` on its seeds from ``--first-seed`` (10:
+no setting was chosen on seeds 10 and up) through :func:`deepmaxq.sweep` (finished runs under
+``--runs`` are reused), checks every bound of its final greedy evaluation, and prints a table:
+config, seeds passed, each metric's mean ± std and worst seed. Exit code 1 if any fails.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+from pathlib import Path
+
+import yaml
+
+from deepmaxq.experiments.sweep import sweep
+
+ROOT = Path(__file__).resolve().parent.parent
+QUICK = {"taxi_maxq.yaml": ["budget.steps=15000"], "taxi_flat_q.yaml": []}
+
+
+def load_table(path: Path) -> dict:
+    table = yaml.safe_load(path.read_text())
+    for name, row in table.items():
+        if not (ROOT / "configs" / name).is_file():
+            raise SystemExit(f"{path}: {name} is not a config in configs/")
+        for metric, bound in row["expect"].items():
+            if not set(bound) <= {"min", "max", "at_least"} or not bound:
+                raise SystemExit(f"{path}: {name}: {metric}: bounds are min, max or at_least")
+    return table
+
+
+def train(name: str, seeds: list[int], extra: list[str], runs: Path, workers: int) -> dict[int, dict]:
+    """Final greedy evaluation per seed of config ``name`` (runs reused where finished)."""
+    overrides = [*extra, "logger.tensorboard=false"]
+    res = sweep([(ROOT / "configs" / name, overrides)], seeds, out=runs / Path(name).stem, workers=workers,
+                progress=False)
+    by_seed = {}
+    for summary in res.summaries.values():
+        by_seed[summary["seed"]] = summary["eval"]
+    return by_seed
+
+
+def check(name: str, row: dict, seeds: list[int], extra: list[str], runs: Path, workers: int) -> dict:
+    """One config's result: per-seed pass/fail and per-metric values."""
+    evals = train(name, seeds, extra, runs, workers)
+    passed = {s: True for s in seeds}
+    metrics = {}
+    for metric, bound in row["expect"].items():
+        values = {s: evals[s][metric] for s in seeds}
+        reference = None
+        if "at_least" in bound:
+            rule = train(bound["at_least"], seeds, list(row.get("rule_overrides", [])), runs, workers)
+            reference = {s: rule[s][metric] for s in seeds}
+        for s, v in values.items():
+            ok = (("min" not in bound or v >= bound["min"] - 1e-9) and ("max" not in bound or v <= bound["max"] + 1e-9)
+                  and (reference is None or v >= reference[s]))
+            passed[s] = passed[s] and ok
+        worst = min(values, key=values.get) if "max" not in bound else max(values, key=values.get)
+        metrics[metric] = (values, reference, worst)
+    return {"passed": passed, "metrics": metrics}
+
+
+def fmt(xs) -> str:
+    xs = list(xs)
+    return f"{statistics.mean(xs):.4g} ± {statistics.pstdev(xs):.2g}" if len(xs) > 1 else f"{xs[0]:.4g}"
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("configs", nargs="*", help="config names of the table (default: all)")
+    ap.add_argument("--seeds", type=int, help="seeds per config (default: the table's)")
+    ap.add_argument("--first-seed", type=int, default=10)
+    ap.add_argument("--workers", type=int, default=1)
+    ap.add_argument("--runs", type=Path, default=ROOT / "runs" / "check_configs")
+    ap.add_argument("--table", type=Path, default=ROOT / "configs" / "expectations.yaml")
+    ap.add_argument("--quick", action="store_true", help="two configs, two seeds, short budgets (CI)")
+    args = ap.parse_args(argv)
+    table = load_table(args.table)
+    names = list(QUICK) if args.quick else (args.configs or list(table))
+    unknown = [n for n in names if n not in table]
+    if unknown:
+        raise SystemExit(f"not in {args.table}: {', '.join(unknown)}")
+    lines = ["| config | seeds passed | metric | mean ± std | worst seed (value) | bound |", "|---|---|---|---|---|---|"]
+    failed = False
+    for name in names:
+        row = table[name]
+        n = 2 if args.quick else (args.seeds or row["seeds"])
+        seeds = list(range(args.first_seed, args.first_seed + n))
+        res = check(name, row, seeds, QUICK.get(name, []) if args.quick else [], args.runs, args.workers)
+        ok = sum(res["passed"].values())
+        failed |= ok < len(seeds)
+        for metric, (values, reference, worst) in res["metrics"].items():
+            bound = row["expect"][metric]
+            text = ", ".join(f"{k} {v}" for k, v in bound.items())
+            if reference is not None:
+                text += f" ({fmt(reference.values())})"
+            lines.append(f"| {name} | {ok}/{len(seeds)} | {metric} | {fmt(values.values())} | {worst} ({values[worst]:.4g}) | {text} |")
+        print(lines[-1], file=sys.stderr, flush=True)
+    print("\n".join(lines))
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

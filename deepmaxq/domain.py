@@ -242,13 +242,8 @@ def evaluate_episodes(domain: Domain, agent, kw: Any, cfg) -> dict:
     returns, steps, finished = [], [], 0
     for i in range(cfg.eval.episodes):
         driver.reset(seed=cfg.eval.seed + i)
-        ret, n, done, t = 0.0, 0, False, 0.0
-        while not done and t < horizon:
-            units, done = driver.step(auto_reset=False)
-            ret += driver.last_reward
-            t += units
-            n += 1
-        finished += bool(done and driver.last_terminated)
+        ret, n, _, done = run_episode(driver, horizon)
+        finished += done
         returns.append(ret)
         steps.append(n)
     _close(env)
@@ -260,6 +255,18 @@ def evaluate_episodes(domain: Domain, agent, kw: Any, cfg) -> dict:
         "finished": finished / len(r),
         "eval_episodes": len(r),
     }
+
+
+def run_episode(driver, horizon: float) -> tuple[float, int, float, bool]:
+    """Drive one episode (already reset) to its end or ``horizon`` budget units: its return
+    (the mean over agents), decisions, units spent, and whether it terminated."""
+    ret, n, t, ended = 0.0, 0, 0.0, False
+    while not ended and t < horizon:
+        units, ended = driver.step(auto_reset=False)
+        ret += driver.last_reward
+        t += units
+        n += 1
+    return ret, n, t, bool(ended and driver.last_terminated)
 
 
 def format_trace(events: list, indent: int = 0) -> list[str]:
@@ -298,18 +305,14 @@ def trace_episode(domain: Domain, agent, kw: Any, seed: int, horizon: float = 10
     driver.reset(seed=seed)
     for a in members:
         a.trace = []
-    ret, t, done = 0.0, 0.0, False
-    while not done and t < horizon:
-        units, done = driver.step(auto_reset=False)
-        ret += driver.last_reward
-        t += units
+    ret, _, t, done = run_episode(driver, horizon)
     _close(env)
     lines = []
     for k, a in enumerate(members):
         if len(members) > 1:
             lines.append(f"Learned policy for agent {k}")
         lines += format_trace(a.trace, indent=1 if len(members) > 1 else 0)
-    ending = "" if done and driver.last_terminated else " (not finished: time limit or horizon)"
+    ending = "" if done else " (not finished: time limit or horizon)"
     lines.append(f"end: return {ret:g} after {t:g} {domain.budget}{ending}")
     return lines
 

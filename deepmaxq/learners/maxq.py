@@ -17,6 +17,20 @@ asynchronous multi-agent simulator needs. The equations, in the paper's notation
 Multi-agent learners reuse this machine: at the *joint levels* (stack depth < joint_levels)
 a Q node's key is extended with the subtasks the other agents run at that depth, which a
 coordinator supplies through ``context`` (the paper's Eq. 2: C^j(i, s, a^j, a^-j)).
+
+Who does what. :class:`MaxQQ` is the stack machine: acting, epsilon per node, termination,
+pseudo-rewards, all-states updating and joint contexts live there once. Each sample it
+produces -- ``(a, key(s), r)`` for a primitive, ``(i, a, [(key(s_k), g_k)], s', context at
+s', R~_i(s') or None)`` for a child that ended -- goes to the **value backend** it holds
+(:class:`~deepmaxq.learners.backend.ValueBackend`), which also answers the greedy reads
+(``argmax_j`` and ``V(i,s)`` above):
+
+* :class:`TabularBackend` (below) applies each sample to dict tables at once: the
+  equations exactly as written, the reference every other mode is checked against;
+* :class:`~deepmaxq.learners.neural_maxq.NeuralBackend` puts it in TorchRL replay and
+  regresses per-Q-node networks on the same targets (a batch of one, applied at once, is
+  the tabular update again: ``tests/test_neural_equivalence.py``), for state spaces no
+  table covers.
 """
 
 from __future__ import annotations
@@ -30,6 +44,7 @@ import numpy as np
 
 from deepmaxq.errors import HierarchyError
 from deepmaxq.hierarchy import Hierarchy
+from deepmaxq.learners.backend import StateKeys, ValueBackend
 from deepmaxq.learners.base import Learner, hashable
 from deepmaxq.values.tabular import TabularValues, plain_key
 
@@ -62,8 +77,108 @@ class Frame:
         self.child_start = 0  # trajectory index where the child started
 
 
+
+class TabularBackend(ValueBackend):
+    """The tabular value backend: :class:`TabularValues` updated by each sample as it
+    arrives, by the equations of the module docstring.
+
+    alpha: learning rate of every table (``MaxQQ.alpha`` sets it).
+    leaf_alpha: None (use ``alpha``) or ``"mean"``: V(a, s) as the sample mean of its
+        rewards (alpha = 1/n per entry; ``leaf_counts`` holds the n).
+    The store's ``avg`` (``root_average``) is what :meth:`greedy` reads at the root for the
+    greedy policy (``average=True``).
+    """
+
+    def __init__(self, values: TabularValues, *, alpha: float = 0.25, leaf_alpha: str | None = None):
+        if leaf_alpha not in (None, "mean"):
+            raise ValueError(f"leaf_alpha must be None or 'mean', got {leaf_alpha!r}")
+        self.values = values
+        self.alpha = float(alpha)
+        self.leaf_alpha = leaf_alpha
+        self.nodes = values.h.nodes
+        self.root = values.h.root
+        self.leaf_counts: list[dict] = [{} for _ in self.nodes]
+
+    # ----------------------------------------------------------------- greedy reads
+    def evaluate(self, nid: int, s, depth: int, ctx, average: bool = False) -> float:
+        """V(i, s): recursive evaluation of the MAXQ graph (Dietterich's EvaluateMaxNode)."""
+        if self.nodes[nid].primitive:
+            return self.values.V[nid].get(self.keys.leaf(nid, s), self.values.init)
+        j = self.greedy(nid, s, depth, ctx, average)
+        if j is None:
+            return 0.0
+        return j[3] + j[4]
+
+    def greedy(self, nid: int, s, depth: int, ctx, average: bool = False):
+        """argmax_j [V(j,s) + C~(i,s,j)] -> (slot, child, key, V(j,s), C(i,s,j)) or None."""
+        vals = self.values
+        C, Ct, init, ct_init = vals.C[nid], vals.Ct[nid], vals.init, vals.ct_init[nid]
+        if average and vals.avg is not None and nid == self.root:
+            C = Ct = vals.avg  # the greedy policy reads the averaged root values (TabularValues)
+        keys, nodes, V = self.keys, self.nodes, vals.V
+        best = None
+        best_q = -math.inf
+        for slot, child, key in keys.children(nid, s):
+            k = keys.qkey(key, depth, ctx, child)
+            # V(j, s): a primitive's is read here (evaluate's first case, without the call)
+            v = V[child].get(keys.leaf(child, s), init) if nodes[child].primitive else self.evaluate(child, s, depth + 1, ctx)
+            q = v + Ct[slot].get(k, ct_init)
+            if q > best_q:
+                best_q = q
+                best = (slot, child, k, v, C[slot].get(k, init))
+        return best
+
+    # ----------------------------------------------------------------- samples
+    def leaf_sample(self, prim: int, key, reward: float) -> None:
+        """V(a,s) <- (1-alpha) V(a,s) + alpha r."""
+        table = self.values.V[prim]
+        alpha = self.alpha
+        if self.leaf_alpha == "mean":
+            counts = self.leaf_counts[prim]
+            n = counts[key] = counts.get(key, 0) + 1
+            alpha = 1.0 / n
+        table[key] = (1.0 - alpha) * table.get(key, self.values.init) + alpha * reward
+
+    def smdp_sample(self, nid: int, slot: int, depth: int, visited, s1, ctx_end, pseudo: float | None) -> None:
+        """The SMDP update of C and C~ at Q node (nid, slot) for every visited state: targets
+        0 and R~ where task nid ended in s1, else the greedy child's in s1 under ``ctx_end``."""
+        vals = self.values
+        if pseudo is not None:
+            tgt_c, tgt_ct = 0.0, pseudo
+        else:
+            best = self.greedy(nid, s1, depth, ctx_end)
+            if best is None:  # nothing can run in s1 under this task: no sample to learn from
+                return
+            slot1, _, k1, v1, c1 = best
+            tgt_c = v1 + c1
+            tgt_ct = v1 + vals.Ct[nid][slot1].get(k1, vals.ct_init[nid])
+        C = vals.C[nid][slot]
+        Ct = vals.Ct[nid][slot]
+        separate = Ct is not C
+        alpha, init, ct_init = self.alpha, vals.init, vals.ct_init[nid]
+        averaged = vals.avg is not None and nid == self.root
+        for key, g in visited:
+            C[key] = (1.0 - alpha) * C.get(key, init) + alpha * g * tgt_c
+            if separate:
+                Ct[key] = (1.0 - alpha) * Ct.get(key, ct_init) + alpha * g * tgt_ct
+            if averaged:
+                vals.update_average(slot, key)
+
+    # ----------------------------------------------------------------- checkpoints
+    def state_dict(self) -> dict:
+        """The tables and the leaf counts (keys as ``repr``: plain lists only)."""
+        counts = [[[repr(plain_key(k)), n] for k, n in c.items()] for c in self.leaf_counts]
+        return {"values": self.values.state_dict(), "leaf_counts": counts}
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore what :meth:`state_dict` wrote."""
+        self.values.load_state_dict(state["values"])
+        self.leaf_counts = [{ast.literal_eval(k): n for k, n in c} for c in state.get("leaf_counts", [[] for _ in self.nodes])]
+
+
 class MaxQQ(Learner):
-    """Tabular MAXQ-Q for one agent over a compiled :class:`Hierarchy`.
+    """MAXQ-Q for one agent over a compiled :class:`Hierarchy`: the stack machine, with its
+    values in a :class:`~deepmaxq.learners.backend.ValueBackend` (tabular by default).
 
     Parameters
     ----------
@@ -94,6 +209,11 @@ class MaxQQ(Learner):
         ``others`` (``context(depth)``) the Q node of child ``child_name`` keys its joint
         values by; None: all of it (the paper's C^j(i, s, a^j, a^-j)).
     cache_keys: memoise abstractions per observation (right for small discrete spaces).
+    values: the :class:`TabularValues` to learn into (e.g. shared by a team); default new ones.
+    backend: another value backend (e.g. :class:`~deepmaxq.learners.neural_maxq.NeuralBackend`);
+        default a :class:`TabularBackend` over ``values``. The tabular options (``alpha``,
+        ``init``, ``init_tilde``, ``root_average``, ``leaf_alpha``, ``values``) are then the
+        backend's own and must be left at their defaults here.
     """
 
     def __init__(
@@ -113,97 +233,74 @@ class MaxQQ(Learner):
         joint_key: Callable[[str, Hashable], Hashable] | None = None,
         cache_keys: bool = True,
         values: TabularValues | None = None,
+        backend: ValueBackend | None = None,
     ):
         self.h = hierarchy
         self.nodes = hierarchy.nodes
-        self.alpha = float(alpha)
-        if leaf_alpha not in (None, "mean"):
-            raise ValueError(f"leaf_alpha must be None or 'mean', got {leaf_alpha!r}")
-        self.leaf_alpha = leaf_alpha
-        self.leaf_counts: list[dict] = [{} for _ in hierarchy.nodes]
+        if backend is None:
+            if leaf_alpha not in (None, "mean"):
+                raise ValueError(f"leaf_alpha must be None or 'mean', got {leaf_alpha!r}")
+            if values is None:
+                values = TabularValues(hierarchy, init, init_tilde, root_average)
+            backend = TabularBackend(values, alpha=alpha, leaf_alpha=leaf_alpha)
+        elif (alpha, init, init_tilde, root_average, leaf_alpha, values) != (0.25, 0.0, None, None, None, None):
+            raise ValueError("alpha, init, init_tilde, root_average, leaf_alpha and values are the tabular "
+                             "backend's options: with backend=..., give the backend its own")
         self.gamma = float(gamma)
         self.epsilon = epsilon or EpsilonSchedule()
         self.rng = rng if rng is not None else np.random.default_rng(0)
-        self.values = values if values is not None else TabularValues(hierarchy, init, init_tilde, root_average)
         self.joint_levels = int(joint_levels)
         self.context = context
         self.joint_key = joint_key
         self.cache_keys = cache_keys
+        self.keys = StateKeys(hierarchy, self.joint_levels, joint_key, cache_keys)
+        self.backend = backend
+        backend.bind(self.keys)
+        # the backend's end-of-step hook, None where it does nothing (the tabular one): a per-step call saved
+        hook = type(backend).after_observe
+        self._after_observe = None if hook is ValueBackend.after_observe else backend.after_observe
         self.training = True
         self.decisions = [0] * len(self.nodes)  # per node, drives its epsilon
         self.trace: list | None = None  # set to [] to record ("enter"/"exit"/"act", depth, name)
-        self._cache: list[dict] = [{} for _ in self.nodes]
         self.reset()
 
-    # ================================================================= abstractions
-    def _info(self, nid: int, s) -> tuple:
-        """For composite node ``nid`` in state ``s``: ((slot, child, key), ...) of the
-        children that may start in ``s`` (``Node.can_start``)."""
-        cache = self._cache[nid]
-        if self.cache_keys:
-            hit = cache.get(s)
-            if hit is not None:
-                return hit
-        nodes = self.nodes
-        out = []
-        for slot in nodes[nid].slots:
-            child = slot.target if slot.resolve is None else slot.resolve(s)
-            if nodes[child].can_start(s):
-                out.append((slot.index, child, slot.key(s)))
-        out = tuple(out)
-        if self.cache_keys:
-            cache[s] = out
-        return out
+    # ================================================================= the backend's state
+    @property
+    def values(self):
+        """The value store (:class:`TabularValues`, or the backend's): C, C~ and V."""
+        return self.backend.values
 
-    def _leaf_key(self, nid: int, s):
-        if self.cache_keys:
-            cache = self._cache[nid]
-            k = cache.get(s, cache)
-            if k is cache:
-                k = cache[s] = self.nodes[nid].key(s)
-            return k
-        return self.nodes[nid].key(s)
+    @values.setter
+    def values(self, values) -> None:
+        self.backend.values = values
 
-    def _qkey(self, key, depth: int, ctx, child: int):
-        """The Q-node key of ``child``; at joint depths it carries the others' subtasks
-        ``ctx[depth]`` (through ``joint_key``)."""
-        if depth >= self.joint_levels:
-            return key
-        others = ctx[depth]
-        return (key, others if self.joint_key is None else self.joint_key(self.nodes[child].name, others))
+    @property
+    def alpha(self) -> float:
+        """The tabular learning rate (settable: a schedule may change it between episodes)."""
+        return self.backend.alpha
 
-    def _context(self) -> tuple:
-        if self.joint_levels == 0 or self.context is None:
-            return ()
-        return tuple(self.context(d) for d in range(self.joint_levels))
+    @alpha.setter
+    def alpha(self, alpha: float) -> None:
+        self.backend.alpha = float(alpha)
+
+    @property
+    def leaf_counts(self) -> list[dict]:
+        """Per primitive, how many rewards each key's V has averaged (``leaf_alpha="mean"``)."""
+        return self.backend.leaf_counts
+
+    @leaf_counts.setter
+    def leaf_counts(self, counts: list[dict]) -> None:
+        self.backend.leaf_counts = counts
 
     # ================================================================= values
     def _evaluate(self, nid: int, s, depth: int, ctx) -> float:
-        """V(i, s): recursive evaluation of the MAXQ graph (Dietterich's EvaluateMaxNode)."""
-        node = self.nodes[nid]
-        if node.primitive:
-            return self.values.V[nid].get(self._leaf_key(nid, s), self.values.init)
-        j = self._greedy(nid, s, depth, ctx)
-        if j is None:
-            return 0.0
-        return j[3] + j[4]
+        """V(i, s) through the graph, as the current policy reads it (the backend's)."""
+        return self.backend.evaluate(nid, s, depth, ctx, not self.training)
 
     def _greedy(self, nid: int, s, depth: int, ctx):
-        """argmax_j [V(j,s) + C~(i,s,j)] -> (slot, child, key, V(j,s), C(i,s,j)) or None."""
-        vals = self.values
-        C, Ct, init, ct_init = vals.C[nid], vals.Ct[nid], vals.init, vals.ct_init[nid]
-        if vals.avg is not None and nid == self.h.root and not self.training:
-            C = Ct = vals.avg  # the greedy policy reads the averaged root values (TabularValues)
-        best = None
-        best_q = -math.inf
-        for slot, child, key in self._info(nid, s):
-            k = self._qkey(key, depth, ctx, child)
-            v = self._evaluate(child, s, depth + 1, ctx)
-            q = v + Ct[slot].get(k, ct_init)
-            if q > best_q:
-                best_q = q
-                best = (slot, child, k, v, C[slot].get(k, init))
-        return best
+        """argmax_j [V(j,s) + C~(i,s,j)] -> (slot, child, key, V(j,s), C(i,s,j)) or None,
+        as the current policy reads it (the backend's)."""
+        return self.backend.greedy(nid, s, depth, ctx, not self.training)
 
     def value(self, task: str, state, context: Hashable = None) -> float:
         """V(task, state) under the current tables (the projected value function).
@@ -223,7 +320,7 @@ class MaxQQ(Learner):
         depth = self.h.depth[node.id]
         for slot in node.slots:
             if slot.label == child or self.nodes[slot.node(state)].name == child:
-                key = self._qkey(slot.key(state), depth, self._ctx_arg(context), slot.node(state))
+                key = self.keys.qkey(slot.key(state), depth, self._ctx_arg(context), slot.node(state))
                 return self.values.completion(node.id, slot.index, key)
         raise KeyError(f"{child!r} is not a child of {task!r}")
 
@@ -240,8 +337,17 @@ class MaxQQ(Learner):
             )
         return context
 
+    def _context(self) -> tuple:
+        if self.joint_levels == 0 or self.context is None:
+            return ()
+        return tuple(self.context(d) for d in range(self.joint_levels))
+
     def num_values(self) -> int:
         return self.values.num_values()
+
+    def metrics(self) -> dict[str, float]:
+        """The backend's scalars (none for the tabular one)."""
+        return self.backend.metrics()
 
     # ================================================================= acting
     def reset(self) -> None:
@@ -281,12 +387,12 @@ class MaxQQ(Learner):
             self.decisions[nid] = t + 1
             eps = self.epsilon(t)
             if eps > 0.0 and self.rng.random() < eps:
-                info = self._info(nid, s)
+                info = self.keys.children(nid, s)
                 if not info:
                     raise HierarchyError(f"task {self.nodes[nid].name!r} has no available child in state {s!r}")
                 slot, child, _ = info[int(self.rng.integers(len(info)))]
                 return slot, child
-        best = self._greedy(nid, s, depth, ctx)
+        best = self.backend.greedy(nid, s, depth, ctx, not self.training)
         if best is None:
             raise HierarchyError(f"task {self.nodes[nid].name!r} has no available child in state {s!r}")
         return best[0], best[1]
@@ -365,7 +471,7 @@ class MaxQQ(Learner):
         g = self.gamma if discount is None else float(discount)
         reward = float(reward)  # numpy scalars would not load with weights_only=True
         if self.training:
-            self._update_leaf(prim, s, reward)
+            self.backend.leaf_sample(prim, self.keys.leaf(prim, s), reward)
         self.traj_s.append(s)
         self.traj_g.append(g)
         self.traj_c.append(ctx)
@@ -392,27 +498,16 @@ class MaxQQ(Learner):
             self._clear_trajectory()
         elif len(self.traj_s) > 4096:
             self._trim()
-
-    def _update_leaf(self, prim: int, s, reward: float) -> None:
-        """V(a,s) <- (1-alpha) V(a,s) + alpha r."""
-        table = self.values.V[prim]
-        k = self._leaf_key(prim, s)
-        alpha = self.alpha
-        if self.leaf_alpha == "mean":
-            counts = self.leaf_counts[prim]
-            n = counts[k] = counts.get(k, 0) + 1
-            alpha = 1.0 / n
-        table[k] = (1.0 - alpha) * table.get(k, self.values.init) + alpha * reward
+        if self.training and self._after_observe is not None:
+            self._after_observe()
 
     def _update(
         self, frame: Frame, depth: int, s1, done: bool, ctx_end, events: frozenset = frozenset(), terminated: bool = False
     ) -> None:
-        """Frame's child ended in s1: the SMDP sample of its Q node, for every state it visited.
-
-        The end-of-subtask rules live here once; how a sample is applied (a table update
-        now, or a replay transition) is :meth:`_apply_sample`'s business."""
+        """Frame's child ended in s1: the SMDP sample of its Q node, for every state it visited,
+        handed to the backend (the end-of-subtask rules live here once)."""
         pseudo = self._terminal_pseudo(frame.node, s1, events, terminated) if done else None
-        self._apply_sample(frame.node, frame.slot, depth, self._visited(frame, depth), s1, ctx_end, pseudo)
+        self.backend.smdp_sample(frame.node, frame.slot, depth, self._visited(frame, depth), s1, ctx_end, pseudo)
 
     def _terminal_pseudo(self, nid: int, s1, events: frozenset, terminated: bool) -> float:
         """R~_i(s') where task i ended in s'. The episode's end is an absorbing state: no
@@ -426,38 +521,12 @@ class MaxQQ(Learner):
         key_of = self.nodes[frame.node].slots[frame.slot].key
         traj_s, traj_g, traj_c = self.traj_s, self.traj_g, self.traj_c
         joint = depth < self.joint_levels
-        qkey, child = self._qkey, frame.child
+        qkey, child = self.keys.qkey, frame.child
         g = 1.0
         for i in range(len(traj_s) - 1, frame.child_start - self.offset - 1, -1):
             g *= traj_g[i]
             key = key_of(traj_s[i])
             yield (qkey(key, depth, traj_c[i], child) if joint else key), g
-
-    def _apply_sample(self, nid: int, slot: int, depth: int, visited, s1, ctx_end, pseudo: float | None) -> None:
-        """Tabular SMDP update of C and C~ at Q node (nid, slot). ``pseudo`` is R~_i(s') when
-        task nid ended in s1 (targets 0 and R~), None when it goes on (bootstrap from the
-        greedy child in s1 under the joint context ``ctx_end``)."""
-        vals = self.values
-        if pseudo is not None:
-            tgt_c, tgt_ct = 0.0, pseudo
-        else:
-            best = self._greedy(nid, s1, depth, ctx_end)
-            if best is None:  # nothing can run in s1 under this task: no sample to learn from
-                return
-            slot1, _, k1, v1, c1 = best
-            tgt_c = v1 + c1
-            tgt_ct = v1 + vals.Ct[nid][slot1].get(k1, vals.ct_init[nid])
-        C = vals.C[nid][slot]
-        Ct = vals.Ct[nid][slot]
-        separate = Ct is not C
-        alpha, init, ct_init = self.alpha, vals.init, vals.ct_init[nid]
-        averaged = vals.avg is not None and nid == self.h.root
-        for key, g in visited:
-            C[key] = (1.0 - alpha) * C.get(key, init) + alpha * g * tgt_c
-            if separate:
-                Ct[key] = (1.0 - alpha) * Ct.get(key, ct_init) + alpha * g * tgt_ct
-            if averaged:
-                vals.update_average(slot, key)
 
     def _clear_trajectory(self) -> None:
         self.offset += len(self.traj_s)
@@ -474,17 +543,17 @@ class MaxQQ(Learner):
 
     # ================================================================= checkpoints
     def state_dict(self) -> dict:
-        counts = [[[repr(plain_key(k)), n] for k, n in c.items()] for c in self.leaf_counts]
+        """The backend's state (values, ...), the per-node decision counts and the
+        exploration generator: plain python and tensors only."""
         return {
-            "values": self.values.state_dict(),
+            **self.backend.state_dict(),
             "decisions": list(self.decisions),
-            "leaf_counts": counts,
             "rng": self.rng.bit_generator.state,  # exploration draws continue where they stopped
         }
 
     def load_state_dict(self, state: dict) -> None:
-        self.values.load_state_dict(state["values"])
+        """Restore what :meth:`state_dict` returned."""
+        self.backend.load_state_dict(state)
         self.decisions = list(state["decisions"])
-        self.leaf_counts = [{ast.literal_eval(k): n for k, n in c} for c in state.get("leaf_counts", [[] for _ in self.nodes])]
         if state.get("rng") is not None:
             self.rng.bit_generator.state = state["rng"]

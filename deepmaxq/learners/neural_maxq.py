@@ -1,20 +1,22 @@
-"""Neural MAXQ-Q: the tabular stack machine of :mod:`deepmaxq.learners.maxq` with C, C~ and V
-held by per-Q-node MLPs (:mod:`deepmaxq.values.neural`) and learned from TorchRL replay buffers.
+"""Neural MAXQ-Q: the stack machine of :mod:`deepmaxq.learners.maxq` with a
+:class:`NeuralBackend` -- C, C~ and V held by per-Q-node MLPs (:mod:`deepmaxq.values.neural`),
+learned from TorchRL replay buffers.
 
-Acting is unchanged (``act`` / ``observe`` / epsilon per node come from :class:`MaxQQ`);
-what changes is where the values come from and how the SMDP updates are applied:
+Acting, exploration, termination, pseudo-rewards, all-states updating and joint contexts
+are the machine's (:class:`~deepmaxq.learners.maxq.MaxQQ`), the same code as the tabular
+mode's. What the backend does with the samples the machine hands it:
 
-* every primitive step pushes ``(a, key(s), r)`` to the primitive replay buffer; the target
-  of ``V(a, s)`` is ``r``;
-* every completed child execution of task i pushes, for each state ``s_k`` the child
-  visited (all-states updating) ``(Q node (i, a), key(s_k), g_k, terminal, R~_i(s'),
-  view(s'))`` to task i's ``TensorDictReplayBuffer``. ``g_k`` is the product of the
-  per-step discounts from ``s_k`` to ``s'`` (``gamma^N``, or ``exp(-beta tau)`` in
-  continuous time); ``view(s')`` is the graph view of the end state (the key rows of every
-  Q node reachable from i, with the joint context at the end, see
-  :mod:`deepmaxq.values.neural`). At joint levels the key of ``s_k`` is ``(key, context at
-  s_k)`` and the view of ``s'`` is built with the context at the end, so both contexts
-  travel with the sample as interned key rows (``values.q_bank.keys[row]`` decodes them);
+* every primitive step ``(a, key(s), r)`` goes to the primitive replay buffer (the target
+  of ``V(a, s)`` is ``r``);
+* every completed child execution of task i gives, for each state ``s_k`` the child
+  visited, ``(Q node (i, a), key(s_k), g_k, terminal, R~_i(s'), view(s'))`` in task i's
+  ``TensorDictReplayBuffer``. ``g_k`` is the product of the per-step discounts from
+  ``s_k`` to ``s'`` (``gamma^N``, or ``exp(-beta tau)`` in continuous time); ``view(s')``
+  is the graph view of the end state (the key rows of every Q node reachable from i, with
+  the joint context at the end, see :mod:`deepmaxq.values.neural`). At joint levels the key
+  of ``s_k`` is ``(key, context at s_k)`` and the view of ``s'`` is built with the context
+  at the end, so both contexts travel with the sample as interned key rows
+  (``values.q_bank.keys[row]`` decodes them);
 * a gradient step samples a minibatch from every task's buffer and computes the targets
   with the target networks, exactly the tabular equations::
 
@@ -29,10 +31,11 @@ what changes is where the values come from and how the SMDP updates are applied:
   (and ``C~`` on ``y~`` where i has a pseudo-reward) with Huber or MSE loss.
 
 With ``replay=False`` each transition is used once, in order, at the moment the tabular
-learner would update (batch size 1, online networks as targets): with one-hot features of
-the full abstracted key, bias-free linear layers initialised to the tabular init and plain
-SGD with ``lr = alpha``, the loss ``0.5 (y - w)^2`` gives ``w <- (1 - alpha) w + alpha y``
-and the learner reproduces the tabular MAXQ-Q values (``tests/test_neural_equivalence.py``).
+learner would update (batch size 1, online networks as targets): with one-hot
+features of the full abstracted key, bias-free linear layers initialised to the tabular
+init and plain SGD with ``lr = alpha``, the loss ``0.5 (y - w)^2`` gives
+``w <- (1 - alpha) w + alpha y`` and the learner reproduces the tabular MAXQ-Q values
+(``tests/test_neural_equivalence.py``).
 """
 
 from __future__ import annotations
@@ -50,7 +53,8 @@ from torchrl.data import LazyTensorStorage, RandomSampler, TensorDictReplayBuffe
 
 from deepmaxq.errors import ConfigError, HierarchyError
 from deepmaxq.hierarchy import Hierarchy
-from deepmaxq.learners.maxq import EpsilonSchedule, Frame, MaxQQ
+from deepmaxq.learners.backend import StateKeys, ValueBackend
+from deepmaxq.learners.maxq import EpsilonSchedule, MaxQQ
 from deepmaxq.learners.neural_config import NeuralConfig, neural_config
 from deepmaxq.values.features import Encoder, FeatureMap, factored_one_hot
 from deepmaxq.values.neural import NeuralValues
@@ -66,44 +70,29 @@ def _loss(cfg: NeuralConfig, pred: torch.Tensor, y: torch.Tensor) -> torch.Tenso
     return F.huber_loss(pred, y, reduction="none", delta=cfg.huber_delta)
 
 
-class NeuralMaxQ(MaxQQ):
-    """MAXQ-Q with neural value functions (see the module docstring).
+class NeuralBackend(ValueBackend):
+    """The neural value backend (see the module docstring).
 
-    Parameters (beyond :class:`MaxQQ`'s)
-    ----------
-    features: encoders of every Q node's and primitive's key (:mod:`deepmaxq.values.features`).
-    config: :class:`NeuralConfig`.
-    seed: seeds the learner's ``torch.Generator`` (initial weights and replay sampling).
-
-    ``alpha`` is used only where ``config.lr`` is None. ``rng`` drives exploration, as in
-    the tabular learner; with the same rng and equal values the two make the same choices.
+    hierarchy: the task graph; features: encoders of every Q node's and primitive's key
+    (:mod:`deepmaxq.values.features`); config: :class:`NeuralConfig`; alpha: the learning
+    rate where ``config.lr`` is None; seed: seeds the backend's ``torch.Generator``
+    (initial weights and replay sampling).
     """
 
-    def __init__(
-        self,
-        hierarchy: Hierarchy,
-        *,
-        features: FeatureMap,
-        config: NeuralConfig | None = None,
-        alpha: float = 0.25,
-        gamma: float = 1.0,
-        epsilon: EpsilonSchedule | None = None,
-        rng: np.random.Generator | None = None,
-        seed: int = 0,
-        joint_levels: int = 0,
-        context: Callable[[int], Hashable] | None = None,
-        cache_keys: bool = True,
-    ):
+    def __init__(self, hierarchy: Hierarchy, features: FeatureMap, config: NeuralConfig | None = None, *,
+                 alpha: float = 0.25, seed: int = 0):
         cfg = config or NeuralConfig()
         cfg.validate()
         self.cfg = cfg
         if cfg.num_threads is not None and torch.get_num_threads() != cfg.num_threads:
             torch.set_num_threads(cfg.num_threads)
+        self.h = hierarchy
+        self.nodes = hierarchy.nodes
+        self.alpha = float(alpha)
         self.seed = int(seed)
         self.generator = torch.Generator().manual_seed(self.seed)
         self.dtype = _DTYPES[cfg.dtype]
-        use_target = cfg.replay and cfg.target_every > 0
-        values = NeuralValues(
+        self.values = v = NeuralValues(
             hierarchy,
             features,
             hidden=cfg.hidden,
@@ -113,24 +102,10 @@ class NeuralMaxQ(MaxQQ):
             output_init=cfg.output_init,
             dtype=self.dtype,
             batched=cfg.batched,
-            target=use_target,
+            target=cfg.replay and cfg.target_every > 0,
             generator=self.generator,
         )
-        super().__init__(
-            hierarchy,
-            alpha=alpha,
-            gamma=gamma,
-            epsilon=epsilon,
-            rng=rng,
-            init=values.init,
-            joint_levels=joint_levels,
-            context=context,
-            cache_keys=cache_keys,
-            values=values,  # type: ignore[arg-type]
-        )
-        self._check_joint_depths()
-        v = self.values
-        self._qslots = {nid: [v.qidx[(nid, s.index)] for s in self.nodes[nid].slots] for nid in range(len(self.nodes))}
+        self._qslots = {n.id: [v.qidx[(n.id, s.index)] for s in n.slots] for n in hierarchy.composites}
         lr = self._lr = self.alpha if cfg.lr is None else cfg.lr
         params = list(v.net.parameters())
         if cfg.optimizer == "sgd":
@@ -145,7 +120,7 @@ class NeuralMaxQ(MaxQQ):
         self._pending_leaf: list = []  # samples not yet in the buffers (flush_replay)
         self._pending_q: dict[int, list] = {nid: [] for nid in self.buffers}
         # counters
-        self.steps = 0  # primitive steps observed while training
+        self.steps = 0  # primitive steps observed while training (with replay)
         self.grad_steps = 0
         self.samples_used = 0  # transitions consumed by gradient steps
         self.train_time = 0.0
@@ -164,10 +139,12 @@ class NeuralMaxQ(MaxQQ):
             generator=self.generator,
         )
 
-    def _check_joint_depths(self) -> None:
+    def bind(self, keys: StateKeys) -> None:
         """A composite at a joint depth must have one depth only (its key carries
         ``context[depth]``, and its MLP's input width depends on being joint)."""
-        if self.joint_levels == 0:
+        super().bind(keys)
+        self.cache_keys = keys.cache
+        if keys.joint_levels == 0:
             return
         depths: dict[int, set] = {self.h.root: {0}}
         for node in reversed(self.h.topological()):  # parents first
@@ -175,17 +152,17 @@ class NeuralMaxQ(MaxQQ):
                 for c in self.h.slot_nodes(slot):
                     depths.setdefault(c, set()).update(d + 1 for d in depths.get(node.id, ()))
         for nid, ds in depths.items():
-            if not self.nodes[nid].primitive and min(ds) < self.joint_levels and len(ds) > 1:
+            if not self.nodes[nid].primitive and min(ds) < keys.joint_levels and len(ds) > 1:
                 raise HierarchyError(
                     f"task {self.nodes[nid].name!r} is reachable at depths {sorted(ds)}; a joint-level task "
-                    f"(depth < {self.joint_levels}) must have a single depth in the neural learner"
+                    f"(depth < {keys.joint_levels}) must have a single depth in the neural learner"
                 )
 
     # ================================================================= graph views
     def _view(self, s, ctx: tuple, nid: int, depth: int) -> tuple[np.ndarray, set]:
         """The graph view of ``s`` covering every node reachable from ``nid`` (at stack depth
         ``depth``) through children that may start in ``s`` -- the nodes the tabular
-        ``_evaluate(nid, s)`` would visit, and the set of nodes it covers. Memoised per
+        ``evaluate(nid, s)`` would visit, and the set of nodes it covers. Memoised per
         (state, context) with ``cache_keys``; a later request extends the same view."""
         entry = self._views.get((s, ctx)) if self.cache_keys else None
         if entry is None:
@@ -206,7 +183,7 @@ class NeuralMaxQ(MaxQQ):
 
     def _fill_view(self, arr: np.ndarray, done: set, s, ctx: tuple, nid: int, depth: int) -> None:
         """Write into ``arr`` the rows of every node reachable from ``nid`` not in ``done``."""
-        v = self.values
+        v, keys = self.values, self.keys
         Q, nodes = v.Q, self.nodes
         todo = [(nid, depth)]
         while todo:
@@ -216,11 +193,11 @@ class NeuralMaxQ(MaxQQ):
             done.add(n)
             if nodes[n].primitive:
                 p = v.pidx[n]
-                arr[2 * Q + p] = v.leaf_bank.row(p, self._leaf_key(n, s))
+                arr[2 * Q + p] = v.leaf_bank.row(p, keys.leaf(n, s))
                 continue
-            for slot, child, key in self._info(n, s):
+            for slot, child, key in keys.children(n, s):
                 q = v.qidx[(n, slot)]
-                arr[q] = v.q_bank.row(q, self._qkey(key, d, ctx, child))
+                arr[q] = v.q_bank.row(q, keys.qkey(key, d, ctx, child))
                 arr[Q + q] = child
                 todo.append((child, d + 1))
 
@@ -241,13 +218,13 @@ class NeuralMaxQ(MaxQQ):
             self._ev_cache[(s, ctx)] = (len(covered), ev)
         return view, ev
 
-    # ================================================================= values (overrides)
-    def _evaluate(self, nid: int, s, depth: int, ctx) -> float:
+    # ================================================================= greedy reads
+    def evaluate(self, nid: int, s, depth: int, ctx, average: bool = False) -> float:
         """V(i, s) through the graph, batched (see ``NeuralValues.evaluate``)."""
         _, ev = self._evaluation(s, ctx, nid, depth)
         return ev["V"][nid]
 
-    def _greedy(self, nid: int, s, depth: int, ctx):
+    def greedy(self, nid: int, s, depth: int, ctx, average: bool = False):
         """argmax_j [V(j,s) + C~(i,s,j)] -> (slot, child, key, V(j,s), C(i,s,j)) or None."""
         view, ev = self._evaluation(s, ctx, nid, depth)
         j = ev["best"][nid]
@@ -256,19 +233,45 @@ class NeuralMaxQ(MaxQQ):
         v = self.values
         q = v.qidx[(nid, j)]
         child = int(view[v.Q + q])
-        key = next(k for sl, _, k in self._info(nid, s) if sl == j)
-        return j, child, self._qkey(key, depth, ctx, child), ev["V"][child], ev["C"][q]
+        key = next(k for sl, _, k in self.keys.children(nid, s) if sl == j)
+        return j, child, self.keys.qkey(key, depth, ctx, child), ev["V"][child], ev["C"][q]
 
-    # ================================================================= transitions
-    def _update_leaf(self, prim: int, s, reward: float) -> None:
+    # ================================================================= samples
+    def leaf_sample(self, prim: int, key, reward: float) -> None:
         """Primitive a ran in s with reward r: a sample for V(a, s) <- r."""
         v = self.values
         p = v.pidx[prim]
-        item = (p, v.leaf_bank.row(p, self._leaf_key(prim, s)), float(reward))
+        item = (p, v.leaf_bank.row(p, key), float(reward))
         if self.cfg.replay:
             self._pending_leaf.append(item)
         else:
             self._learn_online_leaf(self._leaf_td([item]))
+
+    def smdp_sample(self, nid: int, slot: int, depth: int, visited, s1, ctx_end, pseudo: float | None) -> None:
+        """One replay row per visited state (its own discount; with ``all_states=False`` the
+        start state only), all sharing the view of s1 the targets bootstrap from (the zero
+        view where task nid ended in s1)."""
+        v = self.values
+        if not self.cfg.all_states:
+            visited = list(visited)[-1:]
+        done = pseudo is not None
+        if done:
+            view1 = np.zeros(v.W, dtype=np.int32)
+        else:
+            view1 = self._own_view(s1, ctx_end, nid, depth)
+            if not view1[self._qslots[nid]].any():  # nothing can run in s1 under this task
+                return
+            pseudo = 0.0
+        rows, gs = [], []
+        q = v.qidx[(nid, slot)]
+        for key, g in visited:
+            rows.append(v.q_bank.row(q, key))
+            gs.append(g)
+        item = (q, rows, gs, done, float(pseudo), view1)
+        if self.cfg.replay:
+            self._pending_q[nid].append(item)
+        else:
+            self._learn_online(self._q_td([item]))
 
     def _leaf_td(self, items: list) -> TensorDict:
         return TensorDict(
@@ -305,34 +308,6 @@ class NeuralMaxQ(MaxQQ):
             if items:
                 self.buffers[nid].extend(self._q_td(items))
         self._pending_q = {nid: [] for nid in self.buffers}
-
-    def _visited(self, frame: Frame, depth: int):
-        """As :meth:`MaxQQ._visited`; with ``all_states=False`` only the start state."""
-        visited = super()._visited(frame, depth)
-        return visited if self.cfg.all_states else list(visited)[-1:]
-
-    def _apply_sample(self, nid: int, slot: int, depth: int, visited, s1, ctx_end, pseudo: float | None) -> None:
-        """One replay transition per visited state (its own discount), all sharing the view
-        of s1 the targets bootstrap from (the zero view where task nid ended in s1)."""
-        v = self.values
-        done = pseudo is not None
-        if done:
-            view1 = np.zeros(v.W, dtype=np.int32)
-        else:
-            view1 = self._own_view(s1, ctx_end, nid, depth)
-            if not view1[self._qslots[nid]].any():  # nothing can run in s1 under this task
-                return
-            pseudo = 0.0
-        rows, gs = [], []
-        q = v.qidx[(nid, slot)]
-        for key, g in visited:
-            rows.append(v.q_bank.row(q, key))
-            gs.append(g)
-        item = (q, rows, gs, done, float(pseudo), view1)
-        if self.cfg.replay:
-            self._pending_q[nid].append(item)
-        else:
-            self._learn_online(self._q_td([item]))
 
     # ================================================================= targets and losses
     def _targets(self, td: TensorDict, net) -> tuple[torch.Tensor, torch.Tensor]:
@@ -389,9 +364,10 @@ class NeuralMaxQ(MaxQQ):
             self._last_loss[name] = float(loss.detach())
 
     # ================================================================= replay training
-    def observe(self, reward, obs, terminated, truncated=False, *, discount=None, events=frozenset()) -> None:
-        super().observe(reward, obs, terminated, truncated, discount=discount, events=events)
-        if not (self.training and self.cfg.replay):
+    def after_observe(self) -> None:
+        """Train on schedule (replay only): ``updates_per_step`` steps every ``train_every``
+        primitive steps from ``learning_starts`` on."""
+        if not self.cfg.replay:
             return
         self.steps += 1
         if self.steps >= self.cfg.learning_starts and self.steps % self.cfg.train_every == 0:
@@ -476,14 +452,9 @@ class NeuralMaxQ(MaxQQ):
 
     # ================================================================= metrics
     def metrics(self) -> dict[str, float]:
-        """Scalars for the run loop, under stable tags:
-
-        ``losses/<node>`` (last minibatch loss of each composite task's C/C~ and of each
-        primitive's V), ``charts/replay_size/<node>`` (``charts/replay_size/primitives``),
-        ``charts/epsilon/<node>``, ``charts/grad_steps``, ``charts/updates_per_s`` (gradient
-        steps per second of training time), ``charts/samples_per_s`` (replayed transitions
-        per second of training time), ``charts/primitive_steps``.
-        """
+        """``losses/<node>``, ``charts/replay_size/...``, ``charts/grad_steps``,
+        ``charts/primitive_steps``, ``charts/updates_per_s``, ``charts/samples_per_s``
+        (see :meth:`NeuralMaxQ.metrics`)."""
         out: dict[str, float] = {}
         self.flush_replay()  # replay sizes count every sample seen
         if self._loss_acc is not None:
@@ -503,8 +474,6 @@ class NeuralMaxQ(MaxQQ):
             out[f"charts/replay_size/{self.nodes[nid].name}"] = float(len(b))
         if self.cfg.replay:
             out["charts/replay_size/primitives"] = float(len(self.leaf_buffer))
-        for n in self.h.composites:
-            out[f"charts/epsilon/{n.name}"] = float(self.epsilon(self.decisions[n.id]))
         out["charts/grad_steps"] = float(self.grad_steps)
         out["charts/primitive_steps"] = float(self.steps)
         out["charts/updates_per_s"] = self.grad_steps / self.train_time if self.train_time > 0 else 0.0
@@ -513,27 +482,23 @@ class NeuralMaxQ(MaxQQ):
 
     # ================================================================= checkpoints
     def state_dict(self) -> dict:
-        """Everything a resumed run needs to continue as if not stopped: networks, target
-        networks, interned keys, optimiser, replay contents (storage + writer cursor),
-        counters, the torch generator and the exploration rng -- tensors and plain Python
-        only, for ``torch.load(weights_only=True)``. The episode in progress is not kept
-        (checkpoint between episodes, as for the tabular learner)."""
-
+        """Networks, target networks, interned keys, optimiser, replay contents (storage +
+        writer cursor), counters and the torch generator -- tensors and plain Python only,
+        for ``torch.load(weights_only=True)``."""
         self.flush_replay()
 
         def rb_state(b: TensorDictReplayBuffer) -> dict:
             sd = b.state_dict()
-            sd["_rng"] = None  # the learner's generator is saved once, below
+            sd["_rng"] = None  # the backend's generator is saved once, below
             return sd
 
         return {
-            **super().state_dict(),
+            "values": self.values.state_dict(),
             "config": asdict(self.cfg),
             "optimizer": self.optimizer.state_dict(),
             "replay": {self.nodes[nid].name: rb_state(b) for nid, b in self.buffers.items()},
             "leaf_replay": rb_state(self.leaf_buffer) if self.cfg.replay else None,
             "torch_generator": self.generator.get_state(),
-            "numpy_rng": self.rng.bit_generator.state,
             "counters": {
                 "steps": self.steps,
                 "grad_steps": self.grad_steps,
@@ -543,7 +508,8 @@ class NeuralMaxQ(MaxQQ):
         }
 
     def load_state_dict(self, state: dict) -> None:
-        super().load_state_dict(state)
+        """Restore what :meth:`state_dict` wrote."""
+        self.values.load_state_dict(state["values"])
         self._pending_leaf, self._pending_q = [], {nid: [] for nid in self.buffers}
         self.optimizer.load_state_dict(state["optimizer"])
         for name, sd in state["replay"].items():
@@ -551,12 +517,93 @@ class NeuralMaxQ(MaxQQ):
         if state["leaf_replay"] is not None:
             self.leaf_buffer.load_state_dict(state["leaf_replay"])
         self.generator.set_state(state["torch_generator"])
-        self.rng.bit_generator.state = state["numpy_rng"]
         c = state["counters"]
         self.steps, self.grad_steps = int(c["steps"]), int(c["grad_steps"])
         self.samples_used, self.train_time = int(c["samples_used"]), float(c["train_time"])
         self.version += 1
         self._views.clear()
+
+
+class NeuralMaxQ(MaxQQ):
+    """MAXQ-Q with neural value functions: a :class:`MaxQQ` whose backend is a
+    :class:`NeuralBackend` (see the module docstring).
+
+    Parameters (beyond :class:`MaxQQ`'s)
+    ----------
+    features: encoders of every Q node's and primitive's key (:mod:`deepmaxq.values.features`).
+    config: :class:`NeuralConfig`.
+    seed: seeds the learner's ``torch.Generator`` (initial weights and replay sampling).
+
+    ``alpha`` is used only where ``config.lr`` is None. ``rng`` drives exploration, as in
+    the tabular learner; with the same rng and equal values the two make the same choices.
+    """
+
+    def __init__(
+        self,
+        hierarchy: Hierarchy,
+        *,
+        features: FeatureMap,
+        config: NeuralConfig | None = None,
+        alpha: float = 0.25,
+        gamma: float = 1.0,
+        epsilon: EpsilonSchedule | None = None,
+        rng: np.random.Generator | None = None,
+        seed: int = 0,
+        joint_levels: int = 0,
+        context: Callable[[int], Hashable] | None = None,
+        cache_keys: bool = True,
+    ):
+        backend = NeuralBackend(hierarchy, features, config, alpha=alpha, seed=seed)
+        super().__init__(hierarchy, gamma=gamma, epsilon=epsilon, rng=rng, joint_levels=joint_levels,
+                         context=context, cache_keys=cache_keys, backend=backend)
+
+    @property
+    def cfg(self) -> NeuralConfig:
+        """The :class:`NeuralConfig`."""
+        return self.backend.cfg
+
+    @property
+    def buffers(self) -> dict[int, TensorDictReplayBuffer]:
+        """Each composite task's replay buffer, by node id (empty with ``replay=False``)."""
+        return self.backend.buffers
+
+    @property
+    def leaf_buffer(self) -> TensorDictReplayBuffer:
+        """The primitives' replay buffer."""
+        return self.backend.leaf_buffer
+
+    @property
+    def grad_steps(self) -> int:
+        """Training steps taken (replay)."""
+        return self.backend.grad_steps
+
+    @property
+    def train_time(self) -> float:
+        """Wall-clock seconds spent in training steps."""
+        return self.backend.train_time
+
+    def train_step(self) -> None:
+        """One gradient step on a minibatch from every buffer (``observe`` calls it on schedule)."""
+        self.backend.train_step()
+
+    def flush_replay(self) -> None:
+        """Write the samples gathered since the last gradient step into the replay buffers."""
+        self.backend.flush_replay()
+
+    def metrics(self) -> dict[str, float]:
+        """Scalars for the run loop, under stable tags:
+
+        ``losses/<node>`` (the loss of the last minibatch holding samples of each composite
+        task's C/C~ and of each primitive's V), ``charts/replay_size/<node>``
+        (``charts/replay_size/primitives``), ``charts/epsilon/<node>``,
+        ``charts/grad_steps``, ``charts/updates_per_s`` (gradient steps per second of
+        training time), ``charts/samples_per_s`` (replayed transitions per second of
+        training time), ``charts/primitive_steps``.
+        """
+        out = self.backend.metrics()
+        for n in self.h.composites:
+            out[f"charts/epsilon/{n.name}"] = float(self.epsilon(self.decisions[n.id]))
+        return out
 
 
 def build_neural_maxq(

@@ -120,8 +120,10 @@ class TabularBackend(ValueBackend):
         best_q = -math.inf
         for slot, child, key in keys.children(nid, s):
             k = keys.qkey(key, depth, ctx, child)
-            # V(j, s): a primitive's is read here (evaluate's first case, without the call)
-            v = V[child].get(keys.leaf(child, s), init) if nodes[child].primitive else self.evaluate(child, s, depth + 1, ctx)
+            if nodes[child].primitive:  # V(j, s): evaluate's first case, read here without the call
+                v = V[child].get(keys.leaf(child, s), init)
+            else:
+                v = self.evaluate(child, s, depth + 1, ctx)
             q = v + Ct[slot].get(k, ct_init)
             if q > best_q:
                 best_q = q
@@ -173,7 +175,8 @@ class TabularBackend(ValueBackend):
     def load_state_dict(self, state: dict) -> None:
         """Restore what :meth:`state_dict` wrote."""
         self.values.load_state_dict(state["values"])
-        self.leaf_counts = [{ast.literal_eval(k): n for k, n in c} for c in state.get("leaf_counts", [[] for _ in self.nodes])]
+        counts = state.get("leaf_counts", [[] for _ in self.nodes])
+        self.leaf_counts = [{ast.literal_eval(k): n for k, n in c} for c in counts]
 
 
 class MaxQQ(Learner):

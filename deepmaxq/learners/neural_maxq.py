@@ -1,6 +1,6 @@
 """Neural MAXQ-Q: the stack machine of :mod:`deepmaxq.learners.maxq` with a
 :class:`NeuralBackend` -- C, C~ and V held by per-Q-node MLPs (:mod:`deepmaxq.values.neural`),
-learned from TorchRL replay buffers.
+learned from TorchRL replay buffers through :class:`~deepmaxq.learners.maxq_loss.MaxQLoss`.
 
 Acting, exploration, termination, pseudo-rewards, all-states updating and joint contexts
 are the machine's (:class:`~deepmaxq.learners.maxq.MaxQQ`), the same code as the tabular
@@ -17,21 +17,13 @@ mode's. What the backend does with the samples the machine hands it:
   of ``s_k`` is ``(key, context at s_k)`` and the view of ``s'`` is built with the context
   at the end, so both contexts travel with the sample as interned key rows
   (``values.q_bank.keys[row]`` decodes them);
-* a gradient step samples a minibatch from every task's buffer and computes the targets
-  with the target networks, exactly the tabular equations::
+* a training step samples a minibatch from every task's buffer and the primitive buffer
+  and takes one optimiser step on ``loss_C + loss_Ct + loss_V`` of :class:`MaxQLoss`,
+  whose targets are the tabular equations under the target networks.
 
-      a*  = argmax_a' [V(a', s') + C~(i, s', a')]
-      y   = g * (0                      if terminal else V(a*, s') + C (i, s', a*))
-      y~  = g * (R~_i(s')               if terminal else V(a*, s') + C~(i, s', a*))
-
-  (R~ is 0 where the episode itself ended: an absorbing state, ``MaxQQ._terminal_pseudo``),
-
-  where ``V(a', s')`` of a composite child is evaluated through the graph for the whole
-  minibatch at once (``NeuralValues.evaluate``), then regresses ``C(i, s_k, a)`` on ``y``
-  (and ``C~`` on ``y~`` where i has a pseudo-reward) with Huber or MSE loss.
-
-With ``replay=False`` each transition is used once, in order, at the moment the tabular
-learner would update (batch size 1, online networks as targets): with one-hot
+With ``replay=False`` each sample is used once, at the moment the tabular learner would
+apply it, as a batch of one through the same loss (the targets of one child execution are
+computed once, before any of its rows is applied, as in the tabular update): with one-hot
 features of the full abstracted key, bias-free linear layers initialised to the tabular
 init and plain SGD with ``lr = alpha``, the loss ``0.5 (y - w)^2`` gives
 ``w <- (1 - alpha) w + alpha y`` and the learner reproduces the tabular MAXQ-Q values
@@ -47,7 +39,6 @@ from typing import Any, Callable, Hashable, Mapping
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 from tensordict import TensorDict
 from torchrl.data import LazyTensorStorage, RandomSampler, TensorDictReplayBuffer
 
@@ -55,6 +46,7 @@ from deepmaxq.errors import ConfigError, HierarchyError
 from deepmaxq.hierarchy import Hierarchy
 from deepmaxq.learners.backend import StateKeys, ValueBackend
 from deepmaxq.learners.maxq import EpsilonSchedule, MaxQQ
+from deepmaxq.learners.maxq_loss import MaxQLoss
 from deepmaxq.learners.neural_config import NeuralConfig, neural_config
 from deepmaxq.values.features import Encoder, FeatureMap, factored_one_hot
 from deepmaxq.values.neural import NeuralValues
@@ -62,12 +54,8 @@ from deepmaxq.values.neural import NeuralValues
 logging.getLogger("torchrl").setLevel(logging.WARNING)  # LazyTensorStorage logs every init at INFO
 
 _DTYPES = {"float32": torch.float32, "float64": torch.float64}  # NeuralConfig.dtype -> torch
-
-
-def _loss(cfg: NeuralConfig, pred: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
-    if cfg.loss == "mse":
-        return 0.5 * (pred - y) ** 2
-    return F.huber_loss(pred, y, reduction="none", delta=cfg.huber_delta)
+_Q_KEYS = ("start", "discount", "terminal", "pseudo_reward", "next_view")
+_LEAF_KEYS = ("start", "reward")
 
 
 class NeuralBackend(ValueBackend):
@@ -105,9 +93,10 @@ class NeuralBackend(ValueBackend):
             target=cfg.replay and cfg.target_every > 0,
             generator=self.generator,
         )
+        self.loss = MaxQLoss(v, loss=cfg.loss, delta=cfg.huber_delta)
         self._qslots = {n.id: [v.qidx[(n.id, s.index)] for s in n.slots] for n in hierarchy.composites}
         lr = self._lr = self.alpha if cfg.lr is None else cfg.lr
-        params = list(v.net.parameters())
+        params = list(self.loss.parameters())
         if cfg.optimizer == "sgd":
             self.optimizer = torch.optim.SGD(params, lr=lr)
         else:  # the fused kernel is ~3x faster than the per-tensor loop on CPU
@@ -125,8 +114,9 @@ class NeuralBackend(ValueBackend):
         self.samples_used = 0  # transitions consumed by gradient steps
         self.train_time = 0.0
         self.version = 0  # bumped on every parameter change (invalidates the value caches)
-        self._last_loss: dict[str, float] = {}
-        self._loss_acc: tuple | None = None  # (per-task losses, per-primitive losses) of the last step
+        # for metrics(): the last (batch, MaxQLoss output) holding samples of each task (by node
+        # id) and of the primitives (-1: the last replayed batch; online: by primitive)
+        self._recent: dict[int, tuple[TensorDict, TensorDict]] = {}
         self._views: dict = {}
         self._ev_cache: dict = {}
         self._ev_version = -1
@@ -245,7 +235,7 @@ class NeuralBackend(ValueBackend):
         if self.cfg.replay:
             self._pending_leaf.append(item)
         else:
-            self._learn_online_leaf(self._leaf_td([item]))
+            self._learn(TensorDict(leaf=self._leaf_td([item]), batch_size=[]), (prim,))
 
     def smdp_sample(self, nid: int, slot: int, depth: int, visited, s1, ctx_end, pseudo: float | None) -> None:
         """One replay row per visited state (its own discount; with ``all_states=False`` the
@@ -270,8 +260,12 @@ class NeuralBackend(ValueBackend):
         item = (q, rows, gs, done, float(pseudo), view1)
         if self.cfg.replay:
             self._pending_q[nid].append(item)
-        else:
-            self._learn_online(self._q_td([item]))
+            return
+        # online: the rows of this execution one at a time, their common targets computed once
+        # before any of them is applied (as in the tabular update)
+        td = self.loss.value_estimate(self._q_td([item]))
+        for b in range(td.shape[0]):
+            self._learn(TensorDict(q=td[b : b + 1], batch_size=[]), (nid,))
 
     def _leaf_td(self, items: list) -> TensorDict:
         return TensorDict(
@@ -309,61 +303,21 @@ class NeuralBackend(ValueBackend):
                 self.buffers[nid].extend(self._q_td(items))
         self._pending_q = {nid: [] for nid in self.buffers}
 
-    # ================================================================= targets and losses
-    def _targets(self, td: TensorDict, net) -> tuple[torch.Tensor, torch.Tensor]:
-        """(y, y~) for a batch of completed child executions (module docstring)."""
-        v = self.values
-        ev = v.evaluate(td["next_view"], net)
-        node = v.q_node[td["start"][:, 0]].unsqueeze(1)
-        V1 = ev["V"].gather(1, node).squeeze(1)
-        Vt1 = ev["Vt"].gather(1, node).squeeze(1)
-        g, term = td["discount"], td["terminal"]
-        y = g * torch.where(term, torch.zeros_like(V1), V1)
-        yt = g * torch.where(term, td["pseudo_reward"], Vt1)
-        return y, yt
-
-    def _q_loss(self, td: TensorDict, y: torch.Tensor, yt: torch.Tensor) -> torch.Tensor:
-        """Per-sample loss of C (and C~ where the task has a pseudo-reward)."""
-        v = self.values
-        q, rows = td["start"][:, 0], td["start"][:, 1]
-        pred = v.q_values(rows, q)
-        loss = _loss(self.cfg, pred[:, 0], y)
-        if v.pseudo:  # C~ is learned only at the Q nodes of tasks with a pseudo-reward
-            has_ct = v.ct_col[q] == 1
-            loss = loss + torch.where(has_ct, _loss(self.cfg, pred[:, 1], yt), torch.zeros_like(loss))
-        return loss
-
-    def _leaf_loss(self, td: TensorDict) -> torch.Tensor:
-        pred = self.values.leaf_values(td["start"][:, 1], td["start"][:, 0])
-        return _loss(self.cfg, pred, td["reward"])
-
-    def _step(self, loss: torch.Tensor) -> None:
+    # ================================================================= learning
+    def _learn(self, td: TensorDict, holds: tuple) -> None:
+        """The one update: MaxQLoss on ``td``, one optimiser step on ``loss_C + loss_Ct + loss_V``.
+        ``holds``: the tasks (node ids) and primitives (node ids; -1: any) ``td`` has samples of."""
+        out = self.loss(td)
         self.optimizer.zero_grad(set_to_none=True)
-        loss.backward()
+        (out["loss_C"] + out["loss_Ct"] + out["loss_V"]).backward()
         if self.cfg.max_grad_norm is not None:
             self.values.net.q.clip_grad_norm_(self.cfg.max_grad_norm)
             self.values.net.leaf.clip_grad_norm_(self.cfg.max_grad_norm)
         self.optimizer.step()
         self.version += 1
+        for key in holds:
+            self._recent[key] = (td, out)
 
-    # ================================================================= online (no replay)
-    def _learn_online_leaf(self, td: TensorDict) -> None:
-        loss = self._leaf_loss(td).sum()
-        self._step(loss)
-        self._last_loss[self.nodes[self.values.prims[int(td["start"][0, 0])]].name] = float(loss.detach())
-
-    def _learn_online(self, td: TensorDict) -> None:
-        """The samples of one completed execution, in order, batch size 1. Their common
-        target is computed once before any of them is applied, as in the tabular update."""
-        with torch.no_grad():
-            y, yt = self._targets(td, self.values.net)
-        name = self.nodes[int(self.values.q_node[td["start"][0, 0]])].name
-        for b in range(td.shape[0]):
-            loss = self._q_loss(td[b : b + 1], y[b : b + 1], yt[b : b + 1]).sum()
-            self._step(loss)
-            self._last_loss[name] = float(loss.detach())
-
-    # ================================================================= replay training
     def after_observe(self) -> None:
         """Train on schedule (replay only): ``updates_per_step`` steps every ``train_every``
         primitive steps from ``learning_starts`` on."""
@@ -374,17 +328,43 @@ class NeuralBackend(ValueBackend):
             for _ in range(self.cfg.updates_per_step):
                 self.train_step()
 
+    def _sample(self, buffers: list[TensorDictReplayBuffer], keys, weight: bool = False) -> TensorDict:
+        """A minibatch from each of ``buffers``, concatenated (in this order: the draws).
+        ``weight``: each row weighs 1 / its minibatch's size in the loss (``MaxQLoss``), so each
+        buffer's loss is the mean over its own minibatch."""
+        parts = [buf.sample(self.cfg.batch_size) for buf in buffers]
+        sizes = [p.shape[0] for p in parts]
+        self.samples_used += sum(sizes)
+        batch = {k: torch.cat([p[k] for p in parts]) for k in keys}
+        if weight:
+            sizes_t = torch.tensor(sizes)
+            batch["weight"] = (1.0 / sizes_t.to(self.dtype)).repeat_interleave(sizes_t)
+        return TensorDict(batch, batch_size=[sum(sizes)])
+
     def train_step(self) -> None:
-        """One gradient step on a minibatch from every non-empty buffer."""
+        """One training step on a minibatch from every non-empty buffer: with ``batched``,
+        every task's and the primitives' minibatches in one loss and one optimiser step (one
+        graph evaluation for all targets, one pass over the stacked networks); otherwise one
+        loss and step per task, then one for the primitives (the same updates where there
+        are target networks: the tasks' parameters are disjoint)."""
         t0 = time.perf_counter()
         self.flush_replay()
         ready = [(nid, b) for nid, b in self.buffers.items() if len(b) > 0]
-        if not ready and len(self.leaf_buffer) == 0:
+        leaf = len(self.leaf_buffer) > 0
+        if not ready and not leaf:
             return
         if self.cfg.batched:
-            self._train_batched(ready)
+            parts = {}
+            if ready:
+                parts["q"] = self._sample([b for _, b in ready], _Q_KEYS, weight=True)
+            if leaf:
+                parts["leaf"] = self._sample([self.leaf_buffer], _LEAF_KEYS)
+            self._learn(TensorDict(parts, batch_size=[]), (*(nid for nid, _ in ready), *((-1,) if leaf else ())))
         else:
-            self._train_loop(ready)
+            for nid, b in ready:
+                self._learn(TensorDict(q=self._sample([b], _Q_KEYS), batch_size=[]), (nid,))
+            if leaf:
+                self._learn(TensorDict(leaf=self._sample([self.leaf_buffer], _LEAF_KEYS), batch_size=[]), (-1,))
         self.grad_steps += 1
         if self.cfg.target_every and self.grad_steps % self.cfg.target_every == 0:
             self.values.update_target(self.cfg.tau)
@@ -394,62 +374,6 @@ class NeuralBackend(ValueBackend):
                 group["lr"] = self._lr + frac * (self.cfg.lr_end - self._lr)
         self.train_time += time.perf_counter() - t0
 
-    def _sample(self, buf: TensorDictReplayBuffer, keys) -> dict[str, torch.Tensor]:
-        td = buf.sample(self.cfg.batch_size)
-        return {k: td[k] for k in keys}
-
-    _Q_KEYS = ("start", "discount", "terminal", "pseudo_reward", "next_view")
-
-    def _train_batched(self, ready) -> None:
-        """Every task's minibatch concatenated: one graph evaluation for all targets, one
-        forward / backward / optimiser step over the stacked networks. Each task's loss is
-        the mean over its own minibatch."""
-        v = self.values
-        loss = torch.zeros((), dtype=self.dtype)
-        node_loss = None
-        if ready:
-            parts = [self._sample(b, self._Q_KEYS) for _, b in ready]
-            td = TensorDict({k: torch.cat([p[k] for p in parts]) for k in self._Q_KEYS}, batch_size=[])
-            sizes = torch.tensor([p["start"].shape[0] for p in parts])
-            w = (1.0 / sizes.to(self.dtype)).repeat_interleave(sizes)
-            with torch.no_grad():
-                y, yt = self._targets(td, v.target)
-            lq = self._q_loss(td, y, yt)
-            loss = loss + (lq * w).sum()
-            node_loss = (torch.tensor([nid for nid, _ in ready]), (lq.detach() * w).split(sizes.tolist()))
-            self.samples_used += int(sizes.sum())
-        leaf_loss = None
-        if len(self.leaf_buffer) > 0:
-            lt = self._sample(self.leaf_buffer, ("start", "reward"))
-            ll = self._leaf_loss(lt)
-            loss = loss + ll.mean()
-            leaf_loss = (lt["start"][:, 0], ll.detach())
-            self.samples_used += ll.shape[0]
-        self._step(loss)
-        self._loss_acc = (node_loss, leaf_loss)
-
-    def _train_loop(self, ready) -> None:
-        """The per-node loop: each task sampled, evaluated and stepped on its own."""
-        v = self.values
-        per_node = []
-        for nid, b in ready:
-            td = TensorDict(self._sample(b, self._Q_KEYS), batch_size=[])
-            with torch.no_grad():
-                y, yt = self._targets(td, v.target)
-            lq = self._q_loss(td, y, yt).mean()
-            self._step(lq)
-            per_node.append(lq.detach())
-            self.samples_used += td["start"].shape[0]
-        node_loss = (torch.tensor([nid for nid, _ in ready]), [l.unsqueeze(0) for l in per_node]) if ready else None
-        leaf_loss = None
-        if len(self.leaf_buffer) > 0:
-            lt = self._sample(self.leaf_buffer, ("start", "reward"))
-            ll = self._leaf_loss(lt)
-            self._step(ll.mean())
-            leaf_loss = (lt["start"][:, 0], ll.detach())
-            self.samples_used += ll.shape[0]
-        self._loss_acc = (node_loss, leaf_loss)
-
     # ================================================================= metrics
     def metrics(self) -> dict[str, float]:
         """``losses/<node>``, ``charts/replay_size/...``, ``charts/grad_steps``,
@@ -457,19 +381,18 @@ class NeuralBackend(ValueBackend):
         (see :meth:`NeuralMaxQ.metrics`)."""
         out: dict[str, float] = {}
         self.flush_replay()  # replay sizes count every sample seen
-        if self._loss_acc is not None:
-            node_loss, leaf_loss = self._loss_acc
-            if node_loss is not None:
-                for nid, l in zip(node_loss[0].tolist(), node_loss[1]):
-                    out[f"losses/{self.nodes[nid].name}"] = float(l.sum())
-            if leaf_loss is not None:
-                p, l = leaf_loss
-                sums = torch.zeros(self.values.P, dtype=l.dtype).index_add_(0, p, l)
-                cnt = torch.zeros(self.values.P, dtype=l.dtype).index_add_(0, p, torch.ones_like(l))
-                for i in torch.nonzero(cnt).squeeze(1).tolist():
-                    out[f"losses/{self.nodes[self.values.prims[i]].name}"] = float(sums[i] / cnt[i])
-        for name, l in self._last_loss.items():
-            out[f"losses/{name}"] = l
+        v = self.values
+        for td, loss in {id(r[1]): r for r in self._recent.values()}.values():  # each batch once
+            parts = []  # (node of each row, row losses): each node's loss is the mean over its rows
+            if "q_row_loss" in loss.keys():
+                parts.append((v.q_node[td["q", "start"][:, 0]], loss["q_row_loss"]))
+            if "leaf_row_loss" in loss.keys():
+                parts.append((v.prim_ids[td["leaf", "start"][:, 0]], loss["leaf_row_loss"]))
+            for node, rows in parts:
+                sums = torch.zeros(v.N, dtype=rows.dtype).index_add_(0, node, rows)
+                count = torch.bincount(node, minlength=v.N)
+                for n in count.nonzero().squeeze(1).tolist():
+                    out[f"losses/{self.nodes[n].name}"] = float(sums[n] / count[n])
         for nid, b in self.buffers.items():
             out[f"charts/replay_size/{self.nodes[nid].name}"] = float(len(b))
         if self.cfg.replay:

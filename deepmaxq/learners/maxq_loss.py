@@ -1,0 +1,115 @@
+"""The neural MAXQ-Q loss: the tabular update of :mod:`deepmaxq.learners.maxq` as a regression,
+in the shape of a TorchRL ``LossModule`` (``forward(td) -> TensorDict(loss_*=...)``).
+
+For a batch of completed child executions of task i (one row per visited state s_k, Q node
+(i, a), discount g_k, end state s' as its graph view):
+
+    a*  = argmax_a' [V(a', s') + C~(i, s', a')]
+    y   = g * (0        if terminal else V(a*, s') + C (i, s', a*))
+    y~  = g * (R~_i(s') if terminal else V(a*, s') + C~(i, s', a*))
+
+(R~ is 0 where the episode itself ended: an absorbing state), with V of a composite child
+evaluated through the graph for the whole batch at once (``NeuralValues.evaluate``) under
+the target networks; and for a batch of primitive steps (a, s, r): the target of V(a, s)
+is r. Then
+
+    loss_C  = sum_rows w l(C (i, s_k, a), y)
+    loss_Ct = sum_rows w l(C~(i, s_k, a), y~)   (Q nodes of tasks with a pseudo-reward only)
+    loss_V  = mean_rows l(V(a, s), r)
+
+with ``l`` Huber or ``0.5 (pred - y)^2`` and row weights ``w``: the batch's ``weight``, as
+TorchRL losses take importance weights, or ``1 / B`` (the mean). The neural backend's
+batched step concatenates one minibatch per task and weighs each row 1 / its minibatch's
+size, so that each task's loss is the mean over its own rows. With ``l = 0.5 (pred -
+y)^2``, one row, one-hot features and plain SGD at ``lr = alpha`` the gradient step is
+``w <- (1 - alpha) w + alpha y``: the tabular update.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from tensordict import TensorDict, TensorDictBase
+from torchrl.objectives import LossModule
+
+from deepmaxq.values.neural import NeuralValues
+
+
+class MaxQLoss(LossModule):
+    """MAXQ-Q's C, C~ and V regressions over a :class:`NeuralValues` store.
+
+    Input (``batch_size=[]``), either part optional:
+
+    * ``"q"`` (batch ``[B]``): ``start`` ``(B, 2)`` = (Q node, key row of s_k),
+      ``discount`` g_k, ``terminal``, ``pseudo_reward`` R~_i(s'), ``next_view`` (view of s');
+      optionally ``weight`` (row weights of the sum; default the mean); and, if a caller
+      computed them already (:meth:`value_estimate`), ``target_C`` y and ``target_Ct`` y~
+      -- otherwise they are computed here, under the target networks, and written there;
+    * ``"leaf"`` (batch ``[B']``): ``start`` ``(B', 2)`` = (primitive index, key row),
+      ``reward`` r.
+
+    Output: ``loss_C``, ``loss_Ct``, ``loss_V`` (scalars, 0 for a part the batch does not
+    have; their sum is what a step minimises), and for logging (no gradient) each row's loss,
+    ``q_row_loss`` (C + C~, unweighted) and ``leaf_row_loss``.
+
+    loss: ``"huber"`` (with ``delta``) or ``"mse"`` (``0.5 (pred - y)^2``). The trained
+    networks are registered as ``value_network`` (so ``parameters()`` are theirs); the
+    target networks are ``values.target`` (the same modules where there are none).
+    """
+
+    def __init__(self, values: NeuralValues, *, loss: str = "huber", delta: float = 1.0):
+        super().__init__()
+        if loss not in ("huber", "mse"):
+            raise ValueError(f"loss must be 'huber' or 'mse', got {loss!r}")
+        self.values = values
+        self.value_network = values.net
+        self.loss_function = loss
+        self.delta = float(delta)
+        self._zero = torch.zeros((), dtype=values.dtype)  # the loss of a part the batch does not have
+
+    def _elementwise(self, pred: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+        if self.loss_function == "mse":
+            return 0.5 * (pred - y) ** 2
+        return F.huber_loss(pred, y, reduction="none", delta=self.delta)
+
+    @torch.no_grad()
+    def value_estimate(self, q: TensorDictBase) -> TensorDictBase:
+        """Write the targets ``target_C`` (y) and ``target_Ct`` (y~) of the rows of ``q``
+        (module docstring) under the target networks; returns ``q``."""
+        v = self.values
+        ev = v.evaluate(q["next_view"], v.target)
+        node = v.q_node[q["start"][:, 0]].unsqueeze(1)
+        V1 = ev["V"].gather(1, node).squeeze(1)  # V(i, s') = V(a*, s') + C(i, s', a*)
+        Vt1 = ev["Vt"].gather(1, node).squeeze(1)  # max_a' [V(a', s') + C~(i, s', a')]
+        g, term = q["discount"], q["terminal"]
+        q.set("target_C", g * torch.where(term, torch.zeros_like(V1), V1))
+        q.set("target_Ct", g * torch.where(term, q["pseudo_reward"], Vt1))
+        return q
+
+    def forward(self, td: TensorDictBase) -> TensorDict:
+        """The losses of a batch (see the class docstring)."""
+        v = self.values
+        out = {"loss_C": self._zero, "loss_Ct": self._zero, "loss_V": self._zero}
+        keys = td.keys()
+        if "q" in keys:
+            q = td.get("q")
+            if "target_C" not in q.keys():
+                self.value_estimate(q)
+            qn, rows = q["start"][:, 0], q["start"][:, 1]
+            pred = v.q_values(rows, qn)
+            weight = q.get("weight", None)
+            lc = self._elementwise(pred[:, 0], q["target_C"])
+            out["loss_C"] = lc.mean() if weight is None else (lc * weight).sum()
+            row_loss = lc.detach()
+            if v.pseudo:  # C~ is learned only at the Q nodes of tasks with a pseudo-reward
+                has_ct = v.ct_col[qn] == 1
+                lct = torch.where(has_ct, self._elementwise(pred[:, 1], q["target_Ct"]), torch.zeros_like(lc))
+                out["loss_Ct"] = lct.mean() if weight is None else (lct * weight).sum()
+                row_loss = row_loss + lct.detach()
+            out["q_row_loss"] = row_loss
+        if "leaf" in keys:
+            leaf = td.get("leaf")
+            ll = self._elementwise(v.leaf_values(leaf["start"][:, 1], leaf["start"][:, 0]), leaf["reward"])
+            out["loss_V"] = ll.mean()
+            out["leaf_row_loss"] = ll.detach()
+        return TensorDict(out, batch_size=[])

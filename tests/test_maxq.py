@@ -10,9 +10,11 @@ import torch
 from taxi_util import (
     CORRIDOR_STATES,
     STARTS,
+    ck,
     corridor_hierarchy,
     corridor_model,
     cstate,
+    cx,
     make_maxq,
     non_optimal_starts,
     rollout,
@@ -613,3 +615,81 @@ def test_root_average_is_an_exponential_average_the_greedy_policy_reads():
     assert copy.values.avg == averaged.values.avg
     with pytest.raises(ValueError, match="root_average"):
         MaxQQ(h, root_average=0.0)
+
+
+# ============================================================================ value backend
+
+
+def test_the_stack_machine_hands_every_sample_to_its_backend():
+    """MaxQQ decides what is learned, its backend how: one leaf sample per training step with
+    the primitive's abstracted key and reward; one SMDP sample per child that ended, with the
+    visited states' keys newest first and their discounts gamma^1, gamma^2, ..., R~ where the
+    task ended and None where it goes on; ``after_observe`` once per training step. A backend
+    that records and passes everything on gives the tables of the default one."""
+    from deepmaxq.learners.maxq import TabularBackend
+    from deepmaxq.values.tabular import TabularValues
+
+    h = corridor_hierarchy(pseudo=-10.0)
+    gamma = 0.9
+
+    class Recording(TabularBackend):
+        def __init__(self):
+            super().__init__(TabularValues(h), alpha=0.5)
+            self.leaves, self.smdp, self.steps = [], [], 0
+
+        def leaf_sample(self, prim, key, reward):
+            self.leaves.append((prim, key, reward))
+            super().leaf_sample(prim, key, reward)
+
+        def smdp_sample(self, nid, slot, depth, visited, s1, ctx_end, pseudo):
+            visited = list(visited)
+            self.smdp.append((nid, slot, depth, visited, s1, pseudo))
+            super().smdp_sample(nid, slot, depth, visited, s1, ctx_end, pseudo)
+
+        def after_observe(self):
+            self.steps += 1
+
+    def make(**kw):
+        return MaxQQ(h, gamma=gamma, epsilon=EpsilonSchedule(1.0, 0.1, 50), rng=np.random.default_rng(4), **kw)
+
+    plain, rec = make(alpha=0.5), make(backend=Recording())
+    P = corridor_model(slip=0.2)
+    steps = train_on_model(plain, P, list(range(5)), 40, np.random.default_rng(1))
+    assert train_on_model(rec, P, list(range(5)), 40, np.random.default_rng(1)) == steps
+    b = rec.backend
+    assert plain.values.state_dict() == rec.values.state_dict()
+    assert len(b.leaves) == b.steps == steps
+    drop = h.by_name["Drop"].id
+    assert all(key in ((True, False) if prim == drop else ((),)) for prim, key, _ in b.leaves)  # the V abstractions
+    assert {r for _, _, r in b.leaves} <= {-1.0, -5.0, 10.0}
+    fetch, root = h.by_name["Fetch"].id, h.root
+    seen = set()
+    for nid, slot, depth, visited, s1, pseudo in b.smdp:
+        assert depth == h.depth[nid]
+        assert [g for _, g in visited] == pytest.approx([gamma ** (k + 1) for k in range(len(visited))])
+        if nid == fetch:
+            assert len(visited) == 1  # a primitive child: one state
+            ended = ck(s1) == 1
+            assert (pseudo is not None) == ended
+            if ended:
+                assert pseudo == (-10.0 if cx(s1) == 0 else 0.0)
+        seen.add((nid == root, pseudo is None, len(visited) > 1))
+    assert {(True, True, True), (False, False, False), (False, True, False)} <= seen
+    rec.training = False  # greedy: no samples
+    n = len(b.leaves)
+    rollout(rec, P, cstate(2, 0), cap=20, rng=np.random.default_rng(0))
+    assert len(b.leaves) == n and b.steps == steps
+
+
+def test_a_backend_owns_the_tabular_options():
+    from deepmaxq.learners.maxq import TabularBackend
+    from deepmaxq.values.tabular import TabularValues
+
+    h = corridor_hierarchy()
+    with pytest.raises(ValueError, match="backend"):
+        MaxQQ(h, alpha=0.5, backend=TabularBackend(TabularValues(h)))
+    agent = MaxQQ(h, backend=TabularBackend(TabularValues(h), alpha=0.5, leaf_alpha="mean"))
+    assert agent.alpha == 0.5 and agent.backend.leaf_alpha == "mean"
+    agent.alpha = 0.1  # a schedule sets the backend's rate
+    assert agent.backend.alpha == 0.1
+    assert agent.metrics() == {}

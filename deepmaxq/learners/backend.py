@@ -98,6 +98,8 @@ class ValueBackend(ABC):
 
     def bind(self, keys: StateKeys) -> None:
         """Called once by the stack machine that holds this backend."""
+        if getattr(self, "keys", None) is not None:
+            raise ValueError("this value backend serves a learner already: give each learner its own")
         self.keys = keys
 
     @abstractmethod

@@ -28,9 +28,10 @@ s', R~_i(s') or None)`` for a child that ended -- goes to the **value backend** 
 * :class:`TabularBackend` (below) applies each sample to dict tables at once: the
   equations exactly as written, the reference every other mode is checked against;
 * :class:`~deepmaxq.learners.neural_maxq.NeuralBackend` puts it in TorchRL replay and
-  regresses per-Q-node networks on the same targets (a batch of one, applied at once, is
-  the tabular update again: ``tests/test_neural_equivalence.py``), for state spaces no
-  table covers.
+  regresses per-Q-node networks on the same brackets as targets
+  (:class:`~deepmaxq.learners.maxq_loss.MaxQLoss`), for state spaces no table covers; a
+  batch of one, applied at once, is the tabular update again
+  (``tests/test_neural_equivalence.py``).
 """
 
 from __future__ import annotations

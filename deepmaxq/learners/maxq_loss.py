@@ -1,17 +1,13 @@
 """The neural MAXQ-Q loss: the tabular update of :mod:`deepmaxq.learners.maxq` as a regression,
 in the shape of a TorchRL ``LossModule`` (``forward(td) -> TensorDict(loss_*=...)``).
 
-For a batch of completed child executions of task i (one row per visited state s_k, Q node
-(i, a), discount g_k, end state s' as its graph view):
-
-    a*  = argmax_a' [V(a', s') + C~(i, s', a')]
-    y   = g * (0        if terminal else V(a*, s') + C (i, s', a*))
-    y~  = g * (R~_i(s') if terminal else V(a*, s') + C~(i, s', a*))
-
-(R~ is 0 where the episode itself ended: an absorbing state), with V of a composite child
-evaluated through the graph for the whole batch at once (``NeuralValues.evaluate``) under
-the target networks; and for a batch of primitive steps (a, s, r): the target of V(a, s)
-is r. Then
+For a batch of completed child executions (one row per visited state s_k: Q node (i, a),
+discount g_k, end state s' as its graph view) the targets are the brackets of the SMDP
+update written in :mod:`deepmaxq.learners.maxq`, times g_k: ``y`` for C and ``y~`` for C~
+(``0`` and ``R~_i(s')`` where task i ended in s'; R~ is 0 where the episode itself ended),
+with a* and the V of composite children evaluated through the graph for the whole batch at
+once (``NeuralValues.evaluate``) under the target networks. The target of V(a, s) is r.
+Then
 
     loss_C  = sum_rows w l(C (i, s_k, a), y)
     loss_Ct = sum_rows w l(C~(i, s_k, a), y~)   (Q nodes of tasks with a pseudo-reward only)
@@ -21,8 +17,8 @@ with ``l`` Huber or ``0.5 (pred - y)^2`` and row weights ``w``: the batch's ``we
 TorchRL losses take importance weights, or ``1 / B`` (the mean). The neural backend's
 batched step concatenates one minibatch per task and weighs each row 1 / its minibatch's
 size, so that each task's loss is the mean over its own rows. With ``l = 0.5 (pred -
-y)^2``, one row, one-hot features and plain SGD at ``lr = alpha`` the gradient step is
-``w <- (1 - alpha) w + alpha y``: the tabular update.
+y)^2``, one row, one-hot features (the row's C is one weight) and plain SGD at
+``lr = alpha`` the gradient step is ``C <- (1 - alpha) C + alpha y``: the tabular update.
 """
 
 from __future__ import annotations

@@ -1,38 +1,33 @@
-"""Neural MAXQ-Q: the tabular stack machine of :mod:`deepmaxq.learners.maxq` with C, C~ and V
-held by per-Q-node MLPs (:mod:`deepmaxq.values.neural`) and learned from TorchRL replay buffers.
+"""Neural MAXQ-Q: the stack machine of :mod:`deepmaxq.learners.maxq` with a
+:class:`NeuralBackend` -- C, C~ and V held by per-Q-node MLPs (:mod:`deepmaxq.values.neural`),
+learned from TorchRL replay buffers through :class:`~deepmaxq.learners.maxq_loss.MaxQLoss`.
 
-Acting is unchanged (``act`` / ``observe`` / epsilon per node come from :class:`MaxQQ`);
-what changes is where the values come from and how the SMDP updates are applied:
+Acting, exploration, termination, pseudo-rewards, all-states updating and joint contexts
+are the machine's (:class:`~deepmaxq.learners.maxq.MaxQQ`), the same code as the tabular
+mode's. What the backend does with the samples the machine hands it:
 
-* every primitive step pushes ``(a, key(s), r)`` to the primitive replay buffer; the target
-  of ``V(a, s)`` is ``r``;
-* every completed child execution of task i pushes, for each state ``s_k`` the child
-  visited (all-states updating) ``(Q node (i, a), key(s_k), g_k, terminal, R~_i(s'),
-  view(s'))`` to task i's ``TensorDictReplayBuffer``. ``g_k`` is the product of the
-  per-step discounts from ``s_k`` to ``s'`` (``gamma^N``, or ``exp(-beta tau)`` in
-  continuous time); ``view(s')`` is the graph view of the end state (the key rows of every
-  Q node reachable from i, with the joint context at the end, see
-  :mod:`deepmaxq.values.neural`). At joint levels the key of ``s_k`` is ``(key, context at
-  s_k)`` and the view of ``s'`` is built with the context at the end, so both contexts
-  travel with the sample as interned key rows (``values.q_bank.keys[row]`` decodes them);
-* a gradient step samples a minibatch from every task's buffer and computes the targets
-  with the target networks, exactly the tabular equations::
+* every primitive step ``(a, key(s), r)`` goes to the primitive replay buffer (the target
+  of ``V(a, s)`` is ``r``);
+* every completed child execution of task i gives, for each state ``s_k`` the child
+  visited, ``(Q node (i, a), key(s_k), g_k, terminal, R~_i(s'), view(s'))`` in task i's
+  ``TensorDictReplayBuffer``. ``g_k`` is the product of the per-step discounts from
+  ``s_k`` to ``s'`` (``gamma^N``, or ``exp(-beta tau)`` in continuous time); ``view(s')``
+  is the graph view of the end state (the key rows of every Q node reachable from i, with
+  the joint context at the end, see :mod:`deepmaxq.values.neural`). At joint levels the key
+  of ``s_k`` is ``(key, context at s_k)`` and the view of ``s'`` is built with the context
+  at the end, so both contexts travel with the sample as interned key rows
+  (``values.q_bank.keys[row]`` decodes them);
+* a training step samples a minibatch from every task's buffer and the primitive buffer
+  and takes one optimiser step on ``loss_C + loss_Ct + loss_V`` of :class:`MaxQLoss`,
+  whose targets are the tabular equations under the target networks.
 
-      a*  = argmax_a' [V(a', s') + C~(i, s', a')]
-      y   = g * (0                      if terminal else V(a*, s') + C (i, s', a*))
-      y~  = g * (R~_i(s')               if terminal else V(a*, s') + C~(i, s', a*))
-
-  (R~ is 0 where the episode itself ended: an absorbing state, ``MaxQQ._terminal_pseudo``),
-
-  where ``V(a', s')`` of a composite child is evaluated through the graph for the whole
-  minibatch at once (``NeuralValues.evaluate``), then regresses ``C(i, s_k, a)`` on ``y``
-  (and ``C~`` on ``y~`` where i has a pseudo-reward) with Huber or MSE loss.
-
-With ``replay=False`` each transition is used once, in order, at the moment the tabular
-learner would update (batch size 1, online networks as targets): with one-hot features of
-the full abstracted key, bias-free linear layers initialised to the tabular init and plain
-SGD with ``lr = alpha``, the loss ``0.5 (y - w)^2`` gives ``w <- (1 - alpha) w + alpha y``
-and the learner reproduces the tabular MAXQ-Q values (``tests/test_neural_equivalence.py``).
+With ``replay=False`` each sample is used once, at the moment the tabular learner would
+apply it, as a batch of one through the same loss (the targets of one child execution are
+computed once, before any of its rows is applied, as in the tabular update): with one-hot
+features of the full abstracted key, bias-free linear layers initialised to the tabular
+init and plain SGD with ``lr = alpha``, the loss ``0.5 (y - w)^2`` gives
+``w <- (1 - alpha) w + alpha y`` and the learner reproduces the tabular MAXQ-Q values
+(``tests/test_neural_equivalence.py``).
 """
 
 from __future__ import annotations
@@ -44,13 +39,14 @@ from typing import Any, Callable, Hashable, Mapping
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 from tensordict import TensorDict
 from torchrl.data import LazyTensorStorage, RandomSampler, TensorDictReplayBuffer
 
 from deepmaxq.errors import ConfigError, HierarchyError
 from deepmaxq.hierarchy import Hierarchy
-from deepmaxq.learners.maxq import EpsilonSchedule, Frame, MaxQQ
+from deepmaxq.learners.backend import StateKeys, ValueBackend
+from deepmaxq.learners.maxq import EpsilonSchedule, MaxQQ
+from deepmaxq.learners.maxq_loss import MaxQLoss
 from deepmaxq.learners.neural_config import NeuralConfig, neural_config
 from deepmaxq.values.features import Encoder, FeatureMap, factored_one_hot
 from deepmaxq.values.neural import NeuralValues
@@ -58,52 +54,33 @@ from deepmaxq.values.neural import NeuralValues
 logging.getLogger("torchrl").setLevel(logging.WARNING)  # LazyTensorStorage logs every init at INFO
 
 _DTYPES = {"float32": torch.float32, "float64": torch.float64}  # NeuralConfig.dtype -> torch
+_Q_KEYS = ("start", "discount", "terminal", "pseudo_reward", "next_view")
+_LEAF_KEYS = ("start", "reward")
 
 
-def _loss(cfg: NeuralConfig, pred: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
-    if cfg.loss == "mse":
-        return 0.5 * (pred - y) ** 2
-    return F.huber_loss(pred, y, reduction="none", delta=cfg.huber_delta)
+class NeuralBackend(ValueBackend):
+    """The neural value backend (see the module docstring).
 
-
-class NeuralMaxQ(MaxQQ):
-    """MAXQ-Q with neural value functions (see the module docstring).
-
-    Parameters (beyond :class:`MaxQQ`'s)
-    ----------
-    features: encoders of every Q node's and primitive's key (:mod:`deepmaxq.values.features`).
-    config: :class:`NeuralConfig`.
-    seed: seeds the learner's ``torch.Generator`` (initial weights and replay sampling).
-
-    ``alpha`` is used only where ``config.lr`` is None. ``rng`` drives exploration, as in
-    the tabular learner; with the same rng and equal values the two make the same choices.
+    hierarchy: the task graph; features: encoders of every Q node's and primitive's key
+    (:mod:`deepmaxq.values.features`); config: :class:`NeuralConfig`; alpha: the learning
+    rate where ``config.lr`` is None; seed: seeds the backend's ``torch.Generator``
+    (initial weights and replay sampling).
     """
 
-    def __init__(
-        self,
-        hierarchy: Hierarchy,
-        *,
-        features: FeatureMap,
-        config: NeuralConfig | None = None,
-        alpha: float = 0.25,
-        gamma: float = 1.0,
-        epsilon: EpsilonSchedule | None = None,
-        rng: np.random.Generator | None = None,
-        seed: int = 0,
-        joint_levels: int = 0,
-        context: Callable[[int], Hashable] | None = None,
-        cache_keys: bool = True,
-    ):
+    def __init__(self, hierarchy: Hierarchy, features: FeatureMap, config: NeuralConfig | None = None, *,
+                 alpha: float = 0.25, seed: int = 0):
         cfg = config or NeuralConfig()
         cfg.validate()
         self.cfg = cfg
         if cfg.num_threads is not None and torch.get_num_threads() != cfg.num_threads:
             torch.set_num_threads(cfg.num_threads)
+        self.h = hierarchy
+        self.nodes = hierarchy.nodes
+        self.alpha = float(alpha)
         self.seed = int(seed)
         self.generator = torch.Generator().manual_seed(self.seed)
         self.dtype = _DTYPES[cfg.dtype]
-        use_target = cfg.replay and cfg.target_every > 0
-        values = NeuralValues(
+        self.values = v = NeuralValues(
             hierarchy,
             features,
             hidden=cfg.hidden,
@@ -113,26 +90,13 @@ class NeuralMaxQ(MaxQQ):
             output_init=cfg.output_init,
             dtype=self.dtype,
             batched=cfg.batched,
-            target=use_target,
+            target=cfg.replay and cfg.target_every > 0,
             generator=self.generator,
         )
-        super().__init__(
-            hierarchy,
-            alpha=alpha,
-            gamma=gamma,
-            epsilon=epsilon,
-            rng=rng,
-            init=values.init,
-            joint_levels=joint_levels,
-            context=context,
-            cache_keys=cache_keys,
-            values=values,  # type: ignore[arg-type]
-        )
-        self._check_joint_depths()
-        v = self.values
-        self._qslots = {nid: [v.qidx[(nid, s.index)] for s in self.nodes[nid].slots] for nid in range(len(self.nodes))}
+        self.loss = MaxQLoss(v, loss=cfg.loss, delta=cfg.huber_delta)
+        self._qslots = {n.id: [v.qidx[(n.id, s.index)] for s in n.slots] for n in hierarchy.composites}
         lr = self._lr = self.alpha if cfg.lr is None else cfg.lr
-        params = list(v.net.parameters())
+        params = list(self.loss.parameters())
         if cfg.optimizer == "sgd":
             self.optimizer = torch.optim.SGD(params, lr=lr)
         else:  # the fused kernel is ~3x faster than the per-tensor loop on CPU
@@ -145,13 +109,14 @@ class NeuralMaxQ(MaxQQ):
         self._pending_leaf: list = []  # samples not yet in the buffers (flush_replay)
         self._pending_q: dict[int, list] = {nid: [] for nid in self.buffers}
         # counters
-        self.steps = 0  # primitive steps observed while training
+        self.steps = 0  # primitive steps observed while training (with replay)
         self.grad_steps = 0
         self.samples_used = 0  # transitions consumed by gradient steps
         self.train_time = 0.0
         self.version = 0  # bumped on every parameter change (invalidates the value caches)
-        self._last_loss: dict[str, float] = {}
-        self._loss_acc: tuple | None = None  # (per-task losses, per-primitive losses) of the last step
+        # for metrics(): the last (batch, MaxQLoss output) holding samples of each task (by node
+        # id) and of the primitives (-1: the last replayed batch; online: by primitive)
+        self._recent: dict[int, tuple[TensorDict, TensorDict]] = {}
         self._views: dict = {}
         self._ev_cache: dict = {}
         self._ev_version = -1
@@ -164,10 +129,12 @@ class NeuralMaxQ(MaxQQ):
             generator=self.generator,
         )
 
-    def _check_joint_depths(self) -> None:
+    def bind(self, keys: StateKeys) -> None:
         """A composite at a joint depth must have one depth only (its key carries
         ``context[depth]``, and its MLP's input width depends on being joint)."""
-        if self.joint_levels == 0:
+        super().bind(keys)
+        self.cache_keys = keys.cache
+        if keys.joint_levels == 0:
             return
         depths: dict[int, set] = {self.h.root: {0}}
         for node in reversed(self.h.topological()):  # parents first
@@ -175,17 +142,17 @@ class NeuralMaxQ(MaxQQ):
                 for c in self.h.slot_nodes(slot):
                     depths.setdefault(c, set()).update(d + 1 for d in depths.get(node.id, ()))
         for nid, ds in depths.items():
-            if not self.nodes[nid].primitive and min(ds) < self.joint_levels and len(ds) > 1:
+            if not self.nodes[nid].primitive and min(ds) < keys.joint_levels and len(ds) > 1:
                 raise HierarchyError(
                     f"task {self.nodes[nid].name!r} is reachable at depths {sorted(ds)}; a joint-level task "
-                    f"(depth < {self.joint_levels}) must have a single depth in the neural learner"
+                    f"(depth < {keys.joint_levels}) must have a single depth in the neural learner"
                 )
 
     # ================================================================= graph views
     def _view(self, s, ctx: tuple, nid: int, depth: int) -> tuple[np.ndarray, set]:
         """The graph view of ``s`` covering every node reachable from ``nid`` (at stack depth
         ``depth``) through children that may start in ``s`` -- the nodes the tabular
-        ``_evaluate(nid, s)`` would visit, and the set of nodes it covers. Memoised per
+        ``evaluate(nid, s)`` would visit, and the set of nodes it covers. Memoised per
         (state, context) with ``cache_keys``; a later request extends the same view."""
         entry = self._views.get((s, ctx)) if self.cache_keys else None
         if entry is None:
@@ -206,7 +173,7 @@ class NeuralMaxQ(MaxQQ):
 
     def _fill_view(self, arr: np.ndarray, done: set, s, ctx: tuple, nid: int, depth: int) -> None:
         """Write into ``arr`` the rows of every node reachable from ``nid`` not in ``done``."""
-        v = self.values
+        v, keys = self.values, self.keys
         Q, nodes = v.Q, self.nodes
         todo = [(nid, depth)]
         while todo:
@@ -216,11 +183,11 @@ class NeuralMaxQ(MaxQQ):
             done.add(n)
             if nodes[n].primitive:
                 p = v.pidx[n]
-                arr[2 * Q + p] = v.leaf_bank.row(p, self._leaf_key(n, s))
+                arr[2 * Q + p] = v.leaf_bank.row(p, keys.leaf(n, s))
                 continue
-            for slot, child, key in self._info(n, s):
+            for slot, child, key in keys.children(n, s):
                 q = v.qidx[(n, slot)]
-                arr[q] = v.q_bank.row(q, self._qkey(key, d, ctx, child))
+                arr[q] = v.q_bank.row(q, keys.qkey(key, d, ctx, child))
                 arr[Q + q] = child
                 todo.append((child, d + 1))
 
@@ -241,13 +208,13 @@ class NeuralMaxQ(MaxQQ):
             self._ev_cache[(s, ctx)] = (len(covered), ev)
         return view, ev
 
-    # ================================================================= values (overrides)
-    def _evaluate(self, nid: int, s, depth: int, ctx) -> float:
+    # ================================================================= greedy reads
+    def evaluate(self, nid: int, s, depth: int, ctx, average: bool = False) -> float:
         """V(i, s) through the graph, batched (see ``NeuralValues.evaluate``)."""
         _, ev = self._evaluation(s, ctx, nid, depth)
         return ev["V"][nid]
 
-    def _greedy(self, nid: int, s, depth: int, ctx):
+    def greedy(self, nid: int, s, depth: int, ctx, average: bool = False):
         """argmax_j [V(j,s) + C~(i,s,j)] -> (slot, child, key, V(j,s), C(i,s,j)) or None."""
         view, ev = self._evaluation(s, ctx, nid, depth)
         j = ev["best"][nid]
@@ -256,19 +223,49 @@ class NeuralMaxQ(MaxQQ):
         v = self.values
         q = v.qidx[(nid, j)]
         child = int(view[v.Q + q])
-        key = next(k for sl, _, k in self._info(nid, s) if sl == j)
-        return j, child, self._qkey(key, depth, ctx, child), ev["V"][child], ev["C"][q]
+        key = next(k for sl, _, k in self.keys.children(nid, s) if sl == j)
+        return j, child, self.keys.qkey(key, depth, ctx, child), ev["V"][child], ev["C"][q]
 
-    # ================================================================= transitions
-    def _update_leaf(self, prim: int, s, reward: float) -> None:
+    # ================================================================= samples
+    def leaf_sample(self, prim: int, key, reward: float) -> None:
         """Primitive a ran in s with reward r: a sample for V(a, s) <- r."""
         v = self.values
         p = v.pidx[prim]
-        item = (p, v.leaf_bank.row(p, self._leaf_key(prim, s)), float(reward))
+        item = (p, v.leaf_bank.row(p, key), float(reward))
         if self.cfg.replay:
             self._pending_leaf.append(item)
         else:
-            self._learn_online_leaf(self._leaf_td([item]))
+            self._learn(TensorDict(leaf=self._leaf_td([item]), batch_size=[]), (prim,))
+
+    def smdp_sample(self, nid: int, slot: int, depth: int, visited, s1, ctx_end, pseudo: float | None) -> None:
+        """One replay row per visited state (its own discount; with ``all_states=False`` the
+        start state only), all sharing the view of s1 the targets bootstrap from (the zero
+        view where task nid ended in s1)."""
+        v = self.values
+        if not self.cfg.all_states:
+            visited = list(visited)[-1:]
+        done = pseudo is not None
+        if done:
+            view1 = np.zeros(v.W, dtype=np.int32)
+        else:
+            view1 = self._own_view(s1, ctx_end, nid, depth)
+            if not view1[self._qslots[nid]].any():  # nothing can run in s1 under this task
+                return
+            pseudo = 0.0
+        rows, gs = [], []
+        q = v.qidx[(nid, slot)]
+        for key, g in visited:
+            rows.append(v.q_bank.row(q, key))
+            gs.append(g)
+        item = (q, rows, gs, done, float(pseudo), view1)
+        if self.cfg.replay:
+            self._pending_q[nid].append(item)
+            return
+        # online: the rows of this execution one at a time, their common targets computed once
+        # before any of them is applied (as in the tabular update)
+        td = self.loss.value_estimate(self._q_td([item]))
+        for b in range(td.shape[0]):
+            self._learn(TensorDict(q=td[b : b + 1], batch_size=[]), (nid,))
 
     def _leaf_td(self, items: list) -> TensorDict:
         return TensorDict(
@@ -306,109 +303,68 @@ class NeuralMaxQ(MaxQQ):
                 self.buffers[nid].extend(self._q_td(items))
         self._pending_q = {nid: [] for nid in self.buffers}
 
-    def _visited(self, frame: Frame, depth: int):
-        """As :meth:`MaxQQ._visited`; with ``all_states=False`` only the start state."""
-        visited = super()._visited(frame, depth)
-        return visited if self.cfg.all_states else list(visited)[-1:]
-
-    def _apply_sample(self, nid: int, slot: int, depth: int, visited, s1, ctx_end, pseudo: float | None) -> None:
-        """One replay transition per visited state (its own discount), all sharing the view
-        of s1 the targets bootstrap from (the zero view where task nid ended in s1)."""
-        v = self.values
-        done = pseudo is not None
-        if done:
-            view1 = np.zeros(v.W, dtype=np.int32)
-        else:
-            view1 = self._own_view(s1, ctx_end, nid, depth)
-            if not view1[self._qslots[nid]].any():  # nothing can run in s1 under this task
-                return
-            pseudo = 0.0
-        rows, gs = [], []
-        q = v.qidx[(nid, slot)]
-        for key, g in visited:
-            rows.append(v.q_bank.row(q, key))
-            gs.append(g)
-        item = (q, rows, gs, done, float(pseudo), view1)
-        if self.cfg.replay:
-            self._pending_q[nid].append(item)
-        else:
-            self._learn_online(self._q_td([item]))
-
-    # ================================================================= targets and losses
-    def _targets(self, td: TensorDict, net) -> tuple[torch.Tensor, torch.Tensor]:
-        """(y, y~) for a batch of completed child executions (module docstring)."""
-        v = self.values
-        ev = v.evaluate(td["next_view"], net)
-        node = v.q_node[td["start"][:, 0]].unsqueeze(1)
-        V1 = ev["V"].gather(1, node).squeeze(1)
-        Vt1 = ev["Vt"].gather(1, node).squeeze(1)
-        g, term = td["discount"], td["terminal"]
-        y = g * torch.where(term, torch.zeros_like(V1), V1)
-        yt = g * torch.where(term, td["pseudo_reward"], Vt1)
-        return y, yt
-
-    def _q_loss(self, td: TensorDict, y: torch.Tensor, yt: torch.Tensor) -> torch.Tensor:
-        """Per-sample loss of C (and C~ where the task has a pseudo-reward)."""
-        v = self.values
-        q, rows = td["start"][:, 0], td["start"][:, 1]
-        pred = v.q_values(rows, q)
-        loss = _loss(self.cfg, pred[:, 0], y)
-        if v.pseudo:  # C~ is learned only at the Q nodes of tasks with a pseudo-reward
-            has_ct = v.ct_col[q] == 1
-            loss = loss + torch.where(has_ct, _loss(self.cfg, pred[:, 1], yt), torch.zeros_like(loss))
-        return loss
-
-    def _leaf_loss(self, td: TensorDict) -> torch.Tensor:
-        pred = self.values.leaf_values(td["start"][:, 1], td["start"][:, 0])
-        return _loss(self.cfg, pred, td["reward"])
-
-    def _step(self, loss: torch.Tensor) -> None:
+    # ================================================================= learning
+    def _learn(self, td: TensorDict, holds: tuple) -> None:
+        """The one update: MaxQLoss on ``td``, one optimiser step on ``loss_C + loss_Ct + loss_V``.
+        ``holds``: the tasks (node ids) and primitives (node ids; -1: any) ``td`` has samples of."""
+        out = self.loss(td)
         self.optimizer.zero_grad(set_to_none=True)
-        loss.backward()
+        (out["loss_C"] + out["loss_Ct"] + out["loss_V"]).backward()
         if self.cfg.max_grad_norm is not None:
             self.values.net.q.clip_grad_norm_(self.cfg.max_grad_norm)
             self.values.net.leaf.clip_grad_norm_(self.cfg.max_grad_norm)
         self.optimizer.step()
         self.version += 1
+        for key in holds:
+            self._recent[key] = (td, out)
 
-    # ================================================================= online (no replay)
-    def _learn_online_leaf(self, td: TensorDict) -> None:
-        loss = self._leaf_loss(td).sum()
-        self._step(loss)
-        self._last_loss[self.nodes[self.values.prims[int(td["start"][0, 0])]].name] = float(loss.detach())
-
-    def _learn_online(self, td: TensorDict) -> None:
-        """The samples of one completed execution, in order, batch size 1. Their common
-        target is computed once before any of them is applied, as in the tabular update."""
-        with torch.no_grad():
-            y, yt = self._targets(td, self.values.net)
-        name = self.nodes[int(self.values.q_node[td["start"][0, 0]])].name
-        for b in range(td.shape[0]):
-            loss = self._q_loss(td[b : b + 1], y[b : b + 1], yt[b : b + 1]).sum()
-            self._step(loss)
-            self._last_loss[name] = float(loss.detach())
-
-    # ================================================================= replay training
-    def observe(self, reward, obs, terminated, truncated=False, *, discount=None, events=frozenset()) -> None:
-        super().observe(reward, obs, terminated, truncated, discount=discount, events=events)
-        if not (self.training and self.cfg.replay):
+    def after_observe(self) -> None:
+        """Train on schedule (replay only): ``updates_per_step`` steps every ``train_every``
+        primitive steps from ``learning_starts`` on."""
+        if not self.cfg.replay:
             return
         self.steps += 1
         if self.steps >= self.cfg.learning_starts and self.steps % self.cfg.train_every == 0:
             for _ in range(self.cfg.updates_per_step):
                 self.train_step()
 
+    def _sample(self, buffers: list[TensorDictReplayBuffer], keys, weight: bool = False) -> TensorDict:
+        """A minibatch from each of ``buffers``, concatenated (in this order: the draws).
+        ``weight``: each row weighs 1 / its minibatch's size in the loss (``MaxQLoss``), so each
+        buffer's loss is the mean over its own minibatch."""
+        parts = [buf.sample(self.cfg.batch_size) for buf in buffers]
+        sizes = [p.shape[0] for p in parts]
+        self.samples_used += sum(sizes)
+        batch = {k: torch.cat([p[k] for p in parts]) for k in keys}
+        if weight:
+            sizes_t = torch.tensor(sizes)
+            batch["weight"] = (1.0 / sizes_t.to(self.dtype)).repeat_interleave(sizes_t)
+        return TensorDict(batch, batch_size=[sum(sizes)])
+
     def train_step(self) -> None:
-        """One gradient step on a minibatch from every non-empty buffer."""
+        """One training step on a minibatch from every non-empty buffer: with ``batched``,
+        every task's and the primitives' minibatches in one loss and one optimiser step (one
+        graph evaluation for all targets, one pass over the stacked networks); otherwise one
+        loss and step per task, then one for the primitives (the same updates where there
+        are target networks: the tasks' parameters are disjoint)."""
         t0 = time.perf_counter()
         self.flush_replay()
         ready = [(nid, b) for nid, b in self.buffers.items() if len(b) > 0]
-        if not ready and len(self.leaf_buffer) == 0:
+        leaf = len(self.leaf_buffer) > 0
+        if not ready and not leaf:
             return
         if self.cfg.batched:
-            self._train_batched(ready)
+            parts = {}
+            if ready:
+                parts["q"] = self._sample([b for _, b in ready], _Q_KEYS, weight=True)
+            if leaf:
+                parts["leaf"] = self._sample([self.leaf_buffer], _LEAF_KEYS)
+            self._learn(TensorDict(parts, batch_size=[]), (*(nid for nid, _ in ready), *((-1,) if leaf else ())))
         else:
-            self._train_loop(ready)
+            for nid, b in ready:
+                self._learn(TensorDict(q=self._sample([b], _Q_KEYS), batch_size=[]), (nid,))
+            if leaf:
+                self._learn(TensorDict(leaf=self._sample([self.leaf_buffer], _LEAF_KEYS), batch_size=[]), (-1,))
         self.grad_steps += 1
         if self.cfg.target_every and self.grad_steps % self.cfg.target_every == 0:
             self.values.update_target(self.cfg.tau)
@@ -418,93 +374,29 @@ class NeuralMaxQ(MaxQQ):
                 group["lr"] = self._lr + frac * (self.cfg.lr_end - self._lr)
         self.train_time += time.perf_counter() - t0
 
-    def _sample(self, buf: TensorDictReplayBuffer, keys) -> dict[str, torch.Tensor]:
-        td = buf.sample(self.cfg.batch_size)
-        return {k: td[k] for k in keys}
-
-    _Q_KEYS = ("start", "discount", "terminal", "pseudo_reward", "next_view")
-
-    def _train_batched(self, ready) -> None:
-        """Every task's minibatch concatenated: one graph evaluation for all targets, one
-        forward / backward / optimiser step over the stacked networks. Each task's loss is
-        the mean over its own minibatch."""
-        v = self.values
-        loss = torch.zeros((), dtype=self.dtype)
-        node_loss = None
-        if ready:
-            parts = [self._sample(b, self._Q_KEYS) for _, b in ready]
-            td = TensorDict({k: torch.cat([p[k] for p in parts]) for k in self._Q_KEYS}, batch_size=[])
-            sizes = torch.tensor([p["start"].shape[0] for p in parts])
-            w = (1.0 / sizes.to(self.dtype)).repeat_interleave(sizes)
-            with torch.no_grad():
-                y, yt = self._targets(td, v.target)
-            lq = self._q_loss(td, y, yt)
-            loss = loss + (lq * w).sum()
-            node_loss = (torch.tensor([nid for nid, _ in ready]), (lq.detach() * w).split(sizes.tolist()))
-            self.samples_used += int(sizes.sum())
-        leaf_loss = None
-        if len(self.leaf_buffer) > 0:
-            lt = self._sample(self.leaf_buffer, ("start", "reward"))
-            ll = self._leaf_loss(lt)
-            loss = loss + ll.mean()
-            leaf_loss = (lt["start"][:, 0], ll.detach())
-            self.samples_used += ll.shape[0]
-        self._step(loss)
-        self._loss_acc = (node_loss, leaf_loss)
-
-    def _train_loop(self, ready) -> None:
-        """The per-node loop: each task sampled, evaluated and stepped on its own."""
-        v = self.values
-        per_node = []
-        for nid, b in ready:
-            td = TensorDict(self._sample(b, self._Q_KEYS), batch_size=[])
-            with torch.no_grad():
-                y, yt = self._targets(td, v.target)
-            lq = self._q_loss(td, y, yt).mean()
-            self._step(lq)
-            per_node.append(lq.detach())
-            self.samples_used += td["start"].shape[0]
-        node_loss = (torch.tensor([nid for nid, _ in ready]), [l.unsqueeze(0) for l in per_node]) if ready else None
-        leaf_loss = None
-        if len(self.leaf_buffer) > 0:
-            lt = self._sample(self.leaf_buffer, ("start", "reward"))
-            ll = self._leaf_loss(lt)
-            self._step(ll.mean())
-            leaf_loss = (lt["start"][:, 0], ll.detach())
-            self.samples_used += ll.shape[0]
-        self._loss_acc = (node_loss, leaf_loss)
-
     # ================================================================= metrics
     def metrics(self) -> dict[str, float]:
-        """Scalars for the run loop, under stable tags:
-
-        ``losses/<node>`` (last minibatch loss of each composite task's C/C~ and of each
-        primitive's V), ``charts/replay_size/<node>`` (``charts/replay_size/primitives``),
-        ``charts/epsilon/<node>``, ``charts/grad_steps``, ``charts/updates_per_s`` (gradient
-        steps per second of training time), ``charts/samples_per_s`` (replayed transitions
-        per second of training time), ``charts/primitive_steps``.
-        """
+        """``losses/<node>``, ``charts/replay_size/...``, ``charts/grad_steps``,
+        ``charts/primitive_steps``, ``charts/updates_per_s``, ``charts/samples_per_s``
+        (see :meth:`NeuralMaxQ.metrics`)."""
         out: dict[str, float] = {}
         self.flush_replay()  # replay sizes count every sample seen
-        if self._loss_acc is not None:
-            node_loss, leaf_loss = self._loss_acc
-            if node_loss is not None:
-                for nid, l in zip(node_loss[0].tolist(), node_loss[1]):
-                    out[f"losses/{self.nodes[nid].name}"] = float(l.sum())
-            if leaf_loss is not None:
-                p, l = leaf_loss
-                sums = torch.zeros(self.values.P, dtype=l.dtype).index_add_(0, p, l)
-                cnt = torch.zeros(self.values.P, dtype=l.dtype).index_add_(0, p, torch.ones_like(l))
-                for i in torch.nonzero(cnt).squeeze(1).tolist():
-                    out[f"losses/{self.nodes[self.values.prims[i]].name}"] = float(sums[i] / cnt[i])
-        for name, l in self._last_loss.items():
-            out[f"losses/{name}"] = l
+        v = self.values
+        for td, loss in {id(r[1]): r for r in self._recent.values()}.values():  # each batch once
+            parts = []  # (node of each row, row losses): each node's loss is the mean over its rows
+            if "q_row_loss" in loss.keys():
+                parts.append((v.q_node[td["q", "start"][:, 0]], loss["q_row_loss"]))
+            if "leaf_row_loss" in loss.keys():
+                parts.append((v.prim_ids[td["leaf", "start"][:, 0]], loss["leaf_row_loss"]))
+            for node, rows in parts:
+                sums = torch.zeros(v.N, dtype=rows.dtype).index_add_(0, node, rows)
+                count = torch.bincount(node, minlength=v.N)
+                for n in count.nonzero().squeeze(1).tolist():
+                    out[f"losses/{self.nodes[n].name}"] = float(sums[n] / count[n])
         for nid, b in self.buffers.items():
             out[f"charts/replay_size/{self.nodes[nid].name}"] = float(len(b))
         if self.cfg.replay:
             out["charts/replay_size/primitives"] = float(len(self.leaf_buffer))
-        for n in self.h.composites:
-            out[f"charts/epsilon/{n.name}"] = float(self.epsilon(self.decisions[n.id]))
         out["charts/grad_steps"] = float(self.grad_steps)
         out["charts/primitive_steps"] = float(self.steps)
         out["charts/updates_per_s"] = self.grad_steps / self.train_time if self.train_time > 0 else 0.0
@@ -513,27 +405,23 @@ class NeuralMaxQ(MaxQQ):
 
     # ================================================================= checkpoints
     def state_dict(self) -> dict:
-        """Everything a resumed run needs to continue as if not stopped: networks, target
-        networks, interned keys, optimiser, replay contents (storage + writer cursor),
-        counters, the torch generator and the exploration rng -- tensors and plain Python
-        only, for ``torch.load(weights_only=True)``. The episode in progress is not kept
-        (checkpoint between episodes, as for the tabular learner)."""
-
+        """Networks, target networks, interned keys, optimiser, replay contents (storage +
+        writer cursor), counters and the torch generator -- tensors and plain Python only,
+        for ``torch.load(weights_only=True)``."""
         self.flush_replay()
 
         def rb_state(b: TensorDictReplayBuffer) -> dict:
             sd = b.state_dict()
-            sd["_rng"] = None  # the learner's generator is saved once, below
+            sd["_rng"] = None  # the backend's generator is saved once, below
             return sd
 
         return {
-            **super().state_dict(),
+            "values": self.values.state_dict(),
             "config": asdict(self.cfg),
             "optimizer": self.optimizer.state_dict(),
             "replay": {self.nodes[nid].name: rb_state(b) for nid, b in self.buffers.items()},
             "leaf_replay": rb_state(self.leaf_buffer) if self.cfg.replay else None,
             "torch_generator": self.generator.get_state(),
-            "numpy_rng": self.rng.bit_generator.state,
             "counters": {
                 "steps": self.steps,
                 "grad_steps": self.grad_steps,
@@ -543,7 +431,8 @@ class NeuralMaxQ(MaxQQ):
         }
 
     def load_state_dict(self, state: dict) -> None:
-        super().load_state_dict(state)
+        """Restore what :meth:`state_dict` wrote."""
+        self.values.load_state_dict(state["values"])
         self._pending_leaf, self._pending_q = [], {nid: [] for nid in self.buffers}
         self.optimizer.load_state_dict(state["optimizer"])
         for name, sd in state["replay"].items():
@@ -551,12 +440,93 @@ class NeuralMaxQ(MaxQQ):
         if state["leaf_replay"] is not None:
             self.leaf_buffer.load_state_dict(state["leaf_replay"])
         self.generator.set_state(state["torch_generator"])
-        self.rng.bit_generator.state = state["numpy_rng"]
         c = state["counters"]
         self.steps, self.grad_steps = int(c["steps"]), int(c["grad_steps"])
         self.samples_used, self.train_time = int(c["samples_used"]), float(c["train_time"])
         self.version += 1
         self._views.clear()
+
+
+class NeuralMaxQ(MaxQQ):
+    """MAXQ-Q with neural value functions: a :class:`MaxQQ` whose backend is a
+    :class:`NeuralBackend` (see the module docstring).
+
+    Parameters (beyond :class:`MaxQQ`'s)
+    ----------
+    features: encoders of every Q node's and primitive's key (:mod:`deepmaxq.values.features`).
+    config: :class:`NeuralConfig`.
+    seed: seeds the learner's ``torch.Generator`` (initial weights and replay sampling).
+
+    ``alpha`` is used only where ``config.lr`` is None. ``rng`` drives exploration, as in
+    the tabular learner; with the same rng and equal values the two make the same choices.
+    """
+
+    def __init__(
+        self,
+        hierarchy: Hierarchy,
+        *,
+        features: FeatureMap,
+        config: NeuralConfig | None = None,
+        alpha: float = 0.25,
+        gamma: float = 1.0,
+        epsilon: EpsilonSchedule | None = None,
+        rng: np.random.Generator | None = None,
+        seed: int = 0,
+        joint_levels: int = 0,
+        context: Callable[[int], Hashable] | None = None,
+        cache_keys: bool = True,
+    ):
+        backend = NeuralBackend(hierarchy, features, config, alpha=alpha, seed=seed)
+        super().__init__(hierarchy, gamma=gamma, epsilon=epsilon, rng=rng, joint_levels=joint_levels,
+                         context=context, cache_keys=cache_keys, backend=backend)
+
+    @property
+    def cfg(self) -> NeuralConfig:
+        """The :class:`NeuralConfig`."""
+        return self.backend.cfg
+
+    @property
+    def buffers(self) -> dict[int, TensorDictReplayBuffer]:
+        """Each composite task's replay buffer, by node id (empty with ``replay=False``)."""
+        return self.backend.buffers
+
+    @property
+    def leaf_buffer(self) -> TensorDictReplayBuffer:
+        """The primitives' replay buffer."""
+        return self.backend.leaf_buffer
+
+    @property
+    def grad_steps(self) -> int:
+        """Training steps taken (replay)."""
+        return self.backend.grad_steps
+
+    @property
+    def train_time(self) -> float:
+        """Wall-clock seconds spent in training steps."""
+        return self.backend.train_time
+
+    def train_step(self) -> None:
+        """One gradient step on a minibatch from every buffer (``observe`` calls it on schedule)."""
+        self.backend.train_step()
+
+    def flush_replay(self) -> None:
+        """Write the samples gathered since the last gradient step into the replay buffers."""
+        self.backend.flush_replay()
+
+    def metrics(self) -> dict[str, float]:
+        """Scalars for the run loop, under stable tags:
+
+        ``losses/<node>`` (the loss of the last minibatch holding samples of each composite
+        task's C/C~ and of each primitive's V), ``charts/replay_size/<node>``
+        (``charts/replay_size/primitives``), ``charts/epsilon/<node>``,
+        ``charts/grad_steps``, ``charts/updates_per_s`` (gradient steps per second of
+        training time), ``charts/samples_per_s`` (replayed transitions per second of
+        training time), ``charts/primitive_steps``.
+        """
+        out = self.backend.metrics()
+        for n in self.h.composites:
+            out[f"charts/epsilon/{n.name}"] = float(self.epsilon(self.decisions[n.id]))
+        return out
 
 
 def build_neural_maxq(

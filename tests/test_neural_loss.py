@@ -37,7 +37,8 @@ def test_loss_is_a_torchrl_loss_module_over_the_value_networks():
     agent = NeuralMaxQ(h, features=taxi_features(h), config=NeuralConfig(hidden=(8,)))
     loss = agent.backend.loss
     assert isinstance(loss, MaxQLoss) and isinstance(loss, LossModule)
-    assert [p.data_ptr() for p in loss.parameters()] == [p.data_ptr() for p in agent.values.net.parameters()]
+    ptrs = [p.data_ptr() for p in loss.parameters()]
+    assert len(set(ptrs)) == len(ptrs) and ptrs == [p.data_ptr() for p in agent.values.net.parameters()]
     out = loss(TensorDict({}, batch_size=[]))  # an empty batch: every loss present, 0
     assert {k: float(out[k]) for k in ("loss_C", "loss_Ct", "loss_V")} == {"loss_C": 0.0, "loss_Ct": 0.0, "loss_V": 0.0}
     with pytest.raises(ValueError, match="loss"):

@@ -521,15 +521,21 @@ class MaxQQ(Learner):
     def _visited(self, frame: Frame, depth: int):
         """``(Q-node key of s_k, g_k)`` for every state s_k the frame's child visited, newest
         first (all-states updating); ``g_k`` is the discount from s_k to the child's end.
-        At joint depths the key carries the others' subtasks *at s_k*."""
-        key_of = self.nodes[frame.node].slots[frame.slot].key
+        At joint depths the key carries the others' subtasks *at s_k*. A Q node whose child is
+        bound from the state (``Child(param=callable)``) takes the sample only at the s_k that
+        bind it to the child that ran: elsewhere it would run another child."""
+        slot = self.nodes[frame.node].slots[frame.slot]
+        key_of, resolve = slot.key, slot.resolve
         traj_s, traj_g, traj_c = self.traj_s, self.traj_g, self.traj_c
         joint = depth < self.joint_levels
         qkey, child = self.keys.qkey, frame.child
         g = 1.0
         for i in range(len(traj_s) - 1, frame.child_start - self.offset - 1, -1):
             g *= traj_g[i]
-            key = key_of(traj_s[i])
+            s = traj_s[i]
+            if resolve is not None and resolve(s) != child:
+                continue
+            key = key_of(s)
             yield (qkey(key, depth, traj_c[i], child) if joint else key), g
 
     def _clear_trajectory(self) -> None:

@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import importlib
 from dataclasses import dataclass, field
-from typing import Any, Callable, Literal, Mapping
+from typing import Any, Callable, Literal, Mapping, NamedTuple
 
 import numpy as np
 
@@ -233,40 +233,55 @@ def evaluate_episodes(domain: Domain, agent, kw: Any, cfg) -> dict:
     ``cfg.eval.seed + i`` (independent, reproducible noise per episode), each run to its end or
     ``cfg.eval.horizon`` budget units (default 1,000). ``mean_return`` is the undiscounted
     return (the mean over agents of their rewards, for several agents); ``finished`` the share
-    of episodes that terminated (not cut by a time limit or the horizon)."""
+    of episodes that terminated (not cut by a time limit or the horizon); ``stuck`` the share
+    cut after going round in circles (:class:`Episode`)."""
     from deepmaxq.experiments.drivers import make_driver
 
     env = domain.make_env(kw)
     driver = make_driver(env, agent, domain)
     horizon = cfg.eval.horizon or 1000.0
-    returns, steps, finished = [], [], 0
+    episodes = []
     for i in range(cfg.eval.episodes):
         driver.reset(seed=cfg.eval.seed + i)
-        ret, n, _, done = run_episode(driver, horizon)
-        finished += done
-        returns.append(ret)
-        steps.append(n)
+        episodes.append(run_episode(driver, horizon))
     _close(env)
-    r = np.asarray(returns)
+    r = np.asarray([e.ret for e in episodes])
     return {
         "mean_return": float(r.mean()),
         "std_return": float(r.std()),
-        "mean_steps": float(np.mean(steps)),
-        "finished": finished / len(r),
+        "mean_steps": float(np.mean([e.decisions for e in episodes])),
+        "finished": float(np.mean([e.finished for e in episodes])),
+        "stuck": float(np.mean([e.stuck for e in episodes])),
         "eval_episodes": len(r),
     }
 
 
-def run_episode(driver, horizon: float) -> tuple[float, int, float, bool]:
-    """Drive one episode (already reset) to its end or ``horizon`` budget units: its return
-    (the mean over agents), decisions, units spent, and whether it terminated."""
-    ret, n, t, ended = 0.0, 0, 0.0, False
+class Episode(NamedTuple):
+    """One greedy episode: its return (the mean over agents), decisions, budget units spent,
+    whether it terminated, and whether it was *stuck*: cut by a time limit or the horizon
+    after coming back to a situation it had been in (the same observations and task stacks)."""
+
+    ret: float
+    decisions: int
+    units: float
+    finished: bool
+    stuck: bool
+
+
+def run_episode(driver, horizon: float) -> Episode:
+    """Drive one episode (already reset) to its end or ``horizon`` budget units."""
+    ret, n, t, ended, seen, revisited = 0.0, 0, 0.0, False, set(), False
     while not ended and t < horizon:
+        if not revisited:
+            here = driver.situation()
+            revisited = here in seen
+            seen.add(here)
         units, ended = driver.step(auto_reset=False)
         ret += driver.last_reward
         t += units
         n += 1
-    return ret, n, t, bool(ended and driver.last_terminated)
+    finished = bool(ended and driver.last_terminated)
+    return Episode(ret, n, t, finished, revisited and not finished)
 
 
 def format_trace(events: list, indent: int = 0) -> list[str]:
@@ -305,15 +320,15 @@ def trace_episode(domain: Domain, agent, kw: Any, seed: int, horizon: float = 10
     driver.reset(seed=seed)
     for a in members:
         a.trace = []
-    ret, _, t, done = run_episode(driver, horizon)
+    ep = run_episode(driver, horizon)
     _close(env)
     lines = []
     for k, a in enumerate(members):
         if len(members) > 1:
             lines.append(f"Learned policy for agent {k}")
         lines += format_trace(a.trace, indent=1 if len(members) > 1 else 0)
-    ending = "" if done else " (not finished: time limit or horizon)"
-    lines.append(f"end: return {ret:g} after {t:g} {domain.budget}{ending}")
+    ending = "" if ep.finished else " (not finished: time limit or horizon" + (", going round in circles)" if ep.stuck else ")")
+    lines.append(f"end: return {ep.ret:g} after {ep.units:g} {domain.budget}{ending}")
     return lines
 
 

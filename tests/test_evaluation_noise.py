@@ -56,3 +56,27 @@ def test_rainy_taxi_optimum_scores_its_true_value():
     assert abs(ev["mean_return"] - exact) < 1.0, (ev, exact)
     assert ev == dom.greedy_evaluation(Greedy(policy), dom.parse_kwargs(cfg.env.kwargs), cfg)  # reproducible
     assert EVAL_SEED == cfg.eval.seed
+
+
+def test_an_untrained_greedy_agent_is_reported_stuck_not_silently_cut():
+    """All values 0: the greedy taxi repeats one move (an illegal pickup or a wall) for ever; the evaluation
+    says so (``stuck``), and the default evaluation of a user's domain does too."""
+    from deepmaxq import MaxQQ, maxq_team
+    from deepmaxq.envs.taxi.hierarchy import taxi_hierarchy
+
+    cfg = load_config(data={"env": {"id": "taxi"}, "learner": {"name": "maxq"}, "budget": {"steps": 1}})
+    dom = get_domain("taxi")
+    agent = MaxQQ(taxi_hierarchy())
+    agent.training = False
+    ev = dom.greedy_evaluation(agent, dom.parse_kwargs({}), cfg)
+    assert ev["mean_return"] <= -200.0 and ev["stuck"] == 1.0
+
+    from firefighters import firefighters_hierarchy
+
+    cfg = load_config(data={"env": {"id": "firefighters"}, "learner": {"name": "coop"}, "budget": {"steps": 1},
+                            "eval": {"episodes": 20}})
+    dom = get_domain("firefighters")
+    team = maxq_team(firefighters_hierarchy(), 2)
+    team.training = False
+    ev = dom.greedy_evaluation(team, dom.parse_kwargs({}), cfg)
+    assert ev["finished"] + ev["stuck"] == 1.0 and ev["stuck"] > 0.5

@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from deepmaxq.errors import ConfigError, EnvError
+from deepmaxq.learners.base import hashable
 
 
 def plain(x: Any) -> Any:
@@ -77,6 +78,11 @@ class _Driver:
 
     def _mask(self, info: dict):
         return info.get("action_mask") if self.masks else None
+
+    def situation(self):
+        """What the next decision depends on, hashable: the observation(s) and the agent's
+        decision state (task stacks). The same situation twice in a deterministic env is a cycle."""
+        return hashable(self.obs), self.agent.decision_state()
 
     def state_dict(self) -> dict:
         """The env's state, the episode's pending values and the counter, for checkpoints."""
@@ -214,6 +220,11 @@ class AECDriver(_Driver):
         self.env.reset(seed=seed, options=options)
         self.agent.reset()
         self.acted = set()
+
+    def situation(self):
+        """The deciding agent, its observation and the team's decision state."""
+        name = self.env.agent_selection
+        return name, hashable(self.env.observe(name)), self.agent.decision_state()
 
     def _now(self) -> float:
         env = self.env

@@ -79,6 +79,12 @@ class Learner(ABC):
     def set_episode_state(self, state: Any) -> None:
         """Restore what :meth:`episode_state` returned."""
 
+    def decision_state(self) -> Any:
+        """What the agent's next choice depends on besides the observation, hashable (MAXQ: its
+        task stack); evaluations count a greedy agent that comes back to the same observation
+        in the same decision state as going round in circles."""
+        return ()
+
     def metrics(self) -> dict[str, float]:
         """Scalars to log while training under stable tags (``charts/...``, ``losses/...``)."""
         return {}

@@ -378,6 +378,10 @@ class MaxQQ(Learner):
             f.slot, f.child, f.child_start = slot, child, start
             self.stack.append(f)
 
+    def decision_state(self) -> tuple:
+        """The task stack: each active task and the child it runs."""
+        return tuple((f.node, f.child) for f in self.stack)
+
     def current_subtask(self, depth: int) -> str | None:
         """Name of the subtask this agent executes below stack depth ``depth`` (None if none)."""
         if depth < len(self.stack) and self.stack[depth].child >= 0:

@@ -94,6 +94,10 @@ class Team(Learner):
         for a in self.agents:
             a.reset()
 
+    def decision_state(self) -> tuple:
+        """Every agent's decision state."""
+        return tuple(a.decision_state() for a in self.agents)
+
     def subtasks(self, depth: int = 0) -> list[str | None]:
         """The subtask each agent runs below ``depth`` now."""
         return [a.current_subtask(depth) for a in self.agents]

@@ -30,15 +30,19 @@ def make_env(kw: TaxiKwargs):
 
 
 def evaluate(agent, kw: TaxiKwargs, cfg) -> dict:
-    """Greedy return from each of the 300 start states (undiscounted, 200-step cap)."""
+    """Greedy return from each of the 300 start states (undiscounted, 200-step cap); ``stuck``:
+    the share cut by the time limit after coming back to a state with the same task stack."""
     env = make_env(kw)
-    returns = []
+    returns, stuck = [], 0
     for i, s in enumerate(start_states()):
         env.reset(seed=EVAL_SEED + i)
         env.unwrapped.s = s
-        obs, ret = s, 0.0
+        obs, ret, seen, revisited = s, 0.0, set(), False
         agent.reset()
         while True:
+            here = (obs, agent.decision_state())
+            revisited = revisited or here in seen
+            seen.add(here)
             a = agent.act(obs, polled=True) if cfg.eval.polled else agent.act(obs)
             obs, r, term, trunc, _ = env.step(a)
             agent.observe(r, obs, term, trunc)
@@ -46,10 +50,11 @@ def evaluate(agent, kw: TaxiKwargs, cfg) -> dict:
             if term or trunc:
                 break
         returns.append(ret)
+        stuck += revisited and not term
     env.close()
     returns = np.asarray(returns)
-    return {"mean_return": float(returns.mean()), "min_return": float(returns.min()), "start_states": len(returns),
-            "eval_episodes": len(returns)}
+    return {"mean_return": float(returns.mean()), "min_return": float(returns.min()), "stuck": stuck / len(returns),
+            "start_states": len(returns), "eval_episodes": len(returns)}
 
 
 def trace(agent, kw: TaxiKwargs, seed: int) -> list[str]:

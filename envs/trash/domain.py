@@ -43,14 +43,18 @@ def start_states(kw: TrashKwargs) -> list:
 def evaluate(agent, kw: TrashKwargs, cfg) -> dict:
     """Greedy steps until both items are in the Dump, averaged over start states.
 
-    ``race_fraction``: episodes in which two robots navigated to the same can at once.
+    ``race_fraction``: episodes in which two robots navigated to the same can at once;
+    ``stuck``: episodes cut by the time limit after coming back to a situation they had been in.
     """
     driver = ParallelDriver(make_env(kw), agent)
-    steps, finished, races = [], 0, 0
+    steps, finished, races, stuck = [], 0, 0, 0
     for i, start in enumerate(start_states(kw)):
         driver.reset(seed=EVAL_SEED + i, options={"start": start})
-        raced, t = False, 0
+        raced, t, seen, revisited = False, 0, set(), False
         while True:
+            here = driver.situation()
+            revisited = revisited or here in seen
+            seen.add(here)
             _, ended = driver.step(auto_reset=False)
             t += 1
             running = [x for x in agent.subtasks(0) if x in ("Nav(T1)", "Nav(T2)")]
@@ -58,11 +62,12 @@ def evaluate(agent, kw: TrashKwargs, cfg) -> dict:
             if ended:
                 break
         finished += driver.last_terminated
+        stuck += revisited and not driver.last_terminated
         races += raced
         steps.append(t)
     n = len(steps)
     return {"steps_to_goal": float(np.mean(steps)), "finished": finished / n, "race_fraction": races / n,
-            "start_states": n, "eval_episodes": n}
+            "stuck": stuck / n, "start_states": n, "eval_episodes": n}
 
 
 def trace(agent, kw: TrashKwargs, seed: int) -> list[str]:

@@ -23,6 +23,7 @@ from taxi_util import (
 from deepmaxq.exact.solver import value_iteration
 from deepmaxq.learners.flat_q import FlatQ
 from deepmaxq.learners.maxq import EpsilonSchedule
+from state_util import state_diff
 
 GREEDY = EpsilonSchedule(0.0, 0.0, 1)
 
@@ -101,7 +102,7 @@ def test_maxq_is_optimal_long_before_flat_q():
 def test_seeded_runs_reproduce_bit_for_bit():
     a, b, c = make_flat(5), make_flat(5), make_flat(6)
     ta, tb, tc = train_on_gym(a, 5000, 5), train_on_gym(b, 5000, 5), train_on_gym(c, 5000, 6)
-    assert ta == tb and a.Q == b.Q and a.state_dict() == b.state_dict()
+    assert ta == tb and a.Q == b.Q and state_diff(a.state_dict(), b.state_dict()) is None
     assert ta != tc and a.Q != c.Q
 
 
@@ -161,7 +162,7 @@ def test_checkpoint_with_numpy_rewards_loads_weights_only(learner, tmp_path):
     state = torch.load(path, weights_only=True)
     fresh = make_maxq(1) if learner == "maxq" else make_flat(1)
     fresh.load_state_dict(state)
-    assert fresh.state_dict() == agent.state_dict()
+    assert state_diff(fresh.state_dict(), agent.state_dict()) is None
 
 
 @pytest.mark.parametrize("learner", ["maxq", "flat"])
@@ -189,4 +190,4 @@ def test_checkpoint_with_numpy_integer_observations_round_trips(learner, tmp_pat
     torch.save(agent.state_dict(), path)
     fresh = make_maxq(1) if learner == "maxq" else make_flat(1)
     fresh.load_state_dict(torch.load(path, weights_only=True))
-    assert fresh.state_dict() == agent.state_dict()
+    assert state_diff(fresh.state_dict(), agent.state_dict()) is None

@@ -29,6 +29,7 @@ from deepmaxq.envs.taxi.hierarchy import N_STATES, taxi_hierarchy
 from deepmaxq.exact.solver import solve
 from deepmaxq.hierarchy import Hierarchy, Primitive, Task
 from deepmaxq.learners.maxq import EpsilonSchedule, MaxQQ
+from state_util import state_diff
 
 TAXI_STEPS = 30_000
 TAXI_SEEDS = (0, 1, 2)
@@ -282,9 +283,9 @@ def test_seeded_runs_reproduce_bit_for_bit():
     a, b, c = make_maxq(7), make_maxq(7), make_maxq(8)
     ta, tb, tc = (train_on_gym(x, 6000, seed) for x, seed in ((a, 7), (b, 7), (c, 8)))
     assert ta == tb
-    assert a.state_dict() == b.state_dict()
+    assert state_diff(a.state_dict(), b.state_dict()) is None
     assert a.decisions == b.decisions
-    assert ta != tc and a.state_dict() != c.state_dict()
+    assert ta != tc and state_diff(a.state_dict(), c.state_dict()) is not None
     # Same env seed, different learner seed: the trajectory still differs.
     d = make_maxq(9)
     assert train_on_gym(d, 6000, 7) != ta
@@ -296,7 +297,7 @@ def test_checkpoint_round_trip_weights_only(taxi_agents, tmp_path):
     torch.save(agent.state_dict(), path)
     restored = make_maxq(123, hierarchy=taxi_hierarchy())
     restored.load_state_dict(torch.load(path, weights_only=True))
-    assert restored.state_dict() == agent.state_dict()
+    assert state_diff(restored.state_dict(), agent.state_dict()) is None
     assert restored.values.counts() == agent.values.counts()
     restored.training = False
     P = taxi_P()
@@ -319,7 +320,7 @@ def test_restored_learner_keeps_training_identically(tmp_path):
     b.rng.bit_generator.state = a.rng.bit_generator.state  # the run owns the generator
     assert b.decisions == a.decisions  # the per-node epsilon schedules resume where they were
     assert train_on_gym(a, 3000, 33) == train_on_gym(b, 3000, 33)
-    assert a.state_dict() == b.state_dict()
+    assert state_diff(a.state_dict(), b.state_dict()) is None
 
 
 def test_act_twice_and_polled_training_are_errors():
@@ -591,7 +592,7 @@ def test_root_average_is_an_exponential_average_the_greedy_policy_reads():
     P = corridor_model(slip=0.2)
     for agent in agents:
         train_on_model(agent, P, list(range(CORRIDOR_STATES)), 200, np.random.default_rng(1))
-    assert agents[0].values.state_dict()["C"] == averaged.values.state_dict()["C"]
+    assert state_diff(agents[0].values.state_dict()["C"], averaged.values.state_dict()["C"]) is None
     assert len(history) >= 2 and max(len(v) for v in history.values()) > 20
     for (slot, key), written in history.items():
         expected = written[0]
@@ -657,7 +658,7 @@ def test_the_stack_machine_hands_every_sample_to_its_backend():
     steps = train_on_model(plain, P, list(range(5)), 40, np.random.default_rng(1))
     assert train_on_model(rec, P, list(range(5)), 40, np.random.default_rng(1)) == steps
     b = rec.backend
-    assert plain.values.state_dict() == rec.values.state_dict()
+    assert state_diff(plain.values.state_dict(), rec.values.state_dict()) is None
     assert len(b.leaves) == b.steps == steps
     drop = h.by_name["Drop"].id
     assert all(key in ((True, False) if prim == drop else ((),)) for prim, key, _ in b.leaves)  # the V abstractions

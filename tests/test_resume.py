@@ -24,6 +24,7 @@ from deepmaxq import cli
 from deepmaxq.errors import CheckpointError
 from deepmaxq.experiments import checkpoint, run
 from deepmaxq.experiments.config import load_config
+from state_util import state_diff
 
 ROOT = Path(__file__).resolve().parent.parent
 CONFIGS = ROOT / "configs"
@@ -76,7 +77,7 @@ def assert_same_run(a: Path, b: Path) -> None:
     assert sb["eval"] == sa["eval"]
     assert sb["episodes"] == sa["episodes"] and sb["values_stored"] == sa["values_stored"]
     assert _rows(b) == _rows(a)
-    assert _final_agent(b) == _final_agent(a)  # every table, counter and generator state
+    _same_state(_final_agent(b), _final_agent(a))  # every table, counter and generator state
 
 
 @pytest.fixture(scope="module")
@@ -306,28 +307,9 @@ def test_cli_signal_then_resume(tmp_path, reference, fault, rc, left):
 # --------------------------------------------------------------------------- neural learner
 
 
-def _same_state(x, y, path: str = "") -> None:
-    """Nested state dicts equal; tensors exactly; replay storage over its filled part only
-    (the rest is uninitialised memory); the wall-clock counter ``train_time`` apart."""
-    import torch
-
-    if isinstance(x, dict) and "_len" in x and "_storage" in x:
-        n = x["_len"]
-        assert n == y["_len"], path
-        for k in x["_storage"]:
-            assert torch.equal(x["_storage"][k][:n], y["_storage"][k][:n]), f"{path}/{k}"
-    elif isinstance(x, dict):
-        assert x.keys() == y.keys(), path
-        for k in x:
-            _same_state(x[k], y[k], f"{path}/{k}")
-    elif isinstance(x, (list, tuple)):
-        assert len(x) == len(y), path
-        for i, (u, v) in enumerate(zip(x, y)):
-            _same_state(u, v, f"{path}[{i}]")
-    elif isinstance(x, torch.Tensor):
-        assert torch.equal(x, y), path
-    elif not path.endswith("train_time"):
-        assert x == y, (path, x, y)
+def _same_state(x, y) -> None:
+    diff = state_diff(x, y)
+    assert diff is None, diff
 
 
 def test_neural_taxi_resumes_exactly_mid_episode(tmp_path):

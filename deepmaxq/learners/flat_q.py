@@ -6,14 +6,13 @@ or ``exp(-beta tau)`` in continuous time (SMDP Q-learning), and 0 after a termin
 
 from __future__ import annotations
 
-import ast
 from typing import Any, Sequence
 
 import numpy as np
 
 from deepmaxq.learners.base import Learner, hashable
 from deepmaxq.learners.maxq import EpsilonSchedule
-from deepmaxq.values.tabular import plain_key
+from deepmaxq.values.keys import pack, unpack
 
 
 class FlatQ(Learner):
@@ -110,14 +109,14 @@ class FlatQ(Learner):
     def state_dict(self) -> dict:
         """The table, decision counter and generator state, as plain python (for checkpoints)."""
         return {
-            "Q": [[repr(plain_key(s)), row] for s, row in self.Q.items()],
+            "Q": pack(self.Q),
             "decisions": self.decisions,
             "rng": self.rng.bit_generator.state,
         }
 
     def load_state_dict(self, state: dict) -> None:
         """Restore what :meth:`state_dict` returned."""
-        self.Q = {ast.literal_eval(s): list(row) for s, row in state["Q"]}
+        self.Q = unpack(state["Q"])
         self.decisions = int(state["decisions"])
         if state.get("rng") is not None:
             self.rng.bit_generator.state = state["rng"]

@@ -36,7 +36,6 @@ s', R~_i(s') or None)`` for a child that ended -- goes to the **value backend** 
 
 from __future__ import annotations
 
-import ast
 import math
 from dataclasses import dataclass
 from typing import Any, Callable, Hashable
@@ -47,7 +46,8 @@ from deepmaxq.errors import HierarchyError
 from deepmaxq.hierarchy import Hierarchy
 from deepmaxq.learners.backend import StateKeys, ValueBackend
 from deepmaxq.learners.base import Learner, hashable
-from deepmaxq.values.tabular import TabularValues, plain_key
+from deepmaxq.values.keys import pack_counts, unpack
+from deepmaxq.values.tabular import TabularValues
 
 
 @dataclass
@@ -169,15 +169,13 @@ class TabularBackend(ValueBackend):
 
     # ----------------------------------------------------------------- checkpoints
     def state_dict(self) -> dict:
-        """The tables and the leaf counts (keys as ``repr``: plain lists only)."""
-        counts = [[[repr(plain_key(k)), n] for k, n in c.items()] for c in self.leaf_counts]
-        return {"values": self.values.state_dict(), "leaf_counts": counts}
+        """The tables and the leaf counts (through the key codec, :mod:`deepmaxq.values.keys`)."""
+        return {"values": self.values.state_dict(), "leaf_counts": pack_counts(self.leaf_counts)}
 
     def load_state_dict(self, state: dict) -> None:
         """Restore what :meth:`state_dict` wrote."""
         self.values.load_state_dict(state["values"])
-        counts = state.get("leaf_counts", [[] for _ in self.nodes])
-        self.leaf_counts = [{ast.literal_eval(k): n for k, n in c} for c in counts]
+        self.leaf_counts = [unpack(c) for c in state.get("leaf_counts", [[] for _ in self.nodes])]
 
 
 class MaxQQ(Learner):

@@ -23,7 +23,6 @@ situation that costs no extra message.
 
 from __future__ import annotations
 
-import ast
 from typing import Any, Mapping, Sequence
 
 import numpy as np
@@ -32,6 +31,7 @@ from deepmaxq.errors import ConfigError
 from deepmaxq.hierarchy import Hierarchy
 from deepmaxq.learners.base import Learner
 from deepmaxq.learners.maxq import EpsilonSchedule, MaxQQ
+from deepmaxq.values.keys import unpack
 from deepmaxq.values.features import FeatureMap, check_joint_features
 from deepmaxq.values.tabular import TabularValues
 
@@ -149,7 +149,7 @@ class Team(Learner):
                 a.values = self.agents[0].values
                 if "own" in state:  # each agent's counters, leaf counts and generator
                     own = state["own"][k]
-                    a.leaf_counts = [{ast.literal_eval(key): n for key, n in c} for c in own["leaf_counts"]]
+                    a.leaf_counts = [unpack(c) for c in own["leaf_counts"]]
                     if own.get("rng") is not None:
                         a.rng.bit_generator.state = own["rng"]
                 a.decisions = list(d)

@@ -7,11 +7,11 @@ number of values stored is exactly the number of abstract states a Q node has se
 
 from __future__ import annotations
 
-import ast
 
 from typing import Hashable
 
 from deepmaxq.hierarchy import Hierarchy
+from deepmaxq.values.keys import pack, unpack
 
 
 class TabularValues:
@@ -85,12 +85,9 @@ class TabularValues:
 
     # ----------------------------------------------------------------- checkpoints
     def state_dict(self) -> dict:
-        """Keys as their ``repr`` (ints, strings, tuples), so a checkpoint holds only plain
-        lists and loads with ``torch.load(weights_only=True)``."""
-
-        def dump(table: dict) -> list:
-            return [[repr(plain_key(k)), v] for k, v in table.items()]
-
+        """Every table through the key codec (:mod:`deepmaxq.values.keys`): loadable with
+        ``torch.load(weights_only=True)``."""
+        dump = pack
         state = {
             "C": [[dump(t) for t in self.C[n.id]] for n in self.h.composites],
             "Ct": [[dump(t) for t in self.Ct[n.id]] if n.has_pseudo_reward else [] for n in self.h.composites],
@@ -101,9 +98,7 @@ class TabularValues:
         return state
 
     def load_state_dict(self, state: dict) -> None:
-        def load(rows: list) -> dict:
-            return {ast.literal_eval(k): v for k, v in rows}
-
+        load = unpack
         for n, tables in zip(self.h.composites, state["C"]):
             self.C[n.id] = [load(t) for t in tables]
         for n, tables in zip(self.h.composites, state["Ct"]):
@@ -112,11 +107,3 @@ class TabularValues:
             self.V[n.id] = load(rows)
         if self.avg is not None:
             self.avg = [load(t) for t in state["avg"]]
-
-
-def plain_key(key):
-    """A key with numpy scalars turned into python ones, so ``repr`` round-trips through
-    ``ast.literal_eval`` (``repr(np.int64(3))`` is ``'np.int64(3)'``)."""
-    if isinstance(key, tuple):
-        return tuple(plain_key(k) for k in key)
-    return key.item() if hasattr(key, "item") and not isinstance(key, (int, float, str)) else key

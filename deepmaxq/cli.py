@@ -19,7 +19,10 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _parser() -> argparse.ArgumentParser:
+    from deepmaxq import __version__
+
     p = _Parser(prog="deepmaxq", description="Hierarchical multi-agent RL with the MAXQ decomposition.")
+    p.add_argument("--version", action="version", version=f"deepmaxq {__version__}")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
     t = sub.add_parser("train", help="train the learner a config names; writes a run directory")
     t.add_argument("config", nargs="?", help="a YAML config (see configs/); not with --resume")

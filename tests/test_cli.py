@@ -184,6 +184,11 @@ def _bad_cases(base: Path, good_run: Path) -> dict:
         "eval of a corrupted checkpoint": (["eval", corrupt], None),
         "eval of a truncated checkpoint": (["eval", truncated], None),
         "trace of a corrupted checkpoint": (["trace", corrupt], None),
+        "trace with a negative seed": (["trace", good_run, "--seed", "-3"], None),
+        "config is a directory": train("config_dir", config=str(not_a_run)),
+        "config is a run directory": train("config_run", config=str(good_run)),
+        "budget.steps not a number": train("steps_bad", "budget.steps=1e3.5"),
+        "budget.steps fractional": train("steps_frac", "budget.steps=10.5"),
     }
 
 
@@ -197,7 +202,8 @@ def bad_cases(taxi_run, tmp_path_factory):
 
 # Run as subprocesses too (each pays ~2 s of interpreter + torch start-up, so a subset: one per
 # layer that can fail -- schema, domain check, the filesystem, checkpoints).
-SUBPROCESS = ["wrong type", "coop on one robot", "out is not empty", "eval of a truncated checkpoint"]
+SUBPROCESS = ["wrong type", "coop on one robot", "out is not empty", "eval of a truncated checkpoint",
+              "trace with a negative seed", "config is a run directory"]
 
 
 @pytest.fixture(scope="module")
@@ -220,7 +226,8 @@ BAD = [
     "unknown key", "unknown section", "wrong type", "negative alpha", "gamma above 1", "unknown env id",
     "unknown learner", "learner not for env", "missing config file", "unparsable yaml", "coop on one robot",
     "out is not empty", "out is a file", "out cannot be created", "eval of a non-run dir", "eval of a missing dir", "eval of a corrupted checkpoint",
-    "eval of a truncated checkpoint", "trace of a corrupted checkpoint",
+    "eval of a truncated checkpoint", "trace of a corrupted checkpoint", "trace with a negative seed",
+    "config is a directory", "config is a run directory", "budget.steps not a number", "budget.steps fractional",
 ]
 EXPECT = {  # a word the one line must contain
     "unknown key": "learner.foo",
@@ -242,6 +249,11 @@ EXPECT = {  # a word the one line must contain
     "eval of a corrupted checkpoint": "corrupt",
     "eval of a truncated checkpoint": "truncated",
     "trace of a corrupted checkpoint": "corrupt",
+    "trace with a negative seed": "--seed must be >= 0",
+    "config is a directory": "is a directory",
+    "config is a run directory": "deepmaxq train --resume",
+    "budget.steps not a number": "budget.steps",
+    "budget.steps fractional": "fractional part",
 }
 
 
@@ -284,3 +296,38 @@ def test_bad_input_leaves_inputs_untouched(bad_cases, bad_subprocess_results):
     assert (base / "nonempty" / "keep.txt").read_text() == "mine"
     assert sorted(p.name for p in (base / "not_a_run").iterdir()) == ["notes.txt"]
     assert (base / "a_file").read_text() == "not a directory"
+
+
+def test_bad_input_leaves_a_run_given_as_config_untouched(bad_cases, taxi_run):
+    """``deepmaxq train RUN_DIR`` (a run directory as CONFIG) refuses without writing into it."""
+    cases, _, _ = bad_cases
+    assert cases["config is a run directory"][0][1] == str(taxi_run)
+    assert "checkpoint-2000.pt" in {p.name for p in taxi_run.iterdir()}
+    assert not list(taxi_run.glob("*.tmp"))
+
+
+@pytest.mark.parametrize("value, steps", [("1e3", 1000), ("1.5e3", 1500), ("1E4", 10000), ("1.5e+3", 1500), ("2000.0", 2000)])
+def test_integral_scientific_notation_is_an_integer_count(value, steps):
+    """``budget.steps=1e3`` (a string to YAML 1.1) means 1000; the field stays an int."""
+    from deepmaxq.experiments.config import load_config
+
+    cfg = load_config(TAXI, [f"budget.steps={value}", "eval.episodes=1e2"])
+    assert cfg.budget.steps == steps and type(cfg.budget.steps) is int
+    assert cfg.eval.episodes == 100 and type(cfg.eval.episodes) is int
+
+
+@pytest.mark.parametrize("value", ["1e3.5", "10.5", "1e-3", "2.5e0", "abc", "1e3x"])
+def test_non_integral_counts_are_refused(value):
+    from deepmaxq.errors import ConfigError
+    from deepmaxq.experiments.config import load_config
+
+    with pytest.raises(ConfigError, match="config key 'budget.steps': Input should be a valid integer"):
+        load_config(TAXI, [f"budget.steps={value}"])
+
+
+def test_version_prints_the_package_version():
+    import deepmaxq
+
+    p = run("--version")
+    assert p.returncode == 0, p.stderr
+    assert p.stdout == f"deepmaxq {deepmaxq.__version__}\n" and p.stderr == ""

@@ -8,11 +8,13 @@ message names the field and what is allowed.
 
 from __future__ import annotations
 
+import re
+from decimal import Decimal
 from pathlib import Path
 from typing import Annotated, Any, Literal, Union
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, model_validator
 
 from deepmaxq.domain import EVAL_SEED
 from deepmaxq.errors import ConfigError
@@ -20,6 +22,25 @@ from deepmaxq.errors import ConfigError
 
 class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", validate_assignment=True)
+
+
+# A number in scientific notation without a dot (1e3) or without an exponent sign (1.5e3) is a
+# string to YAML 1.1; for a count it means the integer it denotes.
+_SCIENTIFIC = re.compile(r"^[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+$")
+
+
+def _integral(v: Any) -> Any:
+    """``"1e3"`` / ``"1.5e3"`` -> 1000 / 1500 (exactly, through Decimal); anything else as given,
+    so ``"1e3.5"`` and ``10.5`` still fail as integers do (pydantic already takes ``1000.0``)."""
+    if isinstance(v, str) and _SCIENTIFIC.match(v.strip()):
+        d = Decimal(v.strip())
+        if d == d.to_integral_value():
+            return int(d)
+    return v
+
+
+#: An integer field that also takes an integral number written in scientific notation.
+Count = Annotated[int, BeforeValidator(_integral)]
 
 
 class EpsilonConfig(_Strict):
@@ -114,7 +135,7 @@ TABULAR_ONLY = {"leaf_alpha": None, "init_tilde": None, "root_average": None, "s
 class BudgetConfig(_Strict):
     """How long to train: primitive steps (Taxi, trash) or simulated seconds (AGV)."""
 
-    steps: int | None = Field(None, gt=0)
+    steps: Count | None = Field(None, gt=0)
     sim_time: float | None = Field(None, gt=0.0)
 
     @model_validator(mode="after")
@@ -133,8 +154,8 @@ class EvalConfig(_Strict):
 
     every: float = Field(5000, gt=0)
     horizon: float | None = Field(None, gt=0.0)
-    episodes: int = Field(100, ge=1)
-    seed: int = Field(EVAL_SEED, ge=0)
+    episodes: Count = Field(100, ge=1)
+    seed: Count = Field(EVAL_SEED, ge=0)
     polled: bool = False
 
 
@@ -148,13 +169,13 @@ class CheckpointConfig(_Strict):
     """Checkpoints: every ``every`` budget units (None: only at the end), the newest ``keep`` kept."""
 
     every: float | None = Field(None, gt=0)  # budget units between checkpoints (None: only at the end)
-    keep: int = Field(2, ge=1)
+    keep: Count = Field(2, ge=1)
 
 
 class RunConfig(_Strict):
     """A whole run: with its seed, it determines the run's results exactly."""
 
-    seed: int = Field(0, ge=0)
+    seed: Count = Field(0, ge=0)
     mode: Literal["tabular", "neural"] = "tabular"
     env: EnvConfig
     learner: LearnerConfig
@@ -228,6 +249,11 @@ def merge(base: dict, extra: dict) -> dict:
 def read_yaml(path: str | Path) -> dict:
     """A config file's sections (ConfigError if missing, not YAML, or not a mapping)."""
     p = Path(path)
+    if p.is_dir():
+        if (p / "config.yaml").is_file():
+            raise ConfigError(f"config file {str(p)!r} is a run directory, not a YAML file; "
+                              f"to continue that run: deepmaxq train --resume {p}")
+        raise ConfigError(f"config file {str(p)!r} is a directory, not a YAML file")
     if not p.is_file():
         raise ConfigError(f"config file {str(p)!r} does not exist")
     try:

@@ -392,11 +392,11 @@ def evaluate(run_dir: str | Path) -> dict:
 
 def trace(run_dir: str | Path, seed: int = 0) -> str:
     """The greedy hierarchical policy from a start state as an indented trace (Fig. 6)."""
+    if seed < 0:
+        raise ConfigError(f"trace: --seed must be >= 0 (got {seed})")
     agent = load(run_dir)
     cfg = agent.config
     if not all(isinstance(a, MaxQQ) for a in getattr(agent, "agents", [agent])):
         raise RunDirError(f"{str(run_dir)!r} is a flat learner: it has no hierarchy to trace")
-    if seed < 0:
-        raise ConfigError(f"trace: --seed must be >= 0 (got {seed})")
     dom = get_domain(cfg.env.id)
     return "\n".join(dom.greedy_trace(agent, dom.parse_kwargs(cfg.env.kwargs), seed))

@@ -23,14 +23,15 @@ KNOWN = [
     "learner.name", "learner.alpha", "learner.gamma", "learner.init", "learner.leaf_alpha", "learner.joint_levels",
     "learner.share_tables", "learner.joint_context", "learner.rule", "learner.epsilon", "learner.epsilon.start",
     "learner.epsilon.end", "learner.epsilon.decay_steps", "budget", "budget.steps", "budget.sim_time", "eval",
-    "eval.every", "eval.horizon", "eval.polled", "logger.tensorboard", "checkpoint.every", "checkpoint.keep",
+    "eval.every", "eval.horizon", "eval.polled", "logger.tensorboard", "checkpoint.every", "checkpoint.every_s",
+    "checkpoint.keep",
     "neural", "neural.hidden",
 ]
 VALUES = [
     "0", "1", "-1", "2", "3", "0.5", "1e309", "-1e309", ".nan", ".inf", "-.inf", "true", "false", "null", "~", "",
     "abc", "[]", "[1, 2]", "{}", "{a: 1}", "'1'", "coop", "maxq", "flat_q", "rule", "fcfs", "taxi", "trash", "agv",
     "neural", "tabular", "mean", "multiset", "fast", "slow", "100000000000000000000000", "[", "{a: [}", "'",
-    "!!python/object:os.system ls",
+    "!!python/object:os.system ls", "1e3", "1.5e3", "1e3.5", "-1e3", "1e999999999", "1e-999999999",
 ]
 
 keys = st.one_of(

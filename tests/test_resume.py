@@ -61,8 +61,9 @@ def _cfg(name: str, *extra: str):
 
 
 def _rows(run_dir: Path) -> list[dict]:
+    """metrics.jsonl without the wall-clock keys (``wall_s``, ``charts/steps_per_s``)."""
     rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
-    return [{k: v for k, v in r.items() if k != "wall_s"} for r in rows]
+    return [{k: v for k, v in r.items() if k not in run.WALL_KEYS} for r in rows]
 
 
 def _final_agent(run_dir: Path) -> dict:
@@ -116,6 +117,61 @@ def test_resume_equals_the_uninterrupted_run(tmp_path, reference, name, fault, l
     assert not (out / "summary.json").exists()
     run.resume(out, progress=False)
     assert_same_run(reference(name), out)
+
+
+@pytest.mark.parametrize("name, fault", [("taxi", "crash@1700"), ("agv", "crash@180")])
+def test_fault_before_the_first_checkpoint_resumes_from_step_0(tmp_path, reference, name, fault):
+    """Killed before any checkpoint: the run directory stays (config.yaml, and the metrics rows
+    written so far), and --resume trains it from step 0 with that config, saying so once."""
+    out = tmp_path / "run"
+    with pytest.raises(RuntimeError, match="injected crash"):
+        run.train(_cfg(name), out, progress=False, fault=fault)
+    assert checkpoint.checkpoints(out) == [] and (out / "config.yaml").is_file()
+    assert len(_rows(out)) == 1  # the evaluation before the crash: written, to be dropped
+    messages: list[str] = []
+    run.resume(out, progress=False, report=messages.append)
+    assert len(messages) == 1 and "no checkpoint: starting it from step 0 with its saved config" in messages[0]
+    assert_same_run(reference(name), out)
+
+
+class _FakeClock:
+    """``run.time`` with a ``perf_counter`` that advances ``tick`` seconds per call: wall-time
+    checkpoints fall at steps fixed by the number of clock reads, the same on every machine."""
+
+    def __init__(self, tick: float):
+        import time
+
+        self.t, self.tick, self.strftime = 0.0, tick, time.strftime
+
+    def perf_counter(self) -> float:
+        self.t += self.tick
+        return self.t
+
+
+def test_wall_time_checkpoint_then_crash_resumes_to_the_uninterrupted_run(tmp_path, reference, monkeypatch):
+    """checkpoint.every_s writes checkpoints between the periodic ones (here: 10 clock reads
+    apart; the clock is read every 128 steps and around evaluations; the first periodic
+    checkpoint is at 2000); a crash after one resumes from it to the same summary, metrics
+    rows and tables as the run never stopped."""
+    out = tmp_path / "run"
+    monkeypatch.setattr(run, "time", _FakeClock(0.1))
+    with pytest.raises(RuntimeError, match="injected crash"):
+        run.train(_cfg("taxi", "checkpoint.every_s=1"), out, progress=False, fault="crash@1700")
+    monkeypatch.undo()
+    (ckpt,) = checkpoint.checkpoints(out)
+    step = int(ckpt.stem.split("-")[1])
+    assert 0 < step < 1500 and step % 128 == 0  # by wall time, before the evaluation at 1500
+    assert [r["steps"] for r in _rows(out)] == [1500]  # written after it: dropped on resume
+    run.resume(out, progress=False, report=pytest.fail)
+    assert_same_run(reference("taxi"), out)
+
+
+def test_wall_time_checkpoints_off(tmp_path, monkeypatch):
+    """checkpoint.every_s=null: only the periodic checkpoints and the final one, however slow."""
+    monkeypatch.setattr(run, "time", _FakeClock(10.0))
+    out = tmp_path / "run"
+    run.train(_cfg("taxi", "budget.steps=2500", "checkpoint.every_s=null", "checkpoint.keep=5"), out, progress=False)
+    assert [p.name for p in checkpoint.checkpoints(out)] == ["checkpoint-2000.pt", "checkpoint-2500.pt"]
 
 
 def test_sigint_saves_at_the_step_it_stopped_and_restores_the_handler(tmp_path):
@@ -300,6 +356,20 @@ def test_cli_signal_then_resume(tmp_path, reference, fault, rc, left):
     assert "Traceback" not in p.stderr
     summary = json.loads(p.stdout)
     assert summary["primitive_steps"] == 3000
+    assert_same_run(reference("taxi_cli"), out)
+
+
+def test_cli_sigkill_before_the_first_checkpoint_then_resume(tmp_path, reference):
+    """A real SIGKILL before any checkpoint: ``--resume`` warns in one line and starts over."""
+    path, overrides = CASES["taxi_cli"]
+    out = tmp_path / "run"
+    p = _cli("train", path, *overrides, "--out", out, fault="sigkill@600")
+    assert p.returncode == -9, p.stderr
+    assert checkpoint.checkpoints(out) == [] and (out / "config.yaml").is_file()
+    p = _cli("train", "--resume", out, "--no-progress")
+    assert p.returncode == 0, p.stderr
+    err = p.stderr.strip().splitlines()
+    assert err == [f"deepmaxq: warning: run {str(out)!r} has no checkpoint: starting it from step 0 with its saved config"]
     assert_same_run(reference("taxi_cli"), out)
 
 

@@ -34,7 +34,7 @@ def _integral(v: Any) -> Any:
     so ``"1e3.5"`` and ``10.5`` still fail as integers do (pydantic already takes ``1000.0``)."""
     if isinstance(v, str) and _SCIENTIFIC.match(v.strip()):
         d = Decimal(v.strip())
-        if d == d.to_integral_value():
+        if d.adjusted() <= 18 and d == d.to_integral_value():  # 1e999999999 stays a string
             return int(d)
     return v
 
@@ -166,9 +166,12 @@ class LoggerConfig(_Strict):
 
 
 class CheckpointConfig(_Strict):
-    """Checkpoints: every ``every`` budget units (None: only at the end), the newest ``keep`` kept."""
+    """Checkpoints: every ``every`` budget units and every ``every_s`` seconds of wall time
+    (None: not on that clock), and at the end; the newest ``keep`` kept. A wall-time checkpoint
+    changes nothing in the run's results: a resume from any step equals the run never stopped."""
 
-    every: float | None = Field(None, gt=0)  # budget units between checkpoints (None: only at the end)
+    every: float | None = Field(None, gt=0)  # budget units between checkpoints
+    every_s: float | None = Field(300.0, gt=0)  # seconds of wall time between checkpoints
     keep: Count = Field(2, ge=1)
 
 

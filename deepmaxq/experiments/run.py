@@ -188,27 +188,39 @@ def train(cfg: RunConfig, out: Path | None = None, progress: bool | None = None,
     continues from the newest valid checkpoint to the same result as a run never stopped.
     """
     run_dir = prepare_run_dir(out or default_run_dir(cfg))
+    started: list[bool] = []  # set once the first step is taken
     try:
         (run_dir / "config.yaml").write_text(dump_config(cfg))
-        return _train(cfg, run_dir, progress, None, _parse_fault(fault))
+        return _train(cfg, run_dir, progress, None, _parse_fault(fault), started)
     except BaseException:
-        if not (run_dir / "summary.json").exists() and not checkpoint.checkpoints(run_dir):
-            shutil.rmtree(run_dir, ignore_errors=True)  # nothing worth keeping was written
+        # failing before the first step (the env or the learner could not be built) leaves
+        # nothing; once training started, config.yaml stays, so that --resume can continue the
+        # run (from its last checkpoint, or from step 0 with that config if it has none)
+        if not started and not (run_dir / "summary.json").exists() and not checkpoint.checkpoints(run_dir):
+            shutil.rmtree(run_dir, ignore_errors=True)
         raise
 
 
 def resume(run_dir: str | Path, progress: bool | None = None, *, fault: str | None = None, report=None) -> dict:
     """Continue a run from its newest checkpoint that verifies (a corrupt or truncated newer
     one is reported through ``report(message)``, default stderr, and set aside as
-    ``*.corrupt``); the summary equals that of the run never stopped."""
+    ``*.corrupt``); the summary equals that of the run never stopped. A run stopped before
+    its first checkpoint starts again from step 0 with its saved config (reported too)."""
     run_dir = Path(run_dir)
     cfg = read_run_config(run_dir)
     if (run_dir / "summary.json").exists():
         raise RunDirError(f"run {str(run_dir)!r} is already complete (summary.json exists)")
     if cfg.learner.name == "rule":
         raise RunDirError(f"run {str(run_dir)!r} evaluates a fixed rule: there is nothing to resume; train it again")
-    state, path, skipped = checkpoint.load_latest(run_dir, with_skipped=True)
     report = report or (lambda msg: print(f"deepmaxq: warning: {msg}", file=sys.stderr))
+    if not checkpoint.checkpoints(run_dir):
+        report(f"run {str(run_dir)!r} has no checkpoint: starting it from step 0 with its saved config")
+        (run_dir / "metrics.jsonl").unlink(missing_ok=True)  # what the stopped attempt wrote
+        shutil.rmtree(run_dir / "tb", ignore_errors=True)
+        for tmp in run_dir.glob("checkpoint-*.pt.tmp"):
+            tmp.unlink()
+        return _train(cfg, run_dir, progress, None, _parse_fault(fault))
+    state, path, skipped = checkpoint.load_latest(run_dir, with_skipped=True)
     for bad, err in skipped:
         bad.replace(bad.with_name(bad.name + ".corrupt"))
         report(f"{err}; set aside as {bad.name}.corrupt, resuming from {path.name}")
@@ -217,7 +229,23 @@ def resume(run_dir: str | Path, progress: bool | None = None, *, fault: str | No
     return _train(cfg, run_dir, progress, state, _parse_fault(fault))
 
 
-def _train(cfg: RunConfig, run_dir: Path, progress: bool | None, resumed: dict | None = None, fault=None) -> dict:
+def _epsilons(agent) -> dict:
+    """``charts/epsilon/<task>``: the exploration rate each composite task of a MAXQ learner
+    takes at its next decision (a team: agent 0's); nothing for other learners."""
+    a = getattr(agent, "agents", [agent])[0]
+    eps, decisions, nodes = getattr(a, "epsilon", None), getattr(a, "decisions", None), getattr(a, "nodes", None)
+    if not isinstance(a, MaxQQ) or not callable(eps) or decisions is None or nodes is None:
+        return {}
+    return {f"charts/epsilon/{n.name}": float(eps(decisions[i])) for i, n in enumerate(nodes) if not n.primitive}
+
+
+#: Keys of a metrics row that depend on the wall clock (everything else is the same in a
+#: resumed run as in one never stopped).
+WALL_KEYS = ("wall_s", "charts/steps_per_s")
+
+
+def _train(cfg: RunConfig, run_dir: Path, progress: bool | None, resumed: dict | None = None, fault=None,
+           started: list | None = None) -> dict:
     from tqdm import tqdm
 
     dom = get_domain(cfg.env.id)
@@ -230,10 +258,16 @@ def _train(cfg: RunConfig, run_dir: Path, progress: bool | None, resumed: dict |
     budget = float(getattr(cfg.budget, dom.budget))
     every = float(cfg.eval.every)
     ckpt_every = float(cfg.checkpoint.every) if cfg.checkpoint.every else None
+    ckpt_every_s = cfg.checkpoint.every_s
+    # the training episodes finished since the last evaluation: their count, summed returns
+    # (undiscounted; a team's mean over agents) and summed primitive steps
+    window = {"episodes": 0, "return": 0.0, "steps": 0}
     if resumed is None:
         driver.reset(seed=cfg.seed)
-        # budget units spent (primitive steps or simulated seconds), decision rounds, episodes
-        loop = {"done": 0.0, "steps": 0, "episodes": 0, "next_eval": every, "next_ckpt": ckpt_every, "last_eval": None}
+        # budget units spent (primitive steps or simulated seconds), decision rounds, episodes;
+        # the episode in progress: its return so far and the primitive step it started at
+        loop = {"done": 0.0, "steps": 0, "episodes": 0, "next_eval": every, "next_ckpt": ckpt_every, "last_eval": None,
+                "ep_return": 0.0, "ep_start": 0, "window": dict(window)}
         wall0 = eval_wall = 0.0
         purge = None
     else:
@@ -241,7 +275,7 @@ def _train(cfg: RunConfig, run_dir: Path, progress: bool | None, resumed: dict |
         agent.load_state_dict(resumed["agent"])
         agent.set_episode_state(r["episode"])
         driver.load_state_dict(r["driver"], seed=cfg.seed + int(r["loop"]["episodes"]) + 1)
-        loop = dict(r["loop"])
+        loop = {"ep_return": 0.0, "ep_start": driver.primitive_steps, "window": dict(window), **r["loop"]}
         wall0, eval_wall = float(r["wall_s"]), float(r["eval_wall_s"])
         metrics = run_dir / "metrics.jsonl"
         if metrics.exists() and metrics.stat().st_size > r["metrics_bytes"]:
@@ -252,12 +286,15 @@ def _train(cfg: RunConfig, run_dir: Path, progress: bool | None, resumed: dict |
     bar = tqdm(
         total=budget, initial=loop["done"], disable=not show, unit=dom.budget, desc=f"{cfg.env.id}/{cfg.learner.name}"
     )
-    t0 = time.perf_counter()
+    t0 = last_save = time.perf_counter()
     done, steps, episodes = loop["done"], loop["steps"], loop["episodes"]
     next_eval, next_ckpt, last_eval = loop["next_eval"], loop["next_ckpt"], loop["last_eval"]
+    ep_return, ep_start, window = loop["ep_return"], loop["ep_start"], dict(loop["window"])
+    mark_done, mark_t = done, t0  # budget units and wall clock at the end of the last evaluation
 
     def save() -> Path:
         """Everything the next step depends on: learner, episode in progress, env, counters."""
+        nonlocal last_save
         check_finite()
         state = {
             "done": done,
@@ -272,13 +309,18 @@ def _train(cfg: RunConfig, run_dir: Path, progress: bool | None, resumed: dict |
                     "next_eval": next_eval,
                     "next_ckpt": next_ckpt,
                     "last_eval": last_eval,
+                    "ep_return": ep_return,
+                    "ep_start": ep_start,
+                    "window": dict(window),
                 },
                 "metrics_bytes": logger.metrics.tell(),
                 "wall_s": wall0 + time.perf_counter() - t0,
                 "eval_wall_s": eval_wall,
             },
         }
-        return checkpoint.save(run_dir, int(done), state, cfg.checkpoint.keep)
+        path = checkpoint.save(run_dir, int(done), state, cfg.checkpoint.keep)
+        last_save = time.perf_counter()
+        return path
 
     def check_finite() -> None:
         """A neural learner's losses (``losses/*`` in its metrics) must be finite: a NaN / inf
@@ -296,12 +338,20 @@ def _train(cfg: RunConfig, run_dir: Path, progress: bool | None, resumed: dict |
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGINT, signal.SIGTERM):
             handlers[sig] = signal.signal(sig, lambda signum, frame: stop.append(signum))
+    if started is not None:
+        started.append(True)
     try:
         while done < budget:
             units, ended = driver.step()
             done += units
             steps += 1
-            episodes += ended
+            ep_return += driver.last_reward
+            if ended:
+                episodes += 1
+                window["episodes"] += 1
+                window["return"] += ep_return
+                window["steps"] += driver.primitive_steps - ep_start
+                ep_return, ep_start = 0.0, driver.primitive_steps
             if done >= next_eval or done >= budget:
                 next_eval += every
                 te = time.perf_counter()
@@ -311,14 +361,24 @@ def _train(cfg: RunConfig, run_dir: Path, progress: bool | None, resumed: dict |
                 eval_wall += time.perf_counter() - te
                 row = {dom.budget: done, "episodes": episodes, "wall_s": wall0 + time.perf_counter() - t0, **last_eval}
                 row["charts/values_stored"] = agent.num_values()
+                if window["episodes"]:
+                    row["charts/episode_return"] = window["return"] / window["episodes"]
+                    row["charts/episode_steps"] = window["steps"] / window["episodes"]
+                row["charts/steps_per_s"] = (done - mark_done) / max(te - mark_t, 1e-9)
+                row.update(_epsilons(agent))
                 if dom.train_metrics is not None:
                     row.update(dom.train_metrics(driver.env.unwrapped))
                 row.update(agent.metrics())
                 logger.log(int(done), row)
                 bar.set_postfix({k: round(v, 3) for k, v in last_eval.items() if isinstance(v, float)})
+                window = {"episodes": 0, "return": 0.0, "steps": 0}
+                mark_done, mark_t = done, time.perf_counter()
             if next_ckpt is not None and done >= next_ckpt and done < budget:
                 next_ckpt += ckpt_every
                 save()
+            elif (ckpt_every_s is not None and not steps & 127 and done < budget
+                  and time.perf_counter() - last_save >= ckpt_every_s):
+                save()  # by wall time (the clock read every 128 steps): a kill loses at most ~every_s
             if steps % 1000 == 0:
                 bar.update(done - bar.n)
             if fault is not None and done >= fault[1]:

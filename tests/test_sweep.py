@@ -88,13 +88,18 @@ def test_compare_writes_the_right_numbers(pool_sweep):
     assert int(r["n"]) == 2
     assert float(r["mean"]) == pytest.approx((returns[0] + returns[1]) / 2, abs=1e-12)
     assert float(r["std"]) == pytest.approx(abs(returns[0] - returns[1]) / np.sqrt(2), abs=1e-12)
-    lo, hi = float(r["ci_low"]), float(r["ci_high"])
-    assert min(returns) <= lo <= hi <= max(returns)
-    assert (lo, hi) == bootstrap_ci(returns)  # seeded: the same interval every time
+    assert (r["ci_low"], r["ci_high"]) == ("", "")  # 2 seeds: no bootstrap interval
     assert {g for g, _ in rows} == {"taxi_maxq", "taxi_flat_q"}
     md = (pool_sweep.out / "compare.md").read_text()
-    assert "| taxi_maxq | mean_return | 2 |" in md
+    assert "| taxi_maxq | mean_return | 2 |" in md and "| n/a (2 seeds) |" in md
+    assert "95% CI" in res["text"] and "n/a (2 seeds)" in res["text"]
+    # the evaluation's setup is the same in every run: said once under the table, not tabulated
+    assert res["constant"]["start_states"] == 300 and res["constant"]["eval_episodes"] == 300
+    assert not [m for _, m in rows if m in ("start_states", "eval_episodes")]
+    assert "Same in every run (not tabulated): " in md and "start_states = 300" in md.splitlines()[-1]
+    assert res["text"].splitlines()[-1].startswith("Same in every run")
     assert (pool_sweep.out / "plots" / "mean_return.png").stat().st_size > 1000
+    assert not (pool_sweep.out / "plots" / "start_states.png").exists()
     assert res["plots"]
 
 
@@ -102,13 +107,41 @@ def test_bootstrap_and_capacity_fraction(tmp_path):
     lo, hi = bootstrap_ci([1.0, 2.0, 3.0, 4.0])
     assert 1.0 <= lo < 2.5 < hi <= 4.0
     assert bootstrap_ci([5.0]) == (5.0, 5.0)
-    for seed, tp in enumerate([0.2, 0.3]):  # AGV-like summaries: throughput over the bound
+    tps = [0.2, 0.3, 0.25]
+    for seed, tp in enumerate(tps):  # AGV-like summaries: throughput over the bound
         d = tmp_path / f"agv_coop__seed{seed}"
         d.mkdir()
         (d / "summary.json").write_text(json.dumps({"eval": {"throughput": tp, "capacity_bound": 0.4, "ok": True}}))
-    rows = {r.metric: r for r in compare(tmp_path)["rows"]}
+    res = compare(tmp_path)
+    rows = {r.metric: r for r in res["rows"]}
     assert rows["throughput/bound"].mean == pytest.approx(0.625)
     assert "ok" not in rows  # booleans are not numbers here
+    assert "capacity_bound" not in rows and res["constant"] == {"capacity_bound": 0.4}
+    r = rows["throughput"]  # 3 seeds: a bootstrap interval, seeded (the same every time)
+    assert r.n == 3 and (r.ci_low, r.ci_high) == bootstrap_ci(tps) and min(tps) <= r.ci_low < r.ci_high <= max(tps)
+    assert f"[{r.ci_low:.4g}, {r.ci_high:.4g}]" in res["text"]
+    with open(tmp_path / "compare.csv") as f:
+        row = next(x for x in csv.DictReader(f) if x["metric"] == "throughput")
+    assert (float(row["ci_low"]), float(row["ci_high"])) == (r.ci_low, r.ci_high)
+
+
+def test_partial_rerun_keeps_every_run_in_sweep_json(pool_sweep, tmp_path):
+    """Running the same sweep directory with a subset of its configs / seeds (or one more
+    seed) adds to sweep.json; it does not shrink it to that subset."""
+    out = tmp_path / "partial"
+    shutil.copytree(pool_sweep.out, out)
+    before = json.loads((out / "sweep.json").read_text())
+    assert before["runs"] == NAMES
+    res = sw.sweep(CONFIGS[:1], [1], TINY, out=out, workers=1, progress=False, log=lambda m: None)
+    assert res.ran == [] and res.skipped == ["taxi_maxq__seed1"]
+    after = json.loads((out / "sweep.json").read_text())
+    assert after["runs"] == NAMES and after["seeds"] == [0, 1] and after["configs"] == before["configs"]
+    res = sw.sweep(CONFIGS[1:], [2], TINY, out=out, workers=1, progress=False, log=lambda m: None)
+    assert res.ran == ["taxi_flat_q__seed2"]
+    after = json.loads((out / "sweep.json").read_text())
+    assert after["runs"] == NAMES + ["taxi_flat_q__seed2"] and after["seeds"] == [0, 1, 2]
+    groups = {r.group: r.n for r in compare(out, plots=False)["rows"] if r.metric == "mean_return"}
+    assert groups == {"taxi_maxq": 2, "taxi_flat_q": 3}
 
 
 def test_plan_names_and_validation(tmp_path):

@@ -4,11 +4,15 @@
 
 Runs are grouped by config + overrides (the run-directory name without ``__seed<k>``). For
 every numeric field of ``summary["eval"]`` a group gets mean ± std (sample std, ``ddof=1``)
-and a 95 % percentile-bootstrap interval of the mean over its seeds (a seeded numpy
-Generator, 10,000 resamples); throughput also as a fraction of ``capacity_bound`` where the
-summary has one. Written as ``compare.md`` and ``compare.csv`` in the sweep directory and
-printed; learning curves (mean line, min-max band over seeds, x = ``steps`` or ``sim_time``
-of ``metrics.jsonl``) go to ``plots/<metric>.png``.
+and, with at least 3 seeds, a 95 % percentile-bootstrap interval of the mean over its seeds
+(a seeded numpy Generator, 10,000 resamples; with 1 or 2 seeds it would only be their
+[min, max], so the table says ``n/a (k seeds)``); throughput also as a fraction of
+``capacity_bound`` where the summary has one. A field with one value in every run of the
+sweep (``start_states``, ``eval_episodes``, ``capacity_bound``) is listed once under the
+table instead of in it. Written as ``compare.md`` and ``compare.csv`` in the sweep directory
+and printed; learning curves (mean line, min-max band over seeds, x = ``steps`` or
+``sim_time`` of ``metrics.jsonl``; curves constant in every run, the wall-clock speed and the
+per-task epsilons left out) go to ``plots/<metric>.png``.
 """
 
 from __future__ import annotations
@@ -27,7 +31,9 @@ from deepmaxq.errors import RunDirError
 SEED_RE = re.compile(r"__seed(\d+)$")
 BOOT_SEED = 0
 BOOT_RESAMPLES = 10_000
-NOT_CURVES = {"wall_s", "episodes", "steps", "sim_time"}
+NOT_CURVES = {"wall_s", "episodes", "steps", "sim_time", "charts/steps_per_s"}
+NOT_CURVE_PREFIXES = ("charts/epsilon/",)  # one per task node: in TensorBoard, not plotted here
+MIN_CI_SEEDS = 3  # fewer seeds: no bootstrap interval (it would be their [min, max])
 
 
 @dataclass
@@ -38,8 +44,8 @@ class Row:
     n: int
     mean: float
     std: float
-    ci_low: float
-    ci_high: float
+    ci_low: float | None  # None with fewer than MIN_CI_SEEDS seeds
+    ci_high: float | None
 
 
 def bootstrap_ci(xs, resamples: int = BOOT_RESAMPLES, seed: int = BOOT_SEED, level: float = 0.95) -> tuple[float, float]:
@@ -80,8 +86,19 @@ def load_runs(sweep_dir: Path) -> dict[str, list[tuple[int, Path, dict]]]:
     return groups
 
 
-def table(groups: dict[str, list]) -> list[Row]:
-    """Mean, std and bootstrap CI of every numeric ``eval`` metric per group (plus throughput/bound)."""
+def constant_fields(groups: dict[str, list]) -> dict[str, float]:
+    """The numeric ``eval`` fields with one value in every run of the sweep (at least 2 runs):
+    field -> that value. They describe the setup, not a difference between runs."""
+    evals = [r[2].get("eval") or {} for runs in groups.values() for r in runs]
+    if len(evals) < 2:
+        return {}
+    first = evals[0]
+    return {k: v for k, v in first.items() if _num(v) and all(_num(ev.get(k)) and ev[k] == v for ev in evals)}
+
+
+def table(groups: dict[str, list], skip=()) -> list[Row]:
+    """Mean, std and (3 seeds or more) bootstrap CI of every numeric ``eval`` metric per group
+    (plus throughput/bound), except the fields in ``skip``."""
     rows = []
     for group, runs in groups.items():
         evals = [r[2].get("eval") or {} for r in runs]
@@ -95,10 +112,10 @@ def table(groups: dict[str, list]) -> list[Row]:
                 if _num(ev.get("throughput")) and _num(ev.get("capacity_bound")) and ev["capacity_bound"] > 0
             ]
         for m, xs in series.items():
-            if not xs:
+            if not xs or m in skip:
                 continue
             x = np.asarray(xs, dtype=float)
-            lo, hi = bootstrap_ci(x)
+            lo, hi = bootstrap_ci(x) if len(x) >= MIN_CI_SEEDS else (None, None)
             rows.append(Row(group, m, len(x), float(x.mean()), float(x.std(ddof=1)) if len(x) > 1 else 0.0, lo, hi))
     return rows
 
@@ -107,34 +124,52 @@ def _fmt(v: float) -> str:
     return f"{v:.4g}" if abs(v) < 1e5 else f"{v:.4e}"
 
 
-def markdown(rows: list[Row]) -> str:
-    """The rows as a markdown table (``compare.md``)."""
+def _ci(r: Row) -> str:
+    if r.ci_low is None:
+        return f"n/a ({r.n} seed{'s' if r.n != 1 else ''})"
+    return f"[{_fmt(r.ci_low)}, {_fmt(r.ci_high)}]"
+
+
+def constant_line(constant: dict[str, float]) -> str:
+    """The line under the table naming the fields with one value in every run ("" if none)."""
+    if not constant:
+        return ""
+    return "Same in every run (not tabulated): " + ", ".join(f"{k} = {_fmt(v)}" for k, v in sorted(constant.items()))
+
+
+def markdown(rows: list[Row], constant: dict[str, float] | None = None) -> str:
+    """The rows as a markdown table (``compare.md``), then the constant fields' line."""
     lines = ["| group | metric | seeds | mean ± std | 95 % bootstrap CI |", "|---|---|---:|---|---|"]
     for r in rows:
-        lines.append(f"| {r.group} | {r.metric} | {r.n} | {_fmt(r.mean)} ± {_fmt(r.std)} | [{_fmt(r.ci_low)}, {_fmt(r.ci_high)}] |")
+        lines.append(f"| {r.group} | {r.metric} | {r.n} | {_fmt(r.mean)} ± {_fmt(r.std)} | {_ci(r)} |")
+    if constant:
+        lines += ["", constant_line(constant)]
     return "\n".join(lines) + "\n"
 
 
-def text_table(rows: list[Row]) -> str:
+def text_table(rows: list[Row], constant: dict[str, float] | None = None) -> str:
     """The rows as an aligned plain-text table (what ``deepmaxq compare`` prints)."""
     cells = [["group", "metric", "seeds", "mean ± std", "95% CI"]]
-    cells += [[r.group, r.metric, str(r.n), f"{_fmt(r.mean)} ± {_fmt(r.std)}", f"[{_fmt(r.ci_low)}, {_fmt(r.ci_high)}]"] for r in rows]
+    cells += [[r.group, r.metric, str(r.n), f"{_fmt(r.mean)} ± {_fmt(r.std)}", _ci(r)] for r in rows]
     w = [max(len(c[i]) for c in cells) for i in range(5)]
     out = []
     for j, c in enumerate(cells):
         out.append("  ".join(s.ljust(w[i]) if i != 2 else s.rjust(w[i]) for i, s in enumerate(c)).rstrip())
         if j == 0:
             out.append("  ".join("-" * x for x in w))
+    if constant:
+        out.append(constant_line(constant))
     return "\n".join(out)
 
 
 def write_csv(rows: list[Row], path: Path) -> None:
-    """The rows as CSV (``compare.csv``; floats written exactly)."""
+    """The rows as CSV (``compare.csv``; floats written exactly; no interval: empty cells)."""
     with open(path, "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["group", "metric", "n", "mean", "std", "ci_low", "ci_high"])
         for r in rows:
-            w.writerow([r.group, r.metric, r.n, repr(r.mean), repr(r.std), repr(r.ci_low), repr(r.ci_high)])
+            ci = ["", ""] if r.ci_low is None else [repr(r.ci_low), repr(r.ci_high)]
+            w.writerow([r.group, r.metric, r.n, repr(r.mean), repr(r.std), *ci])
 
 
 def _curves(run_dir: Path) -> list[dict]:
@@ -145,7 +180,8 @@ def _curves(run_dir: Path) -> list[dict]:
 
 
 def plot(groups: dict[str, list], out_dir: Path) -> list[Path]:
-    """One PNG per metric of metrics.jsonl: per group the mean over seeds and a min-max band."""
+    """One PNG per metric of metrics.jsonl: per group the mean over seeds and a min-max band
+    (none for a metric with one value in every row of every run)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -163,10 +199,15 @@ def plot(groups: dict[str, list], out_dir: Path) -> list[Path]:
     if xkey is None:
         return []
     metrics: list[str] = []
+    values: dict[str, set] = {}
     for curves in data.values():
         for rows in curves:
             for r in rows:
-                metrics += [k for k, v in r.items() if _num(v) and k not in NOT_CURVES and k not in metrics]
+                metrics += [k for k, v in r.items() if _num(v) and k not in NOT_CURVES and k not in metrics
+                            and not k.startswith(NOT_CURVE_PREFIXES)]
+                for k, v in r.items():
+                    values.setdefault(k, set()).add(v if _num(v) else None)
+    metrics = [m for m in metrics if len(values[m]) > 1]  # a flat line says nothing
     out_dir.mkdir(parents=True, exist_ok=True)
     written = []
     for m in metrics:
@@ -200,9 +241,11 @@ def compare(sweep_dir: str | Path, plots: bool = True) -> dict:
     """Write compare.md, compare.csv (and plots/) in the sweep dir; returns the rows and paths."""
     sweep_dir = Path(sweep_dir)
     groups = load_runs(sweep_dir)
-    rows = table(groups)
+    constant = constant_fields(groups)
+    rows = table(groups, skip=constant)
     md, cs = sweep_dir / "compare.md", sweep_dir / "compare.csv"
-    md.write_text(f"# {sweep_dir.name}\n\n" + markdown(rows))
+    md.write_text(f"# {sweep_dir.name}\n\n" + markdown(rows, constant))
     write_csv(rows, cs)
     pngs = plot(groups, sweep_dir / "plots") if plots else []
-    return {"rows": rows, "text": text_table(rows), "markdown": md, "csv": cs, "plots": pngs}
+    return {"rows": rows, "constant": constant, "text": text_table(rows, constant), "markdown": md, "csv": cs,
+            "plots": pngs}

@@ -95,3 +95,20 @@ def test_torchrl_taxi_policy_rolls_out_the_greedy_evaluation():
     collected = figure(out, "Collector mean return")
     assert 3.0 <= collected <= 15.0  # sampled start states, optimal returns
     assert figure(out, "plain loop mean return") == collected  # the same seeded episodes, act by act
+
+
+def test_demo_quick_prints_its_tables_writes_the_figure_and_no_progress_bar(tmp_path):
+    """``scripts/demo.py --quick`` (what ``make demo`` runs, with short budgets): with stdout
+    and stderr not a terminal it writes no progress bar, only its tables and the figure."""
+    out = tmp_path / "demo"
+    p = subprocess.run(
+        [sys.executable, str(EXAMPLES.parent / "scripts" / "demo.py"), "--quick", "--out", str(out)],
+        capture_output=True, text=True, timeout=180, cwd=tmp_path,
+    )
+    assert p.returncode == 0, p.stderr[-3000:]
+    assert p.stderr == ""  # no tqdm bar (it would write "\r...%|...|" updates here)
+    for rule in ("FCFS", "HQF", "NSF", "capacity bound"):
+        assert re.search(rf"^\| {rule} \| {NUMBER} \| {NUMBER} \|$", p.stdout, re.MULTILINE), p.stdout
+    assert "| taxi_maxq | 3000 |" in p.stdout and "| taxi_flat_q | 3000 |" in p.stdout
+    png = out / "agv_learning_curve.png"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000

@@ -156,6 +156,9 @@ def _bad_cases(base: Path, good_run: Path) -> dict:
     (nonempty / "keep.txt").write_text("mine")
     a_file = base / "a_file"
     a_file.write_text("not a directory")
+    unfinished = base / "unfinished_run"  # stopped before its first checkpoint
+    unfinished.mkdir()
+    shutil.copy(good_run / "config.yaml", unfinished / "config.yaml")
 
     def train(name, *args, config=TAXI):
         out = base / f"out_{name}"
@@ -186,7 +189,8 @@ def _bad_cases(base: Path, good_run: Path) -> dict:
         "trace of a corrupted checkpoint": (["trace", corrupt], None),
         "trace with a negative seed": (["trace", good_run, "--seed", "-3"], None),
         "config is a directory": train("config_dir", config=str(not_a_run)),
-        "config is a run directory": train("config_run", config=str(good_run)),
+        "config is a run directory": train("config_run", config=str(unfinished)),
+        "config is a finished run": train("config_done", config=str(good_run)),
         "budget.steps not a number": train("steps_bad", "budget.steps=1e3.5"),
         "budget.steps fractional": train("steps_frac", "budget.steps=10.5"),
     }
@@ -227,7 +231,7 @@ BAD = [
     "unknown learner", "learner not for env", "missing config file", "unparsable yaml", "coop on one robot",
     "out is not empty", "out is a file", "out cannot be created", "eval of a non-run dir", "eval of a missing dir", "eval of a corrupted checkpoint",
     "eval of a truncated checkpoint", "trace of a corrupted checkpoint", "trace with a negative seed",
-    "config is a directory", "config is a run directory", "budget.steps not a number", "budget.steps fractional",
+    "config is a directory", "config is a run directory", "config is a finished run", "budget.steps not a number", "budget.steps fractional",
 ]
 EXPECT = {  # a word the one line must contain
     "unknown key": "learner.foo",
@@ -252,6 +256,7 @@ EXPECT = {  # a word the one line must contain
     "trace with a negative seed": "--seed must be >= 0",
     "config is a directory": "is a directory",
     "config is a run directory": "deepmaxq train --resume",
+    "config is a finished run": "its config: ",
     "budget.steps not a number": "budget.steps",
     "budget.steps fractional": "fractional part",
 }
@@ -298,12 +303,13 @@ def test_bad_input_leaves_inputs_untouched(bad_cases, bad_subprocess_results):
     assert (base / "a_file").read_text() == "not a directory"
 
 
-def test_bad_input_leaves_a_run_given_as_config_untouched(bad_cases, taxi_run):
+def test_bad_input_leaves_a_run_given_as_config_untouched(bad_cases, bad_subprocess_results, taxi_run):
     """``deepmaxq train RUN_DIR`` (a run directory as CONFIG) refuses without writing into it."""
-    cases, _, _ = bad_cases
-    assert cases["config is a run directory"][0][1] == str(taxi_run)
-    assert "checkpoint-2000.pt" in {p.name for p in taxi_run.iterdir()}
+    cases, _, base = bad_cases
+    assert cases["config is a finished run"][0][1] == str(taxi_run)
+    assert {"config.yaml", "summary.json", "checkpoint-2000.pt"} <= {p.name for p in taxi_run.iterdir()}
     assert not list(taxi_run.glob("*.tmp"))
+    assert [p.name for p in (base / "unfinished_run").iterdir()] == ["config.yaml"]
 
 
 @pytest.mark.parametrize("value, steps", [("1e3", 1000), ("1.5e3", 1500), ("1E4", 10000), ("1.5e+3", 1500), ("2000.0", 2000)])

@@ -253,6 +253,9 @@ def read_yaml(path: str | Path) -> dict:
     """A config file's sections (ConfigError if missing, not YAML, or not a mapping)."""
     p = Path(path)
     if p.is_dir():
+        if (p / "config.yaml").is_file() and (p / "summary.json").is_file():
+            raise ConfigError(f"config file {str(p)!r} is a finished run's directory, not a YAML file "
+                              f"(its config: {p / 'config.yaml'})")
         if (p / "config.yaml").is_file():
             raise ConfigError(f"config file {str(p)!r} is a run directory, not a YAML file; "
                               f"to continue that run: deepmaxq train --resume {p}")

@@ -6,8 +6,10 @@ evaluation: the learning curve), TensorBoard events (``tb/``), checkpoints and
 
 Every checkpoint holds what the next step depends on (learner, episode in progress, env via
 its driver's ``state_dict``, loop counters, the metrics.jsonl offset), so :func:`resume`
-after SIGINT/SIGTERM (saved at that step) or SIGKILL (the last periodic checkpoint) ends
-with the same summary and metrics rows as a run never stopped.
+after SIGINT/SIGTERM (saved at that step) or SIGKILL (the last checkpoint: every
+``checkpoint.every`` budget units and every ``checkpoint.every_s`` wall seconds; before the
+first one, from step 0) ends with the same summary and metrics rows (wall-clock keys apart)
+as a run never stopped.
 """
 
 from __future__ import annotations

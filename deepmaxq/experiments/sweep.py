@@ -307,35 +307,6 @@ def _run_ray(jobs, workers, address, out, on_done, on_fail):
 # --------------------------------------------------------------------------- the sweep
 
 
-def _record(out: Path, configs, seeds, grid, jobs: list[Job]) -> None:
-    """Write ``sweep.json``: what the sweep directory holds. A later sweep into the same
-    directory (a subset of its configs or seeds, or more of them) adds to it: ``runs`` keeps
-    every run planned there, in the order first planned; ``configs``, ``seeds`` and ``grid``
-    are the unions over the calls."""
-    path = out / "sweep.json"
-    try:
-        old = json.loads(path.read_text()) if path.is_file() else {}
-    except (OSError, json.JSONDecodeError):
-        old = {}
-    old = old if isinstance(old, dict) else {}
-
-    def union(a, b):
-        a = list(a) if isinstance(a, list) else []
-        return a + [x for x in b if x not in a]
-
-    seed_list = list(range(seeds)) if isinstance(seeds, int) else list(seeds)
-    old_seeds = old.get("seeds")
-    old_seeds = list(range(old_seeds)) if isinstance(old_seeds, int) else old_seeds
-    old_seeds = [x for x in old_seeds if isinstance(x, int)] if isinstance(old_seeds, list) else []
-    new = {
-        "configs": union(old.get("configs"), [str(c) if isinstance(c, (str, Path)) else [str(c[0]), list(c[1])] for c in configs]),
-        "seeds": sorted(union(old_seeds, seed_list)),
-        "grid": union(old.get("grid"), list(grid or [])),
-        "runs": union(old.get("runs"), [j.name for j in jobs]),
-    }
-    path.write_text(json.dumps(new, indent=2) + "\n")
-
-
 def sweep(
     configs: list[str | Path | tuple[str | Path, list[str]]],
     seeds: int | list[int] = 1,
@@ -404,3 +375,32 @@ def sweep(
     # the grid's order, not the finishing order
     res.summaries = {j.name: res.summaries[j.name] for j in jobs if j.name in res.summaries}
     return res
+
+
+def _record(out: Path, configs, seeds, grid, jobs: list[Job]) -> None:
+    """Write ``sweep.json``: what the sweep directory holds. A later sweep into the same
+    directory (a subset of its configs or seeds, or more of them) adds to it: ``runs`` keeps
+    every run planned there, in the order first planned; ``configs``, ``seeds`` and ``grid``
+    are the unions over the calls."""
+    path = out / "sweep.json"
+    try:
+        old = json.loads(path.read_text()) if path.is_file() else {}
+    except (OSError, json.JSONDecodeError):
+        old = {}
+    old = old if isinstance(old, dict) else {}
+
+    def union(a, b):
+        a = list(a) if isinstance(a, list) else []
+        return a + [x for x in b if x not in a]
+
+    seed_list = list(range(seeds)) if isinstance(seeds, int) else list(seeds)
+    old_seeds = old.get("seeds")
+    old_seeds = list(range(old_seeds)) if isinstance(old_seeds, int) else old_seeds
+    old_seeds = [x for x in old_seeds if isinstance(x, int)] if isinstance(old_seeds, list) else []
+    new = {
+        "configs": union(old.get("configs"), [str(c) if isinstance(c, (str, Path)) else [str(c[0]), list(c[1])] for c in configs]),
+        "seeds": sorted(union(old_seeds, seed_list)),
+        "grid": union(old.get("grid"), list(grid or [])),
+        "runs": union(old.get("runs"), [j.name for j in jobs]),
+    }
+    path.write_text(json.dumps(new, indent=2) + "\n")

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import copy
 import functools
-import inspect
 import subprocess
 import sys
 
@@ -240,28 +239,3 @@ def test_the_face_is_imported_on_demand_and_imports_the_real_torchrl():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
-
-
-# The docs/api.md entries of this face (docs/api.md is edited elsewhere): checked here with
-# the parser and the rules test_public_api applies to every entry of that file.
-API_BULLETS = """
-- `deepmaxq.torchrl.policy(agent, *, env=None, in_key='observation', out_key='action', init_key='is_init', observation_spec=None, action_spec=None)` — a greedy trained agent as a `TensorDictModule` for `env.rollout` and collectors: reads `in_key`, writes `out_key` (one-hot or categorical, per `env`'s specs), keeps the task stack in the agent and resets it where `init_key` (TorchRL's `InitTracker`) is True; one episode state per env of a batch.
-"""
-
-
-def test_the_api_bullets_show_the_real_signature():
-    from test_public_api import ENTRY, LITERAL, documented_signature, real_signature, resolve
-
-    entries = [(m.group(1), m.group(3)) for m in ENTRY.finditer(API_BULLETS)]
-    assert [path for path, _ in entries] == ["deepmaxq.torchrl.policy"]
-    for path, params in entries:
-        obj = resolve(path)
-        assert obj is deepmaxq.torchrl.policy
-        doc, real = documented_signature(params), real_signature(obj)
-        assert [n for n, _ in doc] == [n for n, _ in real]
-        for (name, shown), (_, default) in zip(doc, real):
-            if name.startswith("*"):
-                continue
-            assert (shown is None) == (default is inspect.Parameter.empty), name
-            if isinstance(default, LITERAL):
-                assert shown == repr(default), name

@@ -6,7 +6,7 @@ See ``envs/agv/README.md``. The PettingZoo / gymnasium faces are imported on fir
 from deepmaxq.envs.agv.bound import capacity_bound, capacity_bound_details
 from deepmaxq.envs.agv.config import AGVConfig
 from deepmaxq.envs.agv.hierarchy import agv_hierarchy
-from deepmaxq.envs.agv.layout import LAYOUT
+from deepmaxq.envs.agv.layout import LAYOUT, PAPER_MAP, get_layout, loop_layout, loop_map, parse_map
 from deepmaxq.envs.agv.rules import RULES, RuleDriver, evaluate_rule
 from deepmaxq.envs.agv.sim import ACTION_NAMES, N_ACTIONS, AGVSim, Decision, goto
 
@@ -18,6 +18,7 @@ __all__ = [
     "AGVSim",
     "Decision",
     "LAYOUT",
+    "PAPER_MAP",
     "N_ACTIONS",
     "RULES",
     "RuleDriver",
@@ -25,7 +26,11 @@ __all__ = [
     "capacity_bound",
     "capacity_bound_details",
     "evaluate_rule",
+    "get_layout",
     "goto",
+    "loop_layout",
+    "loop_map",
+    "parse_map",
 ]
 
 

@@ -32,35 +32,45 @@ types in order of increasing ``c_i``. Where transport does not bind, it is the t
 ``sum_i min(lambda_i, mu_i)``. It is an upper bound on the long-run throughput of *every* policy
 (it ignores buffer blocking, waiting and the time to start up from an empty shop, which is why
 any real dispatcher stays strictly below it).
+
+**Any factory.** Nothing above is particular to the paper's map: i runs over the M machines of
+the config's layout, the distances are that layout's, and ``min_Y`` over its ``LD`` and
+``P1..PM``. **With congestion** it remains an upper bound, but a looser one: an AGV waiting for
+a cell spends fleet time that ``c_i`` does not count (``c_i`` is the least time of an AGV that
+never waits), so congestion only lowers what a dispatcher can reach; the bound is what the
+fleet could do if it never queued.
 """
 
 from __future__ import annotations
 
-from deepmaxq.envs.agv.config import N_TYPES, AGVConfig
-from deepmaxq.envs.agv.layout import LAYOUT, Layout
+from deepmaxq.envs.agv.config import AGVConfig
+from deepmaxq.envs.agv.layout import Layout
 
 
-def transport_cost(config: AGVConfig, layout: Layout = LAYOUT) -> list[float]:
-    """``c_i``: the fleet seconds one assembly of type i = 1..4 needs at least (index i-1)."""
+def transport_cost(config: AGVConfig, layout: Layout | None = None) -> list[float]:
+    """``c_i``: the fleet seconds one assembly of type i = 1..M needs at least (index i-1)."""
+    layout = layout or config.floor
     d = layout.dist
     loads = [layout.LD, *layout.pick]
     out = []
-    for i in range(N_TYPES):
+    for i in range(layout.n_stations):
         D, P = layout.drop[i], layout.pick[i]
         moves = d[layout.LD][D] + min(d[D][y] for y in loads) + d[P][layout.UD] + min(d[layout.UD][y] for y in loads)
         out.append(2 * (config.load_time + config.unload_time) + config.travel_time * moves)
     return out
 
 
-def capacity_bound_details(config: AGVConfig, layout: Layout = LAYOUT) -> dict:
+def capacity_bound_details(config: AGVConfig, layout: Layout | None = None) -> dict:
     """The bound and its ingredients: per-type arrival, machine and transport limits."""
+    layout = layout or config.floor
+    m = layout.n_stations
     lam = [p / config.interarrival_mean for p in config.part_mix]
-    mu = [1.0 / config.assembly_time_mean(i) for i in range(1, N_TYPES + 1)]
+    mu = [1.0 / config.assembly_time_mean(i) for i in range(1, m + 1)]
     cap = [min(a, b) for a, b in zip(lam, mu)]
     c = transport_cost(config, layout)
     budget = float(config.n_agvs)
-    x = [0.0] * N_TYPES
-    for i in sorted(range(N_TYPES), key=lambda k: (c[k], k)):
+    x = [0.0] * m
+    for i in sorted(range(m), key=lambda k: (c[k], k)):
         take = min(cap[i], budget / c[i])
         x[i] = take
         budget -= take * c[i]
@@ -75,9 +85,10 @@ def capacity_bound_details(config: AGVConfig, layout: Layout = LAYOUT) -> dict:
         "type_rate": x,
         "flow_bound": flow,
         "transport_binds": bound < flow - 1e-12,
+        "congestion": config.congestion,  # True: an upper bound that ignores queueing (module docstring)
     }
 
 
-def capacity_bound(config: AGVConfig, layout: Layout = LAYOUT) -> float:
+def capacity_bound(config: AGVConfig, layout: Layout | None = None) -> float:
     """The most assemblies per simulated second any dispatcher can deliver (see module docstring)."""
     return capacity_bound_details(config, layout)["capacity_bound"]

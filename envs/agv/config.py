@@ -18,6 +18,15 @@ assembly time weighs 15, 24, 24, 30 s by the part mix: 24.0 s.) In ``fast`` four
 transport to spare (the capacity bound is the machines' and arrivals' 1/6 assembly per second)
 while one AGV alone is transport-limited (bound 0.111/s); in ``slow`` the fleet's transport
 capacity binds (bound 0.08/s). See ``envs/agv/bound.py``.
+
+**The factory as data.** ``layout`` names the guide path (``envs/agv/layout.py``: ``"paper"``,
+the default, the paper's 103-cell map with 4 stations; ``"loop:K"`` a generated loop with K
+stations; or a map in the map format); its number of stations is M, the number of machines
+and part types, and ``part_mix``, ``assembly_mean`` and ``assembly_var`` then have M entries.
+``congestion=True`` lets at most one AGV stand on each path cell (the decks and docks excepted;
+``envs/agv/sim.py`` states the rule and why it cannot deadlock). The defaults are the paper's
+factory, and ``to_dict()`` leaves these two fields out while they have their default values,
+so every config, checkpoint and simulator state written before they existed reads the same.
 """
 
 from __future__ import annotations
@@ -27,9 +36,10 @@ import numbers
 from dataclasses import asdict, dataclass, fields
 from typing import Any, Mapping
 
+from deepmaxq.envs.agv.layout import Layout, MapError, get_layout
 from deepmaxq.errors import EnvError
 
-N_TYPES = 4  # part types = machines = stations; fixed by the layout (envs/agv/layout.py)
+N_TYPES = 4  # part types = machines = stations of the paper's factory; a config's own M: config.n_machines
 TICK = 1e-6  # the simulator's clock counts whole microseconds; every duration is rounded to it
 
 REGIMES: dict[str, dict[str, float]] = {
@@ -46,17 +56,17 @@ class AGVConfig:
     regime: str = "fast"
     """Named travel regime, ``"fast"`` or ``"slow"``: supplies travel/load/unload times left at None."""
     n_agvs: int = 4
-    """Number of AGVs (agents); each carries one item at a time."""
+    """Number of AGVs (agents, 1..256); each carries one item at a time."""
     interarrival_mean: float = 4.0
     """Mean time between part arrivals at the warehouse (s)."""
     interarrival_var: float = 1.0
     """Variance of the inter-arrival time (s^2); the gap is uniform on mean -+ sqrt(3 var)."""
     part_mix: tuple[float, ...] = (0.20, 0.28, 0.22, 0.30)
-    """Probability that an arriving part is of type 1..4 (sums to 1)."""
+    """Probability that an arriving part is of type 1..M (M entries, summing to 1)."""
     assembly_mean: tuple[float, ...] = (15.0, 24.0, 24.0, 30.0)
-    """Mean assembly time of machine 1..4 (s), before truncation."""
+    """Mean assembly time of machine 1..M (s), before truncation."""
     assembly_var: tuple[float, ...] = (2.0, 2.0, 2.0, 2.0)
-    """Variance of the assembly time of machine 1..4 (s^2); a single number applies to all."""
+    """Variance of the assembly time of machine 1..M (s^2); a single number applies to all."""
     assembly_min: float = 1.0
     """Truncation: an assembly time is max(assembly_min, normal draw) (s)."""
     buffer_capacity: int = 3
@@ -76,6 +86,13 @@ class AGVConfig:
     """Continuous-time discount rate (1/s): a reward t seconds after a decision counts exp(-beta t)."""
     reward: str = "team"
     """``"team"``: every delivery pays +1 to every agent; ``"own"``: only to the AGV that delivered it."""
+    layout: str = "paper"
+    """The guide path: ``"paper"`` (the paper's map, 4 stations), ``"loop:K"`` (a loop with K stations;
+    options ``:cross``, ``:gap=G``, ``:depth=D``), or a map in the format of ``envs/agv/layout.py``
+    (a string with line breaks). Its number of stations is M, the number of machines."""
+    congestion: bool = False
+    """At most one AGV per path cell (LD, UD and the stations' Di, Pi hold any number); an AGV whose
+    next cell is taken waits behind it. False: AGVs are points (the paper's model)."""
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -87,6 +104,36 @@ class AGVConfig:
     def slow(cls, **overrides: Any) -> "AGVConfig":
         """The slow regime (travel + load/unload about the mean assembly time; the paper's Fig. 9)."""
         return cls(**{"regime": "slow", **overrides})
+
+    @classmethod
+    def factory8(cls, **overrides: Any) -> "AGVConfig":
+        """The scaled factory: 8 machines on the loop ``loop:8:cross``, congested, 16 AGVs. Its
+        parameters were fixed from the reasoning below before any rule or learner ran on it
+        (``envs/agv/README.md``, "The 8-machine factory"; ``configs/factory8_*.yaml``).
+
+        - **Layout** ``loop:8:cross`` (145 cells): the paper's shape with 8 stations, 4 below the
+          top lane and 4 above the bottom lane, and a cross-link X -> Y in the middle. The
+          cross-link splits the stations into a near half (1, 2, 7, 8: the least cycle LD -> Di ->
+          Pi -> UD -> LD is 52 moves) and a far half (3..6: 78 moves), so, as on the paper's map,
+          types differ in transport cost and where an AGV goes next matters.
+        - **Machines**: two kinds, alternating so that each half has both: odd machines take 18 s,
+          even ones 27 s (variance 2 s^2, the paper's), i.e. 1/18 and 1/27 jobs per second.
+        - **Arrivals** load every machine to 90 % of its capacity: lambda_i = 0.9 / S_i = 0.05 /s
+          (odd types) and 1/30 /s (even), 1/3 part per second in all: a mean gap of 3 s and the mix
+          15 % (odd types) / 10 % (even). Gap variance 0.5625 s^2 = (0.75 s)^2 keeps the paper's
+          coefficient of variation, 1/4. The flow bound is 1/3 assembly per second.
+        - **Transport**: 0.4 s per cell, 3 s to load and to unload. The least AGV time per assembly
+          is c_i = 2 (3 + 3) + 0.4 x (52 or 78) = 32.8 s (near) or 43.2 s (far), so carrying the
+          whole flow takes K* = sum_i lambda_i c_i = 12.7 AGVs: transport binds below 13 AGVs (the
+          bound is 0.122 /s with 4 AGVs, 0.225 /s with 8) and the flow bound holds from 13 on.
+          16 AGVs have 26 % of transport to spare, which empty travel and queueing eat into;
+          32 have 2.5 times the need. A mean material trip (25.4 cells = 10.2 s, + load + unload =
+          16.2 s) is 3/4 of the mean assembly (21.6 s): between the paper's fast regime (1/6) and
+          its slow one (about 1).
+        - **Congestion** on: one AGV per path cell (decks and docks excepted), 16 AGVs on 145 cells.
+        - Buffers 3, warehouse 10 per type, wait 1 s, beta 0.01 /s, the team reward: the paper's.
+        """
+        return cls(**{**FACTORY8, **overrides})
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any] | None) -> "AGVConfig":
@@ -103,7 +150,11 @@ class AGVConfig:
 
     def to_dict(self) -> dict[str, Any]:
         """The resolved config as plain python (tuples as lists); ``from_dict`` inverts it."""
-        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+        d = {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+        for k in _OMITTED_AT_DEFAULT:  # the paper's factory reads as it did before these fields
+            if d[k] == _FIELD_DEFAULTS[k]:
+                del d[k]
+        return d
 
     def __post_init__(self) -> None:
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731 (frozen dataclass)
@@ -112,7 +163,23 @@ class AGVConfig:
         for k, v in REGIMES[self.regime].items():
             if getattr(self, k) is None:
                 set_(k, v)
-        set_("n_agvs", _int(self, "n_agvs", lo=1, hi=64))
+        if not isinstance(self.layout, str):
+            _bad("layout", "must be 'paper', 'loop:K' or a map (a string)", self.layout)
+        try:
+            floor = get_layout(self.layout)
+        except MapError as e:
+            raise EnvError(f"AGVConfig.layout: {e}") from None
+        if not isinstance(self.congestion, bool):
+            _bad("congestion", "must be true or false", self.congestion)
+        if self.congestion:
+            cyc = floor.limited_cycle()
+            if cyc:
+                _bad("layout", "cannot be congested: its cells "
+                     f"{', '.join(floor.name(v) for v in cyc[:8])}{' ...' if len(cyc) > 8 else ''} form a cycle "
+                     "that passes no deck or dock (LD, UD, Di, Pi), so AGVs could block each other for ever",
+                     self.layout if "\n" not in self.layout else "<map>")
+        m = floor.n_stations
+        set_("n_agvs", _int(self, "n_agvs", lo=1, hi=256))
         set_("buffer_capacity", _int(self, "buffer_capacity", lo=1, hi=100))
         set_("warehouse_capacity", _int(self, "warehouse_capacity", lo=1, hi=10**6))
         for k in ("travel_time", "load_time", "unload_time", "wait_time", "assembly_min"):
@@ -120,31 +187,31 @@ class AGVConfig:
             if not v >= TICK:
                 _bad(k, f"must be a duration of at least {TICK} s (the clock's tick)", v)
             set_(k, v)
-        m = _float(self, "interarrival_mean")
+        mean = _float(self, "interarrival_mean")
         var = _float(self, "interarrival_var")
-        if not m > 0:
-            _bad("interarrival_mean", "must be > 0", m)
+        if not mean > 0:
+            _bad("interarrival_mean", "must be > 0", mean)
         if not var >= 0:
             _bad("interarrival_var", "must be >= 0", var)
-        if var > m * m / 3 * (1 + 1e-12):  # not m - sqrt(3 var) < 0: rounding refuses var = m^2/3 itself
+        if var > mean * mean / 3 * (1 + 1e-12):  # not mean - sqrt(3 var) < 0: rounding refuses var = mean^2/3 itself
             _bad(
                 "interarrival_var",
-                f"is too large for interarrival_mean={m}: the uniform gap mean -+ sqrt(3 var) "
-                f"must not go below 0 (var <= mean^2/3 = {m * m / 3:g})",
+                f"is too large for interarrival_mean={mean}: the uniform gap mean -+ sqrt(3 var) "
+                f"must not go below 0 (var <= mean^2/3 = {mean * mean / 3:g})",
                 var,
             )
-        set_("interarrival_mean", m)
+        set_("interarrival_mean", mean)
         set_("interarrival_var", var)
-        mix = _vector(self, "part_mix", lo=0.0, allow_zero=True)
+        mix = _vector(self, "part_mix", m, lo=0.0, allow_zero=True)
         if abs(sum(mix) - 1.0) > 1e-6:
             _bad("part_mix", f"must sum to 1 (sums to {sum(mix):g})", self.part_mix)
         set_("part_mix", mix)
-        set_("assembly_mean", _vector(self, "assembly_mean", lo=0.0, allow_zero=False))
+        set_("assembly_mean", _vector(self, "assembly_mean", m, lo=0.0, allow_zero=False))
         av = self.assembly_var
         if isinstance(av, numbers.Real) and not isinstance(av, bool):
-            av = (float(av),) * N_TYPES
+            av = (float(av),) * m
             set_("assembly_var", av)
-        set_("assembly_var", _vector(self, "assembly_var", lo=0.0, allow_zero=True))
+        set_("assembly_var", _vector(self, "assembly_var", m, lo=0.0, allow_zero=True))
         b = _float(self, "beta")
         if not b >= 0:
             _bad("beta", "must be >= 0 (a discount rate per second)", b)
@@ -153,6 +220,16 @@ class AGVConfig:
             _bad("reward", "must be 'team' or 'own'", self.reward)
 
     # ------------------------------------------------------------------ derived quantities
+    @property
+    def floor(self) -> Layout:
+        """The compiled guide path of ``layout`` (shared between configs that name the same one)."""
+        return get_layout(self.layout)
+
+    @property
+    def n_machines(self) -> int:
+        """M: machines = part types = stations of the layout (4 on the paper's map)."""
+        return get_layout(self.layout).n_stations
+
     @property
     def arrival_rate(self) -> float:
         """Parts arriving per second (all types)."""
@@ -165,7 +242,7 @@ class AGVConfig:
         return max(0.0, self.interarrival_mean - h), self.interarrival_mean + h
 
     def assembly_time_mean(self, i: int) -> float:
-        """E[max(assembly_min, N(mu_i, var_i))] for machine i = 1..4 (the truncated mean)."""
+        """E[max(assembly_min, N(mu_i, var_i))] for machine i = 1..M (the truncated mean)."""
         mu, sd, lo = self.assembly_mean[i - 1], math.sqrt(self.assembly_var[i - 1]), self.assembly_min
         if sd == 0:
             return max(lo, mu)
@@ -174,6 +251,25 @@ class AGVConfig:
         pdf = math.exp(-0.5 * a * a) / math.sqrt(2.0 * math.pi)
         # E[max(lo, X)] = lo P(X < lo) + E[X; X >= lo] = lo Phi(a) + mu (1 - Phi(a)) + sd phi(a)
         return lo * cdf + mu * (1.0 - cdf) + sd * pdf
+
+
+FACTORY8: dict[str, Any] = {
+    "layout": "loop:8:cross",
+    "congestion": True,
+    "n_agvs": 16,
+    "part_mix": (0.15, 0.10) * 4,
+    "assembly_mean": (18.0, 27.0) * 4,
+    "assembly_var": 2.0,
+    "interarrival_mean": 3.0,
+    "interarrival_var": 0.5625,
+    "travel_time": 0.4,
+    "load_time": 3.0,
+    "unload_time": 3.0,
+}
+"""The fields of :meth:`AGVConfig.factory8` (the rest are the defaults); its docstring says why."""
+
+_OMITTED_AT_DEFAULT = ("layout", "congestion")
+_FIELD_DEFAULTS = {f.name: f.default for f in fields(AGVConfig)}
 
 
 def _bad(name: str, what: str, value: Any) -> None:
@@ -202,14 +298,15 @@ def _float(cfg: AGVConfig, name: str) -> float:
     return v
 
 
-def _vector(cfg: AGVConfig, name: str, lo: float, allow_zero: bool) -> tuple[float, ...]:
+def _vector(cfg: AGVConfig, name: str, m: int, lo: float, allow_zero: bool) -> tuple[float, ...]:
     v = getattr(cfg, name)
-    if isinstance(v, (str, bytes)) or not hasattr(v, "__len__") or len(v) != N_TYPES:
-        _bad(name, f"must be a list of {N_TYPES} numbers (one per part type / machine)", v)
+    if isinstance(v, (str, bytes)) or not hasattr(v, "__len__") or len(v) != m:
+        where = "" if cfg.layout == "paper" else f" of layout {cfg.layout!r}" if "\n" not in cfg.layout else " of the map"
+        _bad(name, f"must be a list of {m} numbers (one per part type / machine{where})", v)
     out = []
     for x in v:
         if isinstance(x, bool) or not isinstance(x, numbers.Real) or not math.isfinite(float(x)):
-            _bad(name, f"must be a list of {N_TYPES} finite numbers", v)
+            _bad(name, f"must be a list of {m} finite numbers", v)
         x = float(x)
         if x < lo or (x == lo and not allow_zero):
             _bad(name, f"entries must be {'>=' if allow_zero else '>'} {lo:g}", v)

@@ -1,7 +1,9 @@
 """Standard faces over :class:`AGVSim`: a PettingZoo AEC env and a gymnasium env (single AGV).
 
 Both observe the agent's local observation as an ``int64`` vector in a ``MultiDiscrete`` space
-(the 14 entries of ``Decision.obs``), act with ``Discrete(8)`` primitives, and put in ``info``:
+(the 2 + 3M entries of ``Decision.obs``: 14 on the paper's factory, ``obs_nvec(config)`` values
+each), act with ``Discrete(n_actions(M))`` primitives (8 with up to four machines), and put in
+``info``:
 
 - ``"action_mask"``: int8 vector, 1 = legal now (a fresh copy each time);
 - ``"tau"``: simulated seconds since the agent's previous decision;
@@ -32,7 +34,7 @@ from gymnasium import spaces
 from pettingzoo import AECEnv
 
 from deepmaxq.envs.agv.config import AGVConfig
-from deepmaxq.envs.agv.sim import N_ACTIONS, WAIT, AGVSim, Decision, obs_nvec
+from deepmaxq.envs.agv.sim import WAIT, AGVSim, Decision, obs_nvec
 from deepmaxq.errors import EnvError
 
 
@@ -67,16 +69,16 @@ class AGVAECEnv(AECEnv):
         self.possible_agents = [f"agv_{j}" for j in range(self.config.n_agvs)]
         self._index = {a: j for j, a in enumerate(self.possible_agents)}
         self._obs_space = spaces.MultiDiscrete(obs_nvec(self.config), dtype=np.int64)
-        self._act_space = spaces.Discrete(N_ACTIONS)
+        self._act_space = spaces.Discrete(self.sim.n_actions)
         self.agents: list[str] = []
         self._mark = (0.0, 0)
 
     def observation_space(self, agent: str) -> spaces.MultiDiscrete:
-        """The 14-entry local observation of one AGV (``Decision.obs``)."""
+        """The local observation of one AGV (``Decision.obs``: 2 + 3M entries, 14 on the paper's factory)."""
         return self._obs_space
 
     def action_space(self, agent: str) -> spaces.Discrete:
-        """The 8 primitives (FORWARD, BRANCH, LOAD1..4, UNLOAD, WAIT); legal ones in ``info["action_mask"]``."""
+        """The primitives (FORWARD, BRANCH, LOAD1..4, UNLOAD, WAIT, then LOAD5..LOADM); legal ones in ``info["action_mask"]``."""
         return self._act_space
 
     def observe(self, agent: str) -> np.ndarray:
@@ -196,9 +198,9 @@ class AGVGymEnv(gym.Env):
         self.render_mode = render_mode
         self.illegal_action = illegal_action
         self.horizon = horizon
-        self.observation_space = spaces.MultiDiscrete(obs_nvec(self.config), dtype=np.int64)
-        self.action_space = spaces.Discrete(N_ACTIONS)
         self.sim = AGVSim(self.config, 0, horizon=horizon)
+        self.observation_space = spaces.MultiDiscrete(obs_nvec(self.config), dtype=np.int64)
+        self.action_space = spaces.Discrete(self.sim.n_actions)
         self._mask: np.ndarray | None = None
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -218,9 +220,10 @@ class AGVGymEnv(gym.Env):
         illegal = False
         if isinstance(action, np.ndarray) and action.shape == ():
             action = action.item()
-        if not isinstance(action, (int, np.integer)) or isinstance(action, bool) or not 0 <= action < N_ACTIONS:
+        n_act = self.sim.n_actions
+        if not isinstance(action, (int, np.integer)) or isinstance(action, bool) or not 0 <= action < n_act:
             if self.illegal_action == "raise":
-                raise EnvError(f"AGVGymEnv.step: action must be an integer in 0..{N_ACTIONS - 1}, got {action!r}")
+                raise EnvError(f"AGVGymEnv.step: action must be an integer in 0..{n_act - 1}, got {action!r}")
             action, illegal = WAIT, True
         elif not self._mask[action]:
             if self.illegal_action == "wait":

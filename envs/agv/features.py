@@ -1,9 +1,9 @@
 """Neural-mode features of the AGV hierarchy (``envs/agv/hierarchy.py``).
 
 An AGV's observation (``envs/agv/sim.py``) has ``obs_nvec(config)`` values per entry:
-location (the layout's cells, 103), load (9: empty, part 1..4, assembly 1..4), input-buffer
-occupancy 1..4 and output-buffer contents 1..4 (``buffer_capacity + 1`` each), warehouse
-bits 1..4 (2 each). Every Q node's key is a factored one-hot of the entries its abstraction
+location (the layout's cells, 103 on the paper's map), load (2M + 1: empty, part 1..M,
+assembly 1..M; 9 with the paper's M = 4), input-buffer occupancy 1..M and output-buffer
+contents 1..M (``buffer_capacity + 1`` each), warehouse bits 1..M (2 each). Every Q node's key is a factored one-hot of the entries its abstraction
 keeps; the cardinalities are *traced* through the hierarchy's own abstraction functions
 (:func:`~deepmaxq.values.features.traced_one_hot`), never written down here, so they follow
 the layout, the buffer capacity and any change of an abstraction. With the abstractions of
@@ -21,8 +21,8 @@ V(primitive)                location, load                                   103
 ==========================  ===============================================  ==============
 
 At the joint level(s) of the cooperative learner Root's Q nodes add, for each of the other
-``n_agvs - 1`` AGVs, a one-hot of its current Root subtask (``""``, DM1..DM4, DA1..DA4,
-Wait: 10 values each; :func:`~deepmaxq.values.features.joint_context_encoders`).
+``n_agvs - 1`` AGVs, a one-hot of its current Root subtask (``""``, DM1..DMM, DA1..DAM,
+Wait: 2M + 2 values each, 10 on the paper's factory; :func:`~deepmaxq.values.features.joint_context_encoders`).
 """
 
 from __future__ import annotations

@@ -55,7 +55,13 @@ Nav(t) (its C)           location (t is the node's parameter)              103
 primitives (V)           location, load                                    103 x 9
 =======================  ================================================  ===================
 
-The top level is the paper's 100 x 9 x 4 x 2 ~ 2^13 per Q node. These abstractions are
+The top level is the paper's 100 x 9 x 4 x 2 ~ 2^13 per Q node.
+
+**Any factory** (M machines, ``AGVConfig.layout``): the same graph with DM1..DMM, DA1..DAM and
+Nav(t) for t in LD, UD, D1..DM, P1..PM; the observation indices are ``obs_index(M)``, the load
+codes 1..M (parts) and M+1..2M (assemblies), and the sizes above become n x (2M+1) x ... for a
+layout of n cells. With M <= 4 every name is the paper's. Congestion changes nothing here: a
+blocked move simply takes longer (``envs/agv/sim.py``), and Nav has only Forward and Branch. These abstractions are
 approximate for Root (the others' behaviour matters too), as in the paper.
 ``agv_hierarchy(config, root_state="full")`` (config: ``env.kwargs.root_state: full``) gives
 every Root Q node the whole observation instead -- 103 x 9 x 4^8 x 2^4 ~ 10^9 keys each, a
@@ -68,28 +74,24 @@ from dataclasses import replace
 
 from deepmaxq.envs.agv.bound import capacity_bound
 from deepmaxq.envs.agv.config import N_TYPES, AGVConfig
-from deepmaxq.envs.agv.layout import LAYOUT
-from deepmaxq.envs.agv.sim import (
-    BRANCH,
-    EMPTY,
-    FORWARD,
-    OBS_IN,
-    OBS_LOAD,
-    OBS_LOC,
-    OBS_OUT,
-    OBS_WH,
-    UNLOAD,
-    WAIT,
-    assembly,
-    load_action,
-    part,
-)
+from deepmaxq.envs.agv.sim import BRANCH, EMPTY, FORWARD, OBS_LOAD, OBS_LOC, UNLOAD, WAIT, load_action, obs_index, part
 from deepmaxq.errors import EnvError
 from deepmaxq.hierarchy import Child, Hierarchy, Primitive, Task
 
-TYPES = tuple(range(1, N_TYPES + 1))
-TOP_LEVEL = tuple(f"DM{i}" for i in TYPES) + tuple(f"DA{i}" for i in TYPES) + ("Wait",)
-NAV_TARGETS = ("LD", "UD") + tuple(f"D{i}" for i in TYPES) + tuple(f"P{i}" for i in TYPES)
+
+def top_level(m: int = N_TYPES) -> tuple[str, ...]:
+    """Root's children with ``m`` machines: DM1..DMm, DA1..DAm, Wait."""
+    return tuple(f"DM{i}" for i in range(1, m + 1)) + tuple(f"DA{i}" for i in range(1, m + 1)) + ("Wait",)
+
+
+def nav_targets(m: int = N_TYPES) -> tuple[str, ...]:
+    """The Nav(t) parameters with ``m`` machines: LD, UD, D1..Dm, P1..Pm."""
+    return ("LD", "UD") + tuple(f"D{i}" for i in range(1, m + 1)) + tuple(f"P{i}" for i in range(1, m + 1))
+
+
+TYPES = tuple(range(1, N_TYPES + 1))  # the paper's factory; any config's: range(1, config.n_machines + 1)
+TOP_LEVEL = top_level()
+NAV_TARGETS = nav_targets()
 
 
 def pseudo_reward(config: AGVConfig) -> float:
@@ -109,21 +111,28 @@ def pseudo_reward(config: AGVConfig) -> float:
     return max(1.0, 10.0 * capacity_bound(config) / config.beta)
 
 
-def dm_available(s: tuple, i: int, capacity: int) -> bool:
-    """Whether DMi can make sense in observation s (see the module docstring)."""
-    ld = s[OBS_LOAD]
-    return (ld == part(i) or (ld == EMPTY and s[OBS_WH + i - 1] == 1)) and s[OBS_IN + i - 1] < capacity
+def dm_available(s: tuple, i: int, capacity: int, m: int | None = None) -> bool:
+    """Whether DMi can make sense in observation s (see the module docstring); ``m`` machines,
+    by default read off the observation's length (2 + 3m)."""
+    if m is None:
+        m = (len(s) - 2) // 3
+    ld = s[OBS_LOAD]  # s[1 + i]: input occupancy i; s[1 + 2m + i]: warehouse bit i
+    return (ld == part(i) or (ld == EMPTY and s[1 + 2 * m + i] == 1)) and s[1 + i] < capacity
 
 
-def da_available(s: tuple, i: int) -> bool:
+def da_available(s: tuple, i: int, m: int | None = None) -> bool:
     """Whether DAi can make sense in observation s."""
-    ld = s[OBS_LOAD]
-    return ld == assembly(i) or (ld == EMPTY and s[OBS_OUT + i - 1] > 0)
+    if m is None:
+        m = (len(s) - 2) // 3
+    ld = s[OBS_LOAD]  # m + i: the load code of assembly i; s[1 + m + i]: output contents i
+    return ld == m + i or (ld == EMPTY and s[1 + m + i] > 0)
 
 
-def idle(s: tuple, capacity: int) -> bool:
+def idle(s: tuple, capacity: int, m: int | None = None) -> bool:
     """Whether no DMi / DAi can start in s: the only state in which Root offers Wait."""
-    return not any(dm_available(s, i, capacity) or da_available(s, i) for i in TYPES)
+    if m is None:
+        m = (len(s) - 2) // 3
+    return not any(dm_available(s, i, capacity, m) or da_available(s, i, m) for i in range(1, m + 1))
 
 
 def _loc_load(s: tuple) -> tuple:
@@ -141,10 +150,14 @@ def agv_hierarchy(config: AGVConfig | None = None, root_state: str = "paper") ->
     if root_state not in ROOT_STATES:
         raise EnvError(f"root_state must be one of {list(ROOT_STATES)}, got {root_state!r}")
     config = config or AGVConfig()
+    floor = config.floor
+    m = floor.n_stations
+    types = range(1, m + 1)
+    OBS_IN, OBS_OUT, OBS_WH, _ = obs_index(m)
     cap = config.buffer_capacity
     bonus = pseudo_reward(config)
-    where = {t: LAYOUT.loc(t) for t in NAV_TARGETS}
-    junctions = frozenset(LAYOUT.junctions)
+    where = {t: floor.loc(t) for t in nav_targets(m)}
+    junctions = frozenset(floor.junctions)
     LD, UD = where["LD"], where["UD"]
 
     def can_branch(s) -> bool:
@@ -163,7 +176,7 @@ def agv_hierarchy(config: AGVConfig | None = None, root_state: str = "paper") ->
         ld, loc = s[OBS_LOAD], s[OBS_LOC]
         if ld == EMPTY:
             return False
-        if ld <= N_TYPES:
+        if ld <= m:
             return loc == where[f"D{ld}"] and s[OBS_IN + ld - 1] < cap
         return loc == UD
 
@@ -171,8 +184,8 @@ def agv_hierarchy(config: AGVConfig | None = None, root_state: str = "paper") ->
     # NavPick_i need an empty AGV, NavPut_i one carrying part i, NavUnload one carrying an
     # assembly. Ending (so: not offering) Nav(t) otherwise orders each DMi / DAi the way Fig. 5
     # draws it; the load does not change while navigating, so Nav's cell-only C stays exact.
-    carrying_fits = {"LD": lambda ld: ld == EMPTY, "UD": lambda ld: ld > N_TYPES}
-    for i in TYPES:
+    carrying_fits = {"LD": lambda ld: ld == EMPTY, "UD": lambda ld: ld > m}
+    for i in types:
         carrying_fits[f"D{i}"] = lambda ld, i=i: ld == part(i)
         carrying_fits[f"P{i}"] = lambda ld: ld == EMPTY
 
@@ -182,9 +195,9 @@ def agv_hierarchy(config: AGVConfig | None = None, root_state: str = "paper") ->
         Primitive("Forward", FORWARD, abstraction=_loc_load),
         Primitive("Branch", BRANCH, abstraction=_loc_load, available=can_branch),
         Primitive("Unload", UNLOAD, abstraction=_loc_load, available=can_unload),
-        Primitive("Wait", WAIT, abstraction=_loc_load, available=lambda s: idle(s, cap)),
+        Primitive("Wait", WAIT, abstraction=_loc_load, available=lambda s: idle(s, cap, m)),
     ]
-    defs += [Primitive(f"Load{i}", load_action(i), abstraction=_loc_load, available=can_load(i)) for i in TYPES]
+    defs += [Primitive(f"Load{i}", load_action(i), abstraction=_loc_load, available=can_load(i)) for i in types]
     defs.append(
         Task(
             "Nav",
@@ -192,11 +205,11 @@ def agv_hierarchy(config: AGVConfig | None = None, root_state: str = "paper") ->
             terminal=lambda s, t: s[OBS_LOC] == where[t] or not carrying_fits[t](s[OBS_LOAD]),
             abstraction=lambda s, t: s[OBS_LOC],
             pseudo_reward=lambda s, t: bonus,
-            params=list(NAV_TARGETS),
+            params=list(nav_targets(m)),
         )
     )
     root_children: list[Child] = []
-    for i in TYPES:
+    for i in types:
         k = i - 1
         defs.append(
             Task(
@@ -207,7 +220,7 @@ def agv_hierarchy(config: AGVConfig | None = None, root_state: str = "paper") ->
                     Child("Nav", param=f"D{i}", label=f"NavPut{i}"),
                     Child("Unload"),
                 ],
-                terminal=lambda s, i=i: not dm_available(s, i, cap),
+                terminal=lambda s, i=i: not dm_available(s, i, cap, m),
                 ends_on=f"unloaded_part:{i}",
                 abstraction=_loc_load,
                 success_reward=bonus,
@@ -222,7 +235,7 @@ def agv_hierarchy(config: AGVConfig | None = None, root_state: str = "paper") ->
                     Child("Nav", param="UD", label="NavUnload"),
                     Child("Unload"),
                 ],
-                terminal=lambda s, i=i: not da_available(s, i),
+                terminal=lambda s, i=i: not da_available(s, i, m),
                 ends_on=f"delivered_assembly:{i}",
                 abstraction=_loc_load,
                 success_reward=bonus,
@@ -231,7 +244,7 @@ def agv_hierarchy(config: AGVConfig | None = None, root_state: str = "paper") ->
         root_children.append(
             Child(f"DM{i}", abstraction=lambda s, k=k: (s[OBS_LOC], s[OBS_LOAD], s[OBS_IN + k], s[OBS_WH + k]))
         )
-    for i in TYPES:
+    for i in types:
         k = i - 1
         root_children.append(Child(f"DA{i}", abstraction=lambda s, k=k: (s[OBS_LOC], s[OBS_LOAD], s[OBS_OUT + k])))
     root_children.append(Child("Wait", abstraction=_loc_load))

@@ -1,4 +1,4 @@
-"""Industrial AGV dispatching rules as policies over the top-level subtasks DM1..4 / DA1..4.
+"""Industrial AGV dispatching rules as policies over the top-level subtasks DM1..M / DA1..M.
 
 A rule decides *which subtask an idle AGV does next*; below it the AGV drives shortest paths
 along the guide path (``Layout.next_move``: forward preferred on ties) and loads / unloads, i.e.
@@ -17,8 +17,8 @@ request is *serviceable* when it is unclaimed and, for a part i, Di has a free s
 has claimed: ``capacity - occupancy_i - claimed_slots_i > 0``. The AGV commits to its trip (no
 re-planning en route); the claims make every Load and Unload it arrives for legal.
 
-**The rules** (ties broken by the next key; the last key is the subtask order DM1..DM4,
-DA1..DA4):
+**The rules** (ties broken by the next key; the last key is the subtask order DM1..DMM,
+DA1..DAM), for any number M of machines:
 
 - ``fcfs`` (first-come-first-served): the serviceable request with the earliest time.
 - ``hqf`` (highest-queue-first): the serviceable request whose queue holds the most unclaimed
@@ -27,6 +27,17 @@ DA1..DA4):
   Pi for an assembly) is the fewest moves away along the one-way guide path; then FCFS.
 
 With no serviceable request the AGV waits where it is (primitive WAIT).
+
+**Congestion** (``AGVConfig.congestion``). FCFS and HQF are defined by the requests alone (when
+they appeared, how many wait), so congestion does not enter their choice. NSF's "nearest" is a
+travel time, and under congestion a route's time is its moves plus the queues on it: its key
+becomes ``moves + q``, where ``q`` counts the AGVs that stand on the route's cells (after the
+AGV's own, up to and including the pick-up place) waiting for their next cell -- each costs
+about one ``travel_time`` of queueing on the way, at a merge or behind a deck. Without
+congestion ``q`` is 0 and NSF is the rule above, bit for bit. Under every rule the AGVs drive
+the same shortest paths, queueing behind the AGVs ahead, and stop only at LD, Di, Pi and UD
+(where congestion lets any number stand), which is what makes congested runs deadlock-free
+(``envs/agv/sim.py``).
 
 ``RuleDriver(sim, rule).act(decision) -> action`` drives :class:`AGVSim` through its core API;
 ``macro=True`` (default) drives each trip as one ``goto`` event, ``macro=False`` as primitive
@@ -44,12 +55,19 @@ from typing import Any
 
 from deepmaxq.envs.agv.bound import capacity_bound
 from deepmaxq.envs.agv.config import N_TYPES, AGVConfig
-from deepmaxq.envs.agv.sim import EMPTY, GOTO, LOAD1, UNLOAD, WAIT, AGVSim, Decision
+from deepmaxq.envs.agv.sim import EMPTY, UNLOAD, WAIT, AGVSim, Decision, goto_base, load_action
 from deepmaxq.errors import EnvError
 
 RULES = ("fcfs", "hqf", "nsf")
 _RULE_CODE = {"fcfs": 0, "hqf": 1, "nsf": 2}
-SUBTASKS = tuple(f"DM{i}" for i in range(1, N_TYPES + 1)) + tuple(f"DA{i}" for i in range(1, N_TYPES + 1))
+
+
+def subtasks(m: int = N_TYPES) -> tuple[str, ...]:
+    """The subtask names of codes 0..2m-1: DM1..DMm, DA1..DAm."""
+    return tuple(f"DM{i}" for i in range(1, m + 1)) + tuple(f"DA{i}" for i in range(1, m + 1))
+
+
+SUBTASKS = subtasks()  # the paper's factory
 
 
 class Claims:
@@ -57,10 +75,10 @@ class Claims:
 
     __slots__ = ("part", "slot", "asm")
 
-    def __init__(self) -> None:
-        self.part = [0] * N_TYPES  # DMi chosen, part i not yet being loaded at LD
-        self.slot = [0] * N_TYPES  # DMi chosen, not yet unloading at Di
-        self.asm = [0] * N_TYPES  # DAi chosen, assembly i not yet being loaded at Pi
+    def __init__(self, m: int = N_TYPES) -> None:
+        self.part = [0] * m  # DMi chosen, part i not yet being loaded at LD
+        self.slot = [0] * m  # DMi chosen, not yet unloading at Di
+        self.asm = [0] * m  # DAi chosen, assembly i not yet being loaded at Pi
 
 
 def rule_code(rule: str) -> int:
@@ -71,45 +89,53 @@ def rule_code(rule: str) -> int:
         raise EnvError(f"unknown dispatching rule {rule!r}; known rules are {list(RULES)}") from None
 
 
-def select(code: int, shop: Any, capacity: int, loc: int, claims: Claims, dist, LD: int, pick) -> int:
-    """The subtask (0..3 = DM1..4, 4..7 = DA1..4) rule ``code`` gives an idle AGV at ``loc``; -1: none.
+def select(code: int, shop: Any, capacity: int, loc: int, claims: Claims, dist, LD: int, pick, queued=None) -> int:
+    """The subtask (0..M-1 = DM1..M, M..2M-1 = DA1..M) rule ``code`` gives an idle AGV at ``loc``; -1: none.
 
     ``shop`` has the simulator's store lists ``wh_items, wh_times, in_items, in_inc, out_items,
-    out_times`` (``AGVSim`` and the SimPy model of ``scripts/bench_agv.py`` both do). The
-    choice minimises the rule's key over the serviceable requests; the last key entry is the
-    subtask code, so candidates are scanned in code order and only a strictly smaller key wins.
+    out_times`` (``AGVSim`` and the SimPy model of ``scripts/bench_agv.py`` both do); M is
+    ``len(pick)``. The choice minimises the rule's key over the serviceable requests; the last
+    key entry is the subtask code, so candidates are scanned in code order and only a strictly
+    smaller key wins. ``queued(loc, place)``: NSF's congestion term (the AGVs waiting on the
+    route), None without congestion.
     """
     wh, wht, ii, ic, oi, ot = shop.wh_items, shop.wh_times, shop.in_items, shop.in_inc, shop.out_items, shop.out_times
     cp, cs, ca = claims.part, claims.slot, claims.asm
+    m = len(pick)
     best = -1
     if code == 0:  # FCFS: earliest request time
         bt = 0
-        for i in range(N_TYPES):
+        for i in range(m):
             c = cp[i]
             if wh[i] > c and capacity - ii[i] - ic[i] - cs[i] > 0:
                 t = wht[i][c]
                 if best < 0 or t < bt:
                     best, bt = i, t
-        for i in range(N_TYPES):
+        for i in range(m):
             c = ca[i]
             if oi[i] > c:
                 t = ot[i][c]
                 if best < 0 or t < bt:
-                    best, bt = N_TYPES + i, t
+                    best, bt = m + i, t
         return best
     bkey = None
-    for i in range(N_TYPES):
+    dl = dist[loc]
+    q_ld = queued(loc, LD) if queued is not None and code == 2 else 0
+    for i in range(m):
         c = cp[i]
         if wh[i] > c and capacity - ii[i] - ic[i] - cs[i] > 0:
-            key = (c - wh[i], wht[i][c]) if code == 1 else (dist[loc][LD], wht[i][c])
+            key = (c - wh[i], wht[i][c]) if code == 1 else (dl[LD] + q_ld, wht[i][c])
             if bkey is None or key < bkey:
                 best, bkey = i, key
-    for i in range(N_TYPES):
+    for i in range(m):
         c = ca[i]
         if oi[i] > c:
-            key = (c - oi[i], ot[i][c]) if code == 1 else (dist[loc][pick[i]], ot[i][c])
+            if code == 1:
+                key = (c - oi[i], ot[i][c])
+            else:
+                key = (dl[pick[i]] + (queued(loc, pick[i]) if queued is not None else 0), ot[i][c])
             if bkey is None or key < bkey:
-                best, bkey = N_TYPES + i, key
+                best, bkey = m + i, key
     return best
 
 
@@ -124,7 +150,14 @@ class RuleDriver:
         L = sim.layout
         self._dist, self._next, self._LD, self._UD = L.dist, L.next_move, L.LD, L.UD
         self._drop, self._pick = L.drop, L.pick
+        self.n_machines = m = L.n_stations
+        self.subtasks = subtasks(m)
+        self._goto = goto_base(m)
+        self._lcode = tuple(load_action(i) for i in range(1, m + 1))
         self._cap = sim.config.buffer_capacity
+        # NSF under congestion: the queues on each route (the route's cells, cached per pair).
+        self._queued = self._queued_on_route if (sim.config.congestion and self.code == 2) else None
+        self._routes: dict[tuple[int, int], tuple[int, ...]] = {}
         self.record = False  # set True to log every choice in self.chosen
         self.reset()
 
@@ -132,18 +165,27 @@ class RuleDriver:
         """Forget plans and claims (call after ``sim.reset()``)."""
         self.plan = [-1] * self.sim.n_agents  # current subtask code, -1 = idle
         self._goal = [-1] * self.sim.n_agents  # cell-by-cell driving: where the AGV is heading
-        self.claims = Claims()
+        self.claims = Claims(self.n_machines)
         self._nothing_at = -1  # sim.version at which select found no serviceable request
         self.chosen: list[tuple[float, int, str]] = []  # (time, agent, subtask) if record=True
 
     def subtask(self, agent: int) -> str | None:
         """The subtask the agent is executing (``"DM2"``...), None when idle."""
         p = self.plan[agent]
-        return None if p < 0 else SUBTASKS[p]
+        return None if p < 0 else self.subtasks[p]
+
+    def _queued_on_route(self, a: int, b: int) -> int:
+        """AGVs standing on the shortest route a -> b (a excluded, b included) that wait for their
+        next cell (NSF's congestion term)."""
+        cells = self._routes.get((a, b))
+        if cells is None:
+            cells = self._routes[a, b] = tuple(self.sim.layout.path(a, b))
+        nblk = self.sim._nblk
+        return sum(nblk[c] for c in cells)
 
     def _nav(self, j: int, loc: int, dest: int) -> int:
         if self.macro:
-            return GOTO + dest
+            return self._goto + dest
         self._goal[j] = dest
         return self._next[loc][dest]
 
@@ -152,17 +194,18 @@ class RuleDriver:
         return self.decide(d.agent, d.obs[0], d.obs[1])
 
     def claim(self, j: int, p: int) -> None:
-        """Agent j takes subtask p (0..7): its part / slot / assembly is claimed until the
+        """Agent j takes subtask p (0..2M-1): its part / slot / assembly is claimed until the
         Load / Unload that uses it, so no other AGV is sent for the same request."""
         self.plan[j] = p
         c = self.claims
-        if p < N_TYPES:
+        m = self.n_machines
+        if p < m:
             c.part[p] += 1
             c.slot[p] += 1
         else:
-            c.asm[p - N_TYPES] += 1
+            c.asm[p - m] += 1
         if self.record:
-            self.chosen.append((self.sim.time, j, SUBTASKS[p]))
+            self.chosen.append((self.sim.time, j, self.subtasks[p]))
 
     def decide(self, j: int, loc: int, ld: int) -> int:
         """The action for agent j at location loc with load ld (the ``AGVSim.run_policy`` form)."""
@@ -181,31 +224,32 @@ class RuleDriver:
             v = self.sim.version
             if v == self._nothing_at:
                 return WAIT
-            p = select(self.code, self.sim, self._cap, loc, self.claims, self._dist, self._LD, self._pick)
+            p = select(self.code, self.sim, self._cap, loc, self.claims, self._dist, self._LD, self._pick, self._queued)
             if p < 0:
                 self._nothing_at = v
                 return WAIT
             self.claim(j, p)
             c = self.claims
-        if p < N_TYPES:  # DMi: NavLoad, Load_i, NavPut_i, Unload
+        m = self.n_machines
+        if p < m:  # DMi: NavLoad, Load_i, NavPut_i, Unload
             if ld == EMPTY:
                 if loc != self._LD:
                     return self._nav(j, loc, self._LD)
                 c.part[p] -= 1
-                return LOAD1 + p
+                return self._lcode[p]
             dest = self._drop[p]
             if loc != dest:
                 return self._nav(j, loc, dest)
             c.slot[p] -= 1
             self.plan[j] = -1
             return UNLOAD
-        i = p - N_TYPES  # DAi: NavPick_i, Load_i, NavUnload, Unload
+        i = p - m  # DAi: NavPick_i, Load_i, NavUnload, Unload
         if ld == EMPTY:
             dest = self._pick[i]
             if loc != dest:
                 return self._nav(j, loc, dest)
             c.asm[i] -= 1
-            return LOAD1 + i
+            return self._lcode[i]
         if loc != self._UD:
             return self._nav(j, loc, self._UD)
         self.plan[j] = -1

@@ -1,10 +1,11 @@
 """A fast discrete-event simulator of the multi-AGV shop floor (the paper's Sec. 4, Figs. 4-5).
 
-The shop (map in ``envs/agv/layout.py`` and ``envs/agv/README.md``): parts of four types arrive
+The shop (map in ``envs/agv/layout.py`` and ``envs/agv/README.md``): parts of M types arrive
 at the warehouse next to the loading deck ``LD``; AGV moves them to the drop-off point ``Di`` of
 machine ``i``; the machine assembles them into assemblies of type ``i`` that wait at its pick-up
 point ``Pi``; AGVs carry those to the unloading deck ``UD``, where they leave the system. The
-guide path is one-way (103 cells, a main loop with four station spurs and one cross-link)::
+guide path is one-way and comes from the config (``AGVConfig.layout``); the paper's, the
+default (103 cells, M = 4: a main loop with four station spurs and one cross-link), is::
 
     LD >  >  J1 >  >  R1 >  >  X  >  >  >  J2 >  >  R2 >  >  >  >  v
     ^        v  M1    ^        v           v  M2    ^              v
@@ -28,7 +29,9 @@ choices made before it at that instant, so every mask is exact and two AGVs can 
 told they may take the last part. The returned list therefore holds one Decision, except at the
 horizon (below).
 
-**Primitive actions** (``N_ACTIONS = 8``; ``mask`` says which are legal now):
+**Primitive actions** (``N_ACTIONS = 8`` with up to four machines; M > 4 machines append
+``LOAD5..LOADM`` as codes 8..M+3, so ``n_actions(M) = max(8, M + 4)``; every code below keeps
+its meaning in every factory; ``mask`` says which are legal now):
 
 =====  ===========  ==========================================================================
 code   name         legal when / effect
@@ -46,28 +49,61 @@ An illegal action raises :class:`~deepmaxq.errors.EnvError` and leaves the state
 Unloading into a full buffer is therefore impossible (masked); an AGV that wants to must WAIT.
 Besides the primitives, ``step`` accepts the macro action ``GOTO + t`` (``goto(t)``): drive to
 location ``t`` along a shortest path as one event. It is exactly the sequence of primitive moves
-a shortest-path Nav(t) would make (moves draw no randomness and nothing blocks a move), and it
-is what the dispatching rules use to be fast.
+a shortest-path Nav(t) would make (moves draw no randomness and, without congestion, nothing
+blocks a move), and it is what the dispatching rules use to be fast. ``GOTO`` is
+``goto_base(M) = n_actions(M)`` (8 on the paper's factory); ``sim.goto(t)`` gives the code.
 
 **Timing of loads and unloads.** An unload reserves its buffer slot when it starts; the item
 enters the buffer (and the machine may start on it) when it ends. A load removes the item from
 what other AGVs can load when it starts; it is on the AGV, and its slot is free again, when the
 load ends. A machine starts a part when it is idle, its input buffer holds a part and its output
 buffer has room (counting assemblies being loaded); the assembly appears at ``Pi`` when it ends.
-AGVs are points: any number may share a cell or load at the same place (no congestion).
+Without congestion (the paper's model, the default) AGVs are points: any number may share a
+cell or load at the same place.
 
-**Observation** (a tuple of 14 small ints; indices ``OBS_*``): own location (0..102), own load
-(0 empty, 1..4 part i, 5..8 assembly i), the input buffer occupancy of machines 1..4 (parts
-in it + slots reserved by unloads in progress: what decides whether there is room), the output
-buffer contents of machines 1..4 (assemblies an AGV may still load), and for types 1..4 whether
-the warehouse has a part an AGV may load.
+**Congestion** (``AGVConfig.congestion=True``). At most one AGV stands on each cell of the
+guide path, except on the *unlimited* cells ``LD``, ``UD``, ``Di`` and ``Pi`` (the decks and the
+docks, where AGVs load, unload and wait for work: any number). An AGV holds one cell at a time:
+the cell it stands on or, while it drives, the cell it is driving into (it leaves the cell
+behind it as it sets off, so a queue of AGVs moves up together, one cell per ``travel_time``).
+A move -- FORWARD, BRANCH, and each cell of a GOTO, which is then driven cell by cell -- starts
+only when its next cell has room; otherwise the AGV joins that cell's queue and moves the
+instant the cell is left. A queue is first come, first served (at a merge, the AGVs from both
+ways in the order they arrived; at the same instant, the lower index first). A waiting AGV does
+not decide: its action just takes longer (``tau`` includes the wait). WAIT, loads and unloads
+keep the AGV on its cell. The observed location of a GOTO in progress is the last cell reached.
+
+*Why this cannot deadlock.* A deadlock is a set of AGVs A1 .. Ak, each waiting for a cell held
+by the next and Ak for one held by A1. An unlimited cell never makes anyone wait, so each of
+those cells is limited, and each is a successor of the one before (A(i+1) holds the cell Ai
+wants to enter from its own): they form a directed cycle of limited cells. ``AGVConfig``
+refuses congestion on a layout that has one (``Layout.limited_cycle``; on the paper's map and
+on every generated loop each cycle passes ``LD`` and ``UD``), so there is no such set. Every
+chain of waiting AGVs therefore ends at an AGV that is not waiting: one driving (it arrives
+within ``travel_time``) or one its policy has stopped on a limited cell (WAIT, or deciding).
+Liveness follows for every policy that keeps its AGVs driving while they are on limited cells
+-- the dispatching rules (their AGVs stop only at ``LD``, ``Di``, ``Pi`` and ``UD``) and any
+shortest-path Nav(t): the limited cells form an acyclic graph, so by induction from its last
+cells backwards every AGV on a limited cell leaves it in finite time, and since queues are
+FIFO every waiting AGV gets its cell in finite time. (A policy that parks an AGV on a path cell
+blocks the AGVs behind it for as long as it parks there: its choice, never a cycle; tested.)
+``sim.waiting_for_cell(j)`` and ``sim.wait_for_cycle()`` expose the queues;
+``invariant_violations()`` checks them (one AGV per limited cell, queues consistent, no lost
+wake-up, no cycle).
+
+**Observation** (a tuple of 2 + 3M small ints, 14 on the paper's factory; indices ``OBS_*``
+for M = 4, ``obs_index(M)`` in general): own location (0..n-1, 0..102 on the paper's map), own
+load (0 empty, 1..M part i, M+1..2M assembly i), the input buffer occupancy of machines 1..M
+(parts in it + slots reserved by unloads in progress: what decides whether there is room), the
+output buffer contents of machines 1..M (assemblies an AGV may still load), and for types 1..M
+whether the warehouse has a part an AGV may load.
 
 **Events** (``Decision.events``; what the agent's finished action did): ``"arrived:<loc>"`` after
 a move or GOTO (``LD``, ``UD``, ``Di``, ``Pi``, ``Ji``, ``Ri``, ``X``, ``Y`` or ``c<n>`` for a
 plain cell), ``"loaded_part:i"``, ``"loaded_assembly:i"``, ``"unloaded_part:i"`` (part i put into
 machine i's drop-off buffer), ``"delivered_assembly:i"`` (assembly i unloaded at ``UD``),
 ``"woke"`` (a WAIT cut short by a change), ``"horizon"`` (the run ended at its horizon).
-Types are numbered 1..4 as in the paper.
+Types are numbered 1..M as in the paper.
 
 **Reward**: +1 per assembly delivered, at the instant its unload ends. ``reward="team"``: every
 delivery counts for every agent; ``"own"``: only for the AGV that delivered. A Decision's reward
@@ -105,49 +141,76 @@ from deepmaxq.envs.agv.layout import LAYOUT, Layout
 from deepmaxq.errors import EnvError
 
 # ---------------------------------------------------------------------------- actions
+# The paper's eight codes keep their meaning in every factory; a factory with M > 4 machines
+# appends LOAD5..LOADM after WAIT (codes 8..M+3), and its macro actions start after those.
 FORWARD, BRANCH, LOAD1, LOAD2, LOAD3, LOAD4, UNLOAD, WAIT = range(8)
-N_ACTIONS = 8
-GOTO = 8  # macro action GOTO + t: drive to location t along a shortest path
+N_ACTIONS = 8  # primitives of a factory with up to 4 machines (the paper's); in general n_actions(M)
+GOTO = 8  # macro action GOTO + t (up to 4 machines): drive to location t; in general goto_base(M)
 ACTION_NAMES = ("FORWARD", "BRANCH", "LOAD1", "LOAD2", "LOAD3", "LOAD4", "UNLOAD", "WAIT")
 
 
-def goto(t: int) -> int:
-    """The macro action code that drives to location ``t`` along a shortest path."""
-    return GOTO + t
+def n_actions(m: int = N_TYPES) -> int:
+    """Number of primitive action codes of a factory with ``m`` machines: max(8, m + 4)."""
+    return max(N_ACTIONS, m + 4)
+
+
+def goto_base(m: int = N_TYPES) -> int:
+    """The first macro code of a factory with ``m`` machines (``goto(t, m) = goto_base(m) + t``)."""
+    return n_actions(m)
+
+
+def goto(t: int, m: int = N_TYPES) -> int:
+    """The macro action code that drives to location ``t`` along a shortest path (``m`` machines;
+    ``sim.goto(t)`` knows its own)."""
+    return n_actions(m) + t
 
 
 def load_action(i: int) -> int:
-    """The primitive that loads an item of type ``i`` (1..4)."""
-    return LOAD1 + i - 1
+    """The primitive that loads an item of type ``i`` (1..M): LOAD1..LOAD4 = 2..5, LOAD5.. = 8.."""
+    return LOAD1 + i - 1 if i <= 4 else WAIT + i - 4
+
+
+def action_names(m: int = N_TYPES) -> tuple[str, ...]:
+    """The names of the primitive codes 0..n_actions(m)-1 (a machine's load is LOADi)."""
+    return ACTION_NAMES + tuple(f"LOAD{i}" for i in range(5, m + 1))
 
 
 # ---------------------------------------------------------------------------- observation
+# (loc, load, input occupancy 1..M, output contents 1..M, warehouse bits 1..M); the constants
+# below are the paper's M = 4, obs_index(M) gives any factory's.
 OBS_LOC, OBS_LOAD, OBS_IN, OBS_OUT, OBS_WH = 0, 1, 2, 2 + N_TYPES, 2 + 2 * N_TYPES
 OBS_LEN = 2 + 3 * N_TYPES
 EMPTY = 0
 
 
+def obs_index(m: int = N_TYPES) -> tuple[int, int, int, int]:
+    """``(OBS_IN, OBS_OUT, OBS_WH, OBS_LEN)`` of a factory with ``m`` machines."""
+    return 2, 2 + m, 2 + 2 * m, 2 + 3 * m
+
+
 def part(i: int) -> int:
-    """Load code of part type i (1..4)."""
+    """Load code of part type i (1..M)."""
     return i
 
 
-def assembly(i: int) -> int:
-    """Load code of assembly type i (1..4)."""
-    return N_TYPES + i
+def assembly(i: int, m: int = N_TYPES) -> int:
+    """Load code of assembly type i (1..M) in a factory with ``m`` machines."""
+    return m + i
 
 
-def load_name(code: int) -> str:
+def load_name(code: int, m: int = N_TYPES) -> str:
     """A load code as words: ``"empty"``, ``"part i"`` or ``"assembly i"``."""
     if code == EMPTY:
         return "empty"
-    return f"part {code}" if code <= N_TYPES else f"assembly {code - N_TYPES}"
+    return f"part {code}" if code <= m else f"assembly {code - m}"
 
 
-def obs_nvec(config: AGVConfig, layout: Layout = LAYOUT) -> list[int]:
+def obs_nvec(config: AGVConfig, layout: Layout | None = None) -> list[int]:
     """Number of values of each observation entry (for a MultiDiscrete space)."""
+    layout = layout or config.floor
+    m = layout.n_stations
     c = config.buffer_capacity + 1
-    return [layout.n, 2 * N_TYPES + 1] + [c] * (2 * N_TYPES) + [2] * N_TYPES
+    return [layout.n, 2 * m + 1] + [c] * (2 * m) + [2] * m
 
 
 class Decision(NamedTuple):
@@ -172,19 +235,42 @@ _EV_ARRIVAL, _EV_MACHINE, _EV_AGENT = 0, 1, 2
 _K_PLAIN, _K_LD, _K_UD, _K_DROP, _K_PICK = range(5)
 
 _BIT_UNLOAD = 1 << UNLOAD
-_MASKS = []
-for _b in range(1 << N_ACTIONS):
-    _m = np.array([(_b >> k) & 1 for k in range(N_ACTIONS)], dtype=np.int8)
-    _m.setflags(write=False)
-    _MASKS.append(_m)
-_MASKS = tuple(_MASKS)
+
+
+def _mask_array(bits: int, n: int) -> np.ndarray:
+    m = np.array([(bits >> k) & 1 for k in range(n)], dtype=np.int8)
+    m.setflags(write=False)
+    return m
+
+
+class _MaskTable(dict):
+    """bits -> the shared read-only int8 mask of n actions, built on first use (n > 8)."""
+
+    def __init__(self, n: int):
+        super().__init__()
+        self.n = n
+
+    def __missing__(self, bits: int) -> np.ndarray:
+        m = self[bits] = _mask_array(bits, self.n)
+        return m
+
+
+_MASKS = tuple(_mask_array(b, N_ACTIONS) for b in range(1 << N_ACTIONS))
+_MASK_TABLES: dict[int, _MaskTable] = {}
 _NO_EVENTS = frozenset()
 _WOKE = frozenset({"woke"})
 _HORIZON = frozenset({"horizon"})
-_LOADED_PART = tuple(frozenset({f"loaded_part:{i}"}) for i in range(1, N_TYPES + 1))
-_LOADED_ASM = tuple(frozenset({f"loaded_assembly:{i}"}) for i in range(1, N_TYPES + 1))
-_UNLOADED_PART = tuple(frozenset({f"unloaded_part:{i}"}) for i in range(1, N_TYPES + 1))
-_DELIVERED = tuple(frozenset({f"delivered_assembly:{i}"}) for i in range(1, N_TYPES + 1))
+
+
+def _type_events(m: int) -> tuple[tuple[frozenset, ...], ...]:
+    """Per type 1..m: the event sets of loading a part, loading an assembly, unloading a part, delivering."""
+    return tuple(
+        tuple(frozenset({f"{what}:{i}"}) for i in range(1, m + 1))
+        for what in ("loaded_part", "loaded_assembly", "unloaded_part", "delivered_assembly")
+    )
+
+
+_LOADED_PART, _LOADED_ASM, _UNLOADED_PART, _DELIVERED = _type_events(N_TYPES)
 _BLOCK = 512  # random numbers drawn per refill
 _new_decision = tuple.__new__  # builds a Decision without the namedtuple's Python-level __new__
 _exp = math.exp
@@ -215,7 +301,10 @@ class AGVSim:
             if isinstance(horizon, bool) or not isinstance(horizon, (int, float)) or not horizon > 0 or not math.isfinite(horizon):
                 raise EnvError(f"AGVSim: horizon must be a positive number of seconds or None (got {horizon!r})")
         self.config = config
-        self.layout = L = LAYOUT
+        self.layout = L = config.floor
+        self.n_machines = m = L.n_stations
+        self.n_actions = n_actions(m)
+        self.action_names = action_names(m)
         self.n_agents = config.n_agvs
         self.horizon = None if horizon is None else float(horizon)
         self._hz = 1 << 62 if horizon is None else _ticks(horizon)
@@ -244,16 +333,30 @@ class AGVSim:
         kind = [_K_PLAIN] * n
         station = [-1] * n
         kind[L.LD], kind[L.UD] = _K_LD, _K_UD
-        for i in range(N_TYPES):
+        for i in range(m):
             kind[L.drop[i]], station[L.drop[i]] = _K_DROP, i
             kind[L.pick[i]], station[L.pick[i]] = _K_PICK, i
         self._kind = tuple(kind)
         self._station = tuple(station)
+        # Action codes: the load code of each type, and each code's type (-1: not a load).
+        self._goto = goto_base(m)
+        self._lcode = tuple(load_action(i + 1) for i in range(m))
+        ltype = [-1] * self._goto
+        for i, a in enumerate(self._lcode):
+            ltype[a] = i
+        self._ltype = tuple(ltype)
+        self._masks = _MASKS if self.n_actions == N_ACTIONS else _MASK_TABLES.setdefault(self.n_actions, _MaskTable(self.n_actions))
+        (self._ev_loaded_part, self._ev_loaded_asm, self._ev_unloaded_part,
+         self._ev_delivered) = (_LOADED_PART, _LOADED_ASM, _UNLOADED_PART, _DELIVERED) if m == N_TYPES else _type_events(m)
         self._base_bits = tuple(
             (1 << FORWARD) | (1 << WAIT) | ((1 << BRANCH) if L.branch[v] >= 0 else 0) for v in range(n)
         )
         # The mask where it depends on the location alone (None at a deck or station: _mask_bits).
-        self._fixed_mask = tuple(_MASKS[self._base_bits[v]] if kind[v] == _K_PLAIN else None for v in range(n))
+        self._fixed_mask = tuple(self._masks[self._base_bits[v]] if kind[v] == _K_PLAIN else None for v in range(n))
+        # Congestion: which cells hold any number of AGVs (the decks and docks), the next moves.
+        self._congest = c.congestion
+        self._free = L.unlimited
+        self._next = L.next_move
         self._arrived_ev = tuple(frozenset({f"arrived:{L.name(v)}"}) for v in range(n))
         self._pending = -1  # the agent asked to decide; -1 before reset() and after the horizon
         self.done = False
@@ -276,24 +379,36 @@ class AGVSim:
         self._waiting: list[int] = []
         self._wstart = [0] * na
         self._ready: list[int] = []
+        # Congestion: the cell each AGV holds (where it is, or the cell it is driving into), the
+        # cell it is entering or waiting to enter (-1: not moving), each limited cell's holder
+        # (-1: free), the AGVs waiting to enter each cell (FIFO), and per cell how many AGVs
+        # standing there wait for their next cell.
+        if self._congest:
+            n = self.layout.n
+            self._cell = [self._LD] * na
+            self._hop = [-1] * na
+            self._occ = [-1] * n
+            self._queue: list[deque] = [deque() for _ in range(n)]
+            self._nblk = [0] * n
+        m = self.n_machines
         # Stores. wh: warehouse per type; in: drop-off buffers; out: pick-up buffers.
-        self.wh_items = [0] * N_TYPES  # parts an AGV may load
-        self.wh_out = [0] * N_TYPES  # parts being loaded (still occupy the warehouse)
-        self.wh_times: list[deque] = [deque() for _ in range(N_TYPES)]  # arrival ticks, FIFO
-        self.in_items = [0] * N_TYPES  # parts waiting for the machine
-        self.in_inc = [0] * N_TYPES  # slots reserved by unloads in progress
-        self.out_items = [0] * N_TYPES  # assemblies an AGV may load
-        self.out_res = [0] * N_TYPES  # assemblies being loaded (still occupy the buffer)
-        self.out_times: list[deque] = [deque() for _ in range(N_TYPES)]  # completion ticks, FIFO
-        self.busy = [False] * N_TYPES  # machine i working
-        self._mend = [0] * N_TYPES  # when the current job ends
+        self.wh_items = [0] * m  # parts an AGV may load
+        self.wh_out = [0] * m  # parts being loaded (still occupy the warehouse)
+        self.wh_times: list[deque] = [deque() for _ in range(m)]  # arrival ticks, FIFO
+        self.in_items = [0] * m  # parts waiting for the machine
+        self.in_inc = [0] * m  # slots reserved by unloads in progress
+        self.out_items = [0] * m  # assemblies an AGV may load
+        self.out_res = [0] * m  # assemblies being loaded (still occupy the buffer)
+        self.out_times: list[deque] = [deque() for _ in range(m)]  # completion ticks, FIFO
+        self.busy = [False] * m  # machine i working
+        self._mend = [0] * m  # when the current job ends
         # Counters.
         self.arrived = 0
-        self.arrived_by_type = [0] * N_TYPES
+        self.arrived_by_type = [0] * m
         self.lost = 0
-        self.lost_by_type = [0] * N_TYPES
+        self.lost_by_type = [0] * m
         self.delivered = 0
-        self.delivered_by_type = [0] * N_TYPES
+        self.delivered_by_type = [0] * m
         self.n_decisions = 0
         self.n_events = 0
         self.version = 0  # +1 at every change of a store (warehouse, buffers); policies may cache on it
@@ -301,8 +416,8 @@ class AGVSim:
         self._gaps: list[int] = []
         self._types: list[int] = []
         self._gk = 0
-        self._asm: list[list[int]] = [[] for _ in range(N_TYPES)]
-        self._ak = [0] * N_TYPES
+        self._asm: list[list[int]] = [[] for _ in range(m)]
+        self._ak = [0] * m
         self._glob: tuple = ()
         self._stale = True
         self._wake = False
@@ -366,23 +481,27 @@ class AGVSim:
             raise EnvError(f"agent {j}: action must be an integer, got {a!r}") from None
 
     def _illegal(self, j: int, a: int, why: str) -> None:
-        name = ACTION_NAMES[a] if 0 <= a < N_ACTIONS else (f"GOTO({a - GOTO})" if a >= GOTO else repr(a))
-        legal = [ACTION_NAMES[k] for k in range(N_ACTIONS) if self._mask_bits(j) >> k & 1]
+        names, n_act, g = self.action_names, self.n_actions, self._goto
+        name = names[a] if 0 <= a < n_act else (f"GOTO({a - g})" if a >= g else repr(a))
+        legal = [names[k] for k in range(n_act) if self._mask_bits(j) >> k & 1]
         raise EnvError(
-            f"agent {j} at {self.layout.name(self._loc[j])} carrying {load_name(self._load[j])} "
+            f"agent {j} at {self.layout.name(self._loc[j])} carrying {load_name(self._load[j], self.n_machines)} "
             f"(t={self._now / _PER_S:.6f} s): {name} is illegal: {why}; legal now: {', '.join(legal)}"
         )
 
     def _reject(self, j: int, a: int) -> None:
         """Raise the EnvError that says why action a of agent j is illegal now (``_drive`` has
         started every legal action itself, so a is illegal)."""
-        loc, ld, n = self._loc[j], self._load[j], len(self._fwd)
-        if a >= GOTO:
-            self._illegal(j, a, f"there is no location {a - GOTO} (0..{n - 1})" if a - GOTO >= n else "the AGV is already there")
+        loc, ld, n, m, g = self._loc[j], self._load[j], len(self._fwd), self.n_machines, self._goto
+        if a >= g:
+            self._illegal(j, a, f"there is no location {a - g} (0..{n - 1})" if a - g >= n else "the AGV is already there")
         if a == BRANCH:
-            self._illegal(j, a, "not at a junction (J1..J4, X)")
-        if LOAD1 <= a <= LOAD4:
-            i = a - LOAD1
+            js = sorted((self.layout.name(v) for v in self.layout.junctions), key=lambda s: (len(s), s))
+            self._illegal(j, a, f"not at a junction ({', '.join(js[:8])}{', ...' if len(js) > 8 else ''})")
+        if LOAD1 <= a <= LOAD4 or WAIT < a < g:
+            i = self._ltype[a]
+            if i < 0:
+                self._illegal(j, a, f"there is no machine {a - LOAD1 + 1} (this factory has {m})")
             if ld != EMPTY:
                 self._illegal(j, a, "the AGV already carries an item")
             if loc == self._LD:
@@ -393,12 +512,12 @@ class AGVSim:
         if a == UNLOAD:
             if ld == EMPTY:
                 self._illegal(j, a, "the AGV is empty")
-            if ld <= N_TYPES:
+            if ld <= m:
                 if loc != self._drop[ld - 1]:
                     self._illegal(j, a, f"part {ld} is unloaded only at D{ld}")
                 self._illegal(j, a, f"the drop-off buffer of machine {ld} is full")
             self._illegal(j, a, "assemblies are unloaded only at UD")
-        self._illegal(j, a, f"unknown action code (primitives 0..{N_ACTIONS - 1}, GOTO+t for t in 0..{n - 1})")
+        self._illegal(j, a, f"unknown action code (primitives 0..{self.n_actions - 1}, GOTO+t = {g}+t for t in 0..{n - 1})")
 
     def _wake_waiting(self) -> None:
         """End the waits that began before now (the shared observation just changed)."""
@@ -413,6 +532,123 @@ class AGVSim:
             else:
                 keep.append(k)
         self._waiting[:] = keep
+
+    # ================================================================== congestion
+    def _advance(self, j: int, now: int) -> int:
+        """Congestion: agent j, moving towards ``_arg[j]`` and standing in ``_cell[j]``, enters its
+        next cell if that cell has room, else joins the cell's queue. Returns when j will be in
+        it, or ``now`` if it waits (the caller's event at ``now`` is then a placeholder that
+        ``_hop_end`` skips; a grant re-arms j with a fresh token)."""
+        cur = self._cell[j]
+        nxt = self._br[cur] if self._next[cur][self._arg[j]] else self._fwd[cur]
+        self._hop[j] = nxt
+        if self._free[nxt] or self._occ[nxt] < 0:
+            return self._enter(j, nxt, now)
+        self._queue[nxt].append(j)
+        self._nblk[cur] += 1
+        return now
+
+    def _enter(self, j: int, nxt: int, now: int) -> int:
+        """Agent j takes cell nxt now; the cell it leaves goes to the first AGV queued for it,
+        which leaves its own cell to the first queued for that one, and so on back along the
+        queue (all at this instant). Returns when j will be in nxt (the caller schedules j)."""
+        cell, occ, free, queue, tok = self._cell, self._occ, self._free, self._queue, self._tok
+        t = now + self._tt
+        k = j
+        while True:
+            cur = cell[k]
+            cell[k] = nxt
+            if not free[nxt]:
+                occ[nxt] = k
+            if k != j:  # a queued AGV moves on: its own hop event, with a fresh token
+                self._nblk[cur] -= 1
+                tok[k] += 1
+                self._tend[k] = t
+                heappush(self._heap, (t, _EV_AGENT, k, tok[k]))
+            if free[cur]:
+                return t
+            occ[cur] = -1
+            q = queue[cur]
+            if not q:
+                return t
+            k = q.popleft()
+            nxt = cur
+
+    def _hop_end(self, j: int, now: int) -> bool:
+        """Congestion: an event of moving agent j. False: j has reached its destination (the move
+        ends as without congestion); True: j has entered the next cell of its way and goes on (or
+        waits for the one after), or the event is the placeholder of a wait."""
+        c = self._cell[j]
+        if c != self._hop[j]:
+            return True  # still waiting to enter _hop[j]: the placeholder of a blocked start
+        self._loc[j] = c
+        if c == self._arg[j]:
+            self._hop[j] = -1
+            return False
+        self.n_events += 1
+        t = self._advance(j, now)
+        if t != now:
+            self._tend[j] = t
+            heappush(self._heap, (t, _EV_AGENT, j, self._tok[j]))
+        return True
+
+    def waiting_for_cell(self, agent: int) -> int | None:
+        """Congestion: the cell ``agent`` is queued to enter (its next one is taken), else None."""
+        if not self._congest or self._hop[agent] < 0 or self._cell[agent] == self._hop[agent]:
+            return None
+        return self._hop[agent]
+
+    def wait_for_cycle(self) -> list[int] | None:
+        """Congestion: AGVs that each wait for a cell the next one holds, in a cycle (a deadlock),
+        or None. By the layout check (``Layout.limited_cycle``) it is always None (tested)."""
+        if not self._congest:
+            return None
+        for j0 in range(self.n_agents):
+            seen: list[int] = []
+            j = j0
+            while j >= 0 and j not in seen:
+                c = self.waiting_for_cell(j)
+                if c is None:
+                    break
+                seen.append(j)
+                j = self._occ[c]
+            else:
+                if j >= 0:
+                    return seen[seen.index(j):]
+        return None
+
+    def _congestion_violations(self) -> list[str]:
+        out = []
+        L, free = self.layout, self._free
+        holders: dict[int, list[int]] = {}
+        for j in range(self.n_agents):
+            holders.setdefault(self._cell[j], []).append(j)
+            c = self.waiting_for_cell(j)
+            if self._hop[j] >= 0 and self._op[j] != _OP_MOVE and j not in self._ready:
+                out.append(f"AGV {j} is entering a cell but not moving")
+            if c is not None:
+                if list(self._queue[c]).count(j) != 1:
+                    out.append(f"AGV {j} waits for {L.name(c)} but is not in its queue once")
+                if free[c] or self._occ[c] < 0:
+                    out.append(f"AGV {j} waits for {L.name(c)}, which has room (a lost wake-up)")
+            elif self._hop[j] < 0 and self._cell[j] != self._loc[j]:
+                out.append(f"AGV {j} holds {L.name(self._cell[j])} but stands at {L.name(self._loc[j])}")
+        for c in range(L.n):
+            hs = holders.get(c, [])
+            if not free[c]:
+                if len(hs) > 1:
+                    out.append(f"congestion: AGVs {hs} share the cell {L.name(c)}")
+                if self._occ[c] != (hs[0] if hs else -1):
+                    out.append(f"cell {L.name(c)}: recorded holder {self._occ[c]}, actual {hs}")
+            waiting_here = sum(1 for j in hs if self.waiting_for_cell(j) is not None)
+            if self._nblk[c] != waiting_here:
+                out.append(f"cell {L.name(c)}: {self._nblk[c]} AGVs counted waiting there, {waiting_here} actual")
+            if any(self.waiting_for_cell(j) != c for j in self._queue[c]):
+                out.append(f"cell {L.name(c)}: an AGV in its queue does not wait for it")
+        cyc = self.wait_for_cycle()
+        if cyc:
+            out.append(f"deadlock: AGVs {cyc} wait for each other's cells")
+        return out
 
     # ================================================================== the event loop
     def _drive(self, j: int, a: int, decide: Callable[[int, int, int], int] | None) -> int:
@@ -448,6 +684,8 @@ class AGVSim:
         fwd, br, dist, arrived_ev, pick, drop, LD, UD = self._fwd, self._br, self._dist, self._arrived_ev, self._pick, self._drop, self._LD, self._UD
         n_loc, cap, tt, tload, tunload, twait, hz = len(self._fwd), self._cap, self._tt, self._tload, self._tunload, self._twait, self._hz
         MOVE, WAITING, AGENT, ARRIVAL, NONE = _OP_MOVE, _OP_WAIT, _EV_AGENT, _EV_ARRIVAL, _OP_NONE
+        M, GOTO, ltype, congest = self.n_machines, self._goto, self._ltype, self._congest
+        ev_loaded_part, ev_loaded_asm, ev_unloaded_part = self._ev_loaded_part, self._ev_loaded_asm, self._ev_unloaded_part
         released = None
         while True:
             j, a, decide = yield released
@@ -468,18 +706,19 @@ class AGVSim:
                         elif a >= GOTO and a - GOTO < n_loc and a != GOTO + locs[j]:
                             ops[j] = MOVE
                             args[j] = a - GOTO
-                            t = now + dist[locs[j]][a - GOTO] * tt
+                            # congested: cell by cell (at `now`: a placeholder event, it waits)
+                            t = self._advance(j, now) if congest else now + dist[locs[j]][a - GOTO] * tt
                         elif a == FORWARD:
                             ops[j] = MOVE
                             args[j] = fwd[locs[j]]
-                            t = now + tt
+                            t = self._advance(j, now) if congest else now + tt
                         elif a == BRANCH and br[locs[j]] >= 0:
                             ops[j] = MOVE
                             args[j] = br[locs[j]]
-                            t = now + tt
-                        elif LOAD1 <= a <= LOAD4 and loads[j] == EMPTY:
+                            t = self._advance(j, now) if congest else now + tt
+                        elif (LOAD1 <= a <= LOAD4 or WAIT < a < GOTO) and loads[j] == EMPTY:
                             # A load takes the item out of what others may load when it starts.
-                            i = a - LOAD1
+                            i = ltype[a]
                             loc = locs[j]
                             if loc == LD and wh_items[i]:
                                 wh_items[i] -= 1
@@ -500,13 +739,13 @@ class AGVSim:
                                 if waiting:
                                     self._wake_waiting()
                                 ops[j] = _OP_LOAD_P
-                            else:
+                            else:  # (also a code of a machine this factory does not have: i == -1)
                                 self._reject(j, a)
                             args[j] = i
                             t = now + tload
                         elif a == UNLOAD and loads[j] != EMPTY:
                             ld = loads[j]
-                            if ld <= N_TYPES:  # a part into its drop-off buffer: the slot is reserved now
+                            if ld <= M:  # a part into its drop-off buffer: the slot is reserved now
                                 i = ld - 1
                                 if locs[j] != drop[i] or in_items[i] + in_inc[i] >= cap:
                                     self._reject(j, a)
@@ -519,7 +758,7 @@ class AGVSim:
                             else:
                                 if locs[j] != UD:
                                     self._reject(j, a)
-                                i = ld - N_TYPES - 1
+                                i = ld - M - 1
                                 ops[j] = _OP_UNLOAD_UD
                             args[j] = i
                             t = now + tunload
@@ -544,14 +783,18 @@ class AGVSim:
                         if cls == AGENT:
                             if tk != tok[ent]:
                                 continue  # the timeout of a WAIT that was cut short
-                            nev += 1
                             op = ops[ent]
-                            ready.append(ent)
                             if op == MOVE:
+                                if congest and self._hop_end(ent, now):
+                                    continue  # congested: on into its next cell, or waiting for it
+                                nev += 1
+                                ready.append(ent)
                                 dest = args[ent]
                                 locs[ent] = dest
                                 evs[ent] = arrived_ev[dest]
                                 continue
+                            nev += 1
+                            ready.append(ent)
                             if op == WAITING:
                                 waiting.remove(ent)
                                 evs[ent] = _NO_EVENTS
@@ -562,19 +805,19 @@ class AGVSim:
                                 wh_out[i] -= 1
                                 self.version += 1
                                 loads[ent] = i + 1
-                                evs[ent] = _LOADED_PART[i]
+                                evs[ent] = ev_loaded_part[i]
                                 continue
                             if op == _OP_LOAD_P:
                                 out_res[i] -= 1
                                 self.version += 1
-                                loads[ent] = N_TYPES + 1 + i
-                                evs[ent] = _LOADED_ASM[i]
+                                loads[ent] = M + 1 + i
+                                evs[ent] = ev_loaded_asm[i]
                             elif op == _OP_UNLOAD_D:  # the part enters the buffer
                                 in_inc[i] -= 1
                                 in_items[i] += 1
                                 self.version += 1
                                 loads[ent] = EMPTY
-                                evs[ent] = _UNLOADED_PART[i]
+                                evs[ent] = ev_unloaded_part[i]
                             else:
                                 self._deliver(ent, i)
                                 continue
@@ -636,7 +879,7 @@ class AGVSim:
         loc = self._loc[j]
         mask = self._fixed_mask[loc]
         if mask is None:
-            mask = _MASKS[self._mask_bits(j)]
+            mask = self._masks[self._mask_bits(j)]
         return _new_decision(
             Decision,
             (
@@ -686,7 +929,7 @@ class AGVSim:
         self._load[j] = EMPTY
         self.delivered += 1
         self.delivered_by_type[i] += 1
-        self._ev[j] = _DELIVERED[i]
+        self._ev[j] = self._ev_delivered[i]
         now = self._now
         b = self._beta
         acc = self._acc
@@ -737,7 +980,7 @@ class AGVSim:
         # gap k for the arrival that _arrival will give type k, so each arrival uses one pair.
         g = self.rng.uniform(self._gap_lo, self._gap_hi, _BLOCK)
         self._gaps = np.rint(g * _PER_S).astype(np.int64).tolist()
-        self._types = self.rng.choice(N_TYPES, size=_BLOCK, p=self._mix).tolist()
+        self._types = self.rng.choice(self.n_machines, size=_BLOCK, p=self._mix).tolist()
         self._gk = 0
 
     def _try_start(self, i: int) -> None:
@@ -771,7 +1014,7 @@ class AGVSim:
     def _rebuild_glob(self) -> None:
         ii, ic = self.in_items, self.in_inc
         self._glob = (
-            tuple(ii[i] + ic[i] for i in range(N_TYPES))
+            tuple(ii[i] + ic[i] for i in range(self.n_machines))
             + tuple(self.out_items)
             + tuple(1 if w else 0 for w in self.wh_items)
         )
@@ -785,14 +1028,15 @@ class AGVSim:
         if ld == EMPTY:
             if kind == _K_LD:
                 wh = self.wh_items
-                for i in range(N_TYPES):
+                lc = self._lcode
+                for i in range(self.n_machines):
                     if wh[i]:
-                        bits |= 1 << (LOAD1 + i)
+                        bits |= 1 << lc[i]
             elif kind == _K_PICK:
                 i = self._station[loc]
                 if self.out_items[i]:
-                    bits |= 1 << (LOAD1 + i)
-        elif ld <= N_TYPES:
+                    bits |= 1 << self._lcode[i]
+        elif ld <= self.n_machines:
             if kind == _K_DROP:
                 i = ld - 1
                 if self._station[loc] == i and self.in_items[i] + self.in_inc[i] < self._cap:
@@ -809,9 +1053,17 @@ class AGVSim:
 
     def action_mask(self, agent: int) -> np.ndarray:
         """The agent's mask of legal primitives in the current state (shared, read-only)."""
-        return _MASKS[self._mask_bits(agent)]
+        return self._masks[self._mask_bits(agent)]
 
     # ================================================================== queries
+    def goto(self, t: int) -> int:
+        """This factory's macro action code that drives to location ``t`` (``goto_base(M) + t``)."""
+        return self._goto + t
+
+    def load_code(self, i: int) -> int:
+        """The primitive that loads an item of type ``i`` (1..M)."""
+        return self._lcode[i - 1]
+
     @property
     def time(self) -> float:
         """Simulated time in seconds."""
@@ -855,7 +1107,7 @@ class AGVSim:
         if total != c["arrived"]:
             out.append(f"conservation: arrived {c['arrived']} != accounted {total} ({c})")
         cap, wcap = self._cap, self._whcap
-        for i in range(N_TYPES):
+        for i in range(self.n_machines):
             if min(self.wh_items[i], self.wh_out[i], self.in_items[i], self.in_inc[i], self.out_items[i], self.out_res[i]) < 0:
                 out.append(f"type {i + 1}: a negative store count")
             if self.wh_items[i] + self.wh_out[i] > wcap:
@@ -872,8 +1124,8 @@ class AGVSim:
                 out.append(f"type {i + 1}: more lost than arrived")
         if sum(self.delivered_by_type) != self.delivered or sum(self.arrived_by_type) != self.arrived:
             out.append("per-type counters do not add up")
-        loading = {i: 0 for i in range(N_TYPES)}
-        unloading = {i: 0 for i in range(N_TYPES)}
+        loading = {i: 0 for i in range(self.n_machines)}
+        unloading = {i: 0 for i in range(self.n_machines)}
         ended = set(self._ready)  # actions that ended at this instant; the agents await release
         for j in range(self.n_agents):
             if j in ended:
@@ -882,11 +1134,13 @@ class AGVSim:
                 loading[self._arg[j]] += 1
             elif self._op[j] == _OP_UNLOAD_D:
                 unloading[self._arg[j]] += 1
-        for i in range(N_TYPES):
+        for i in range(self.n_machines):
             if loading[i] != self.wh_out[i]:
                 out.append(f"warehouse type {i + 1}: {self.wh_out[i]} reserved but {loading[i]} AGVs loading")
             if unloading[i] != self.in_inc[i]:
                 out.append(f"input buffer {i + 1}: {self.in_inc[i]} reserved but {unloading[i]} AGVs unloading")
+        if self._congest:
+            out += self._congestion_violations()
         return out
 
     # ================================================================== checkpoints
@@ -895,6 +1149,7 @@ class AGVSim:
         "wh_items", "wh_out", "in_items", "in_inc", "out_items", "out_res", "busy", "_mend",
         "arrived_by_type", "lost_by_type", "delivered_by_type", "_gaps", "_types", "_ak",
     )
+    _CONGESTION_LISTS = ("_cell", "_hop", "_occ", "_nblk")
     _STATE_SCALARS = (
         "_now", "_gk", "_pending", "done", "arrived", "lost", "delivered", "n_decisions", "n_events", "version",
     )
@@ -914,6 +1169,10 @@ class AGVSim:
         s["out_times"] = [list(q) for q in self.out_times]
         s["_asm"] = [list(b) for b in self._asm]
         s["rng"] = _plain(self.rng.bit_generator.state)
+        if self._congest:  # (absent otherwise, so the paper's states read as they always did)
+            for k in self._CONGESTION_LISTS:
+                s[k] = list(getattr(self, k))
+            s["_queue"] = [list(q) for q in self._queue]
         return s
 
     def set_state(self, state: dict[str, Any]) -> None:
@@ -933,6 +1192,10 @@ class AGVSim:
             self.wh_times = [deque(q) for q in state["wh_times"]]
             self.out_times = [deque(q) for q in state["out_times"]]
             self._asm = [list(b) for b in state["_asm"]]
+            if self._congest:
+                for k in self._CONGESTION_LISTS:
+                    setattr(self, k, list(state[k]))
+                self._queue = [deque(q) for q in state["_queue"]]
             h = state["horizon"]
             self.horizon = h
             self._hz = 1 << 62 if h is None else _ticks(h)
@@ -954,9 +1217,11 @@ class AGVSim:
         at: dict[int, list[int]] = {}
         for j in range(self.n_agents):
             at.setdefault(self._loc[j], []).append(j)
+        cw = len(rows[0][0])
         for v, js in at.items():
             x, y = L.coords[v]
-            rows[y][x] = f"@{js[0]}" if len(js) == 1 and js[0] < 10 else "@*"
+            tag = f"@{js[0]}" if len(js) == 1 else "@*"
+            rows[y][x] = (tag if len(tag) <= cw else "@*").ljust(cw)
         lines = [" ".join(r).rstrip() for r in rows]
         cap = self._cap
         t = self._now / _PER_S
@@ -966,9 +1231,9 @@ class AGVSim:
         )
         lines.append(
             "warehouse  "
-            + "  ".join(f"part{i + 1} {self.wh_items[i] + self.wh_out[i]}/{self._whcap}" for i in range(N_TYPES))
+            + "  ".join(f"part{i + 1} {self.wh_items[i] + self.wh_out[i]}/{self._whcap}" for i in range(self.n_machines))
         )
-        for i in range(N_TYPES):
+        for i in range(self.n_machines):
             inn = self.in_items[i] + self.in_inc[i]
             out = self.out_items[i] + self.out_res[i]
             state = f"busy until {self._mend[i] / _PER_S:.3f} s" if self.busy[i] else "idle"
@@ -980,11 +1245,14 @@ class AGVSim:
             op = self._op[j]
             if op == _OP_NONE or j in ended:
                 doing = "deciding"
+            elif op == _OP_MOVE and self.waiting_for_cell(j) is not None:
+                c = self.waiting_for_cell(j)
+                doing = f"moving to {L.name(self._arg[j])}, waiting to enter {L.name(c)} (AGV {self._occ[c]} is there)"
             elif op == _OP_MOVE:
                 doing = f"moving to {L.name(self._arg[j])} until {self._tend[j] / _PER_S:.3f} s"
             else:
                 doing = f"{_OP_NAMES[op]} until {self._tend[j] / _PER_S:.3f} s"
-            lines.append(f"AGV {j}  at {L.name(self._loc[j]):<4} carrying {load_name(self._load[j]):<10}  {doing}")
+            lines.append(f"AGV {j}  at {L.name(self._loc[j]):<4} carrying {load_name(self._load[j], self.n_machines):<10}  {doing}")
         return "\n".join(lines)
 
     def __repr__(self) -> str:

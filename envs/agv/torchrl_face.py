@@ -21,8 +21,9 @@ here is not "every agent acts" but "the one agent whose action just ended acts":
 
 **Action spaces** (``actions=``):
 
-- ``"primitive"``: the simulator's 8 primitives with its mask; every Decision is an epoch.
-- ``"subtask"``: the top-level subtasks DM1..DM4, DA1..DA4 and Wait (9 actions) with the
+- ``"primitive"``: the simulator's primitives (8 on the paper's factory, ``n_actions(M)``) with
+  its mask; every Decision is an epoch.
+- ``"subtask"``: the top-level subtasks DM1..DMM, DA1..DAM and Wait (2M + 1 actions) with the
   dispatching rules' execution below them (``envs/agv/rules.py``: a :class:`RuleDriver` drives
   the chosen trip along the guide path and loads / unloads). A subtask is legal when its request
   is *serviceable* in the rules' sense (unclaimed item, and for DMi a free unclaimed slot at Di);
@@ -45,30 +46,32 @@ from torchrl.data import Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from deepmaxq.envs.agv.config import N_TYPES, AGVConfig
-from deepmaxq.envs.agv.rules import SUBTASKS, RuleDriver
-from deepmaxq.envs.agv.sim import ACTION_NAMES, N_ACTIONS, WAIT, AGVSim, Decision, obs_nvec
+from deepmaxq.envs.agv.rules import SUBTASKS, RuleDriver, subtasks
+from deepmaxq.envs.agv.sim import WAIT, AGVSim, Decision, action_names, obs_nvec
+from deepmaxq.envs.agv.sim import n_actions as n_primitives
 from deepmaxq.errors import EnvError
 
 ACTION_SPACES = ("primitive", "subtask")
-SUBTASK_NAMES = SUBTASKS + ("Wait",)
-SUBTASK_WAIT = len(SUBTASKS)  # index of Wait among the subtask actions
+SUBTASK_NAMES = SUBTASKS + ("Wait",)  # the paper's factory; any: subtasks(M) + ("Wait",)
+SUBTASK_WAIT = len(SUBTASKS)  # index of Wait among the subtask actions (2M in general)
 
 
-def n_actions(actions: str) -> int:
-    """Size of the action space ``actions`` ("primitive": 8, "subtask": 9)."""
+def n_actions(actions: str, m: int = N_TYPES) -> int:
+    """Size of the action space ``actions`` with ``m`` machines ("primitive": 8 with up to four, "subtask": 2m + 1)."""
     if actions not in ACTION_SPACES:
         raise EnvError(f"AGVTorchRLEnv: actions must be one of {ACTION_SPACES} (got {actions!r})")
-    return N_ACTIONS if actions == "primitive" else len(SUBTASK_NAMES)
+    return n_primitives(m) if actions == "primitive" else 2 * m + 1
 
 
 class ObsEncoder:
-    """Decision observation (14 small ints) + legal mask + agent index -> one float vector."""
+    """Decision observation (2 + 3M small ints) + legal mask + agent index -> one float vector."""
 
     def __init__(self, config: AGVConfig, n_act: int):
+        m = config.n_machines
         nvec = obs_nvec(config)
-        nvec[-N_TYPES:] = [1] * N_TYPES  # warehouse bits: one input each, not a one-hot pair
+        nvec[-m:] = [1] * m  # warehouse bits: one input each, not a one-hot pair
         self._offsets = np.concatenate([[0], np.cumsum(nvec)[:-1]]).astype(np.int64)
-        self._bits = len(nvec) - N_TYPES
+        self._bits = len(nvec) - m
         self._n_obs = int(sum(nvec))
         self._n_act = n_act
         self.size = self._n_obs + n_act + config.n_agvs
@@ -100,7 +103,10 @@ class AGVTorchRLEnv(EnvBase):
         if self.config.reward != "team":
             raise EnvError(f"AGVTorchRLEnv: only reward='team' is supported (got {self.config.reward!r})")
         self.actions = actions
-        self.n_act = n_actions(actions)
+        self.n_machines = m = self.config.n_machines
+        self.n_act = n_actions(actions, m)
+        self.subtask_names = subtasks(m) + ("Wait",)
+        self._subtask_wait = 2 * m
         self.n_agents = n = self.config.n_agvs
         self.sim = AGVSim(self.config, seed, horizon=horizon)
         self._seed: int | None = seed
@@ -127,7 +133,7 @@ class AGVTorchRLEnv(EnvBase):
             terminated=Categorical(2, (1,), dtype=torch.bool),
             truncated=Categorical(2, (1,), dtype=torch.bool),
         )
-        self._wait = WAIT if actions == "primitive" else SUBTASK_WAIT
+        self._wait = WAIT if actions == "primitive" else self._subtask_wait
 
     # ------------------------------------------------------------------ EnvBase
     def _set_seed(self, seed: int | None) -> None:
@@ -153,7 +159,7 @@ class AGVTorchRLEnv(EnvBase):
         j = self._acting
         a = int(tensordict.get(("agents", "action"))[j])
         if not 0 <= a < self.n_act or not self._legal[a]:
-            names = SUBTASK_NAMES if self.executor is not None else ACTION_NAMES
+            names = self.subtask_names if self.executor is not None else action_names(self.n_machines)
             what = names[a] if 0 <= a < len(names) else a
             raise EnvError(f"AGVTorchRLEnv: action {what} of agv_{j} is illegal now (mask {self._legal.astype(int).tolist()})")
         self._ongoing[j] = a
@@ -194,17 +200,17 @@ class AGVTorchRLEnv(EnvBase):
 
     def subtask_mask(self) -> np.ndarray:
         """Serviceable subtasks now (the rules' ``select`` condition, claims included) + Wait."""
-        s, c, cap = self.sim, self.executor.claims, self._cap
+        s, c, cap, k = self.sim, self.executor.claims, self._cap, self.n_machines
         m = np.zeros(self.n_act, dtype=bool)
-        for i in range(N_TYPES):
+        for i in range(k):
             m[i] = s.wh_items[i] > c.part[i] and cap - s.in_items[i] - s.in_inc[i] - c.slot[i] > 0
-            m[N_TYPES + i] = s.out_items[i] > c.asm[i]
-        m[SUBTASK_WAIT] = True
+            m[k + i] = s.out_items[i] > c.asm[i]
+        m[self._subtask_wait] = True
         return m
 
     def _start_subtask(self, j: int, p: int) -> int:
         """Claim subtask p for agent j (``RuleDriver.claim``, as the rules do after ``select``); its first primitive."""
-        if p == SUBTASK_WAIT:
+        if p == self._subtask_wait:
             return WAIT
         self.executor.claim(j, p)
         return self.executor.decide(j, self.sim.location(j), self.sim.load(j))

@@ -127,7 +127,7 @@ def _child_available(h, slot, s, mask):
     return bool(mask[n.action]) if n.primitive else not n.terminal(s)
 
 
-def _choose(h, node, s, mask, rng):
+def _choose(h, node, s, mask, rng, layout=LAYOUT):
     """Scripted choice: Root takes a random available DM/DA (else Wait); DM/DA take the child
     that makes progress; Nav(t) drives the shortest path."""
     avail = [sl for sl in node.slots if _child_available(h, sl, s, mask)]
@@ -136,16 +136,20 @@ def _choose(h, node, s, mask, rng):
         work = [sl for sl in avail if sl.label != "Wait"]
         return rng.choice(work) if work else avail[0]
     if node.task == "Nav":
-        t = LAYOUT.loc(node.param)
-        want = "Branch" if LAYOUT.next_move[s[0]][t] else "Forward"
+        t = layout.loc(node.param)
+        want = "Branch" if layout.next_move[s[0]][t] else "Forward"
         return next(sl for sl in avail if sl.label == want)
     prim = [sl for sl in avail if h.nodes[sl.node(s)].primitive]
     return prim[0] if prim else avail[0]
 
 
-@pytest.mark.parametrize("seed", [0, 1])
-def test_the_hierarchy_drives_the_simulator(seed):
-    cfg = AGVConfig(buffer_capacity=2)
+@pytest.mark.parametrize(
+    "seed,cfg",
+    [(0, AGVConfig(buffer_capacity=2)), (1, AGVConfig(buffer_capacity=2)),
+     (2, AGVConfig.factory8(n_agvs=8)), (3, AGVConfig.factory8(n_agvs=3, congestion=False, layout="loop:8"))],
+    ids=["paper-0", "paper-1", "factory8-congested", "loop8"],
+)
+def test_the_hierarchy_drives_the_simulator(seed, cfg):
     h = agv_hierarchy(cfg)
     sim = AGVSim(cfg, seed=seed, horizon=1500.0)
     rng = random.Random(seed)
@@ -160,18 +164,18 @@ def test_the_hierarchy_drives_the_simulator(seed):
             node = h.nodes[stack[k]]
             if node.ends(s, d.events):
                 if node.name[:2] in ended:
-                    i = node.name[2]
+                    i = node.name[2:]
                     want = f"unloaded_part:{i}" if node.name[:2] == "DM" else f"delivered_assembly:{i}"
                     ended[node.name[:2]] += want in d.events
                 del stack[k:]
                 break
         for nid in stack[1:]:  # no surviving task has just seen its own terminating event
             n = h.nodes[nid]
-            assert not (n.name.startswith("DM") and f"unloaded_part:{n.name[2]}" in d.events)
-            assert not (n.name.startswith("DA") and f"delivered_assembly:{n.name[2]}" in d.events)
+            assert not (n.name.startswith("DM") and f"unloaded_part:{n.name[2:]}" in d.events)
+            assert not (n.name.startswith("DA") and f"delivered_assembly:{n.name[2:]}" in d.events)
         while True:
             node = h.nodes[stack[-1]]
-            slot = _choose(h, node, s, d.mask, rng)
+            slot = _choose(h, node, s, d.mask, rng, sim.layout)
             child = h.nodes[slot.node(s)]
             if child.primitive:
                 a = child.action

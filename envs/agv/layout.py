@@ -88,9 +88,9 @@ the free column nearest the middle. ``loop_map(8)`` (``layout: loop:8``; 136 cel
     ^        v  M1    ^        v  M2    ^        v  M3    ^        v  M4    ^     v
     ^        v        ^        v        ^        v        ^        v        ^     v
     ^        D1 >  >  P1       D2 >  >  P2       D3 >  >  P3       D4 >  >  P4    v
-    ^                                                                            v
-    ^                                                                            v
-    ^                                                                            v
+    ^                                                                             v
+    ^                                                                             v
+    ^                                                                             v
     ^        P8 <  <  D8       P7 <  <  D7       P6 <  <  D6       P5 <  <  D5    v
     ^        v        ^        v        ^        v        ^        v        ^     v
     ^        v  M8    ^        v  M7    ^        v  M6    ^        v  M5    ^     v

@@ -592,6 +592,11 @@ class AGVSim:
             heappush(self._heap, (t, _EV_AGENT, j, self._tok[j]))
         return True
 
+    def held_cell(self, agent: int) -> int:
+        """The cell ``agent`` holds: where it stands, or, while it drives, the cell it is entering
+        (without congestion, its location: AGVs are points and hold nothing)."""
+        return self._cell[agent] if self._congest else self._loc[agent]
+
     def waiting_for_cell(self, agent: int) -> int | None:
         """Congestion: the cell ``agent`` is queued to enter (its next one is taken), else None."""
         if not self._congest or self._hop[agent] < 0 or self._cell[agent] == self._hop[agent]:
@@ -1211,12 +1216,13 @@ class AGVSim:
 
     # ================================================================== rendering
     def render(self) -> str:
-        """The map with the AGVs (``@j``; ``@*`` where several share a cell), then the state."""
+        """The map with the AGVs (``@j``; ``@*`` where several share a cell; under congestion each
+        AGV is drawn on the cell it holds), then the state."""
         L = self.layout
         rows = [r[:] for r in L.grid()]
         at: dict[int, list[int]] = {}
         for j in range(self.n_agents):
-            at.setdefault(self._loc[j], []).append(j)
+            at.setdefault(self.held_cell(j), []).append(j)
         cw = len(rows[0][0])
         for v, js in at.items():
             x, y = L.coords[v]

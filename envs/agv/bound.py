@@ -44,12 +44,24 @@ fleet could do if it never queued.
 from __future__ import annotations
 
 from deepmaxq.envs.agv.config import AGVConfig
-from deepmaxq.envs.agv.layout import Layout
+from deepmaxq.envs.agv.layout import LAYOUT, Layout
 
 
-def transport_cost(config: AGVConfig, layout: Layout | None = None) -> list[float]:
-    """``c_i``: the fleet seconds one assembly of type i = 1..M needs at least (index i-1)."""
-    layout = layout or config.floor
+def _floor(config: AGVConfig, layout: Layout) -> Layout:
+    """The layout to bound on: the config's own unless another one is given. (The default,
+    ``LAYOUT``, stands for "the config's own" -- which is LAYOUT itself for the paper's configs --
+    so the documented signatures ``capacity_bound(config, layout=LAYOUT)`` keep their meaning.)"""
+    if layout is LAYOUT:
+        return config.floor
+    if layout.n_stations != config.n_machines:
+        raise ValueError(f"layout has {layout.n_stations} stations but the config {config.n_machines} machines")
+    return layout
+
+
+def transport_cost(config: AGVConfig, layout: Layout = LAYOUT) -> list[float]:
+    """``c_i``: the fleet seconds one assembly of type i = 1..M needs at least (index i-1), on the
+    config's own layout (or ``layout``, one with as many stations)."""
+    layout = _floor(config, layout)
     d = layout.dist
     loads = [layout.LD, *layout.pick]
     out = []
@@ -60,9 +72,9 @@ def transport_cost(config: AGVConfig, layout: Layout | None = None) -> list[floa
     return out
 
 
-def capacity_bound_details(config: AGVConfig, layout: Layout | None = None) -> dict:
+def capacity_bound_details(config: AGVConfig, layout: Layout = LAYOUT) -> dict:
     """The bound and its ingredients: per-type arrival, machine and transport limits."""
-    layout = layout or config.floor
+    layout = _floor(config, layout)
     m = layout.n_stations
     lam = [p / config.interarrival_mean for p in config.part_mix]
     mu = [1.0 / config.assembly_time_mean(i) for i in range(1, m + 1)]
@@ -89,6 +101,6 @@ def capacity_bound_details(config: AGVConfig, layout: Layout | None = None) -> d
     }
 
 
-def capacity_bound(config: AGVConfig, layout: Layout | None = None) -> float:
+def capacity_bound(config: AGVConfig, layout: Layout = LAYOUT) -> float:
     """The most assemblies per simulated second any dispatcher can deliver (see module docstring)."""
     return capacity_bound_details(config, layout)["capacity_bound"]

@@ -31,10 +31,11 @@ With no serviceable request the AGV waits where it is (primitive WAIT).
 **Congestion** (``AGVConfig.congestion``). FCFS and HQF are defined by the requests alone (when
 they appeared, how many wait), so congestion does not enter their choice. NSF's "nearest" is a
 travel time, and under congestion a route's time is its moves plus the queues on it: its key
-becomes ``moves + q``, where ``q`` counts the AGVs that stand on the route's cells (after the
-AGV's own, up to and including the pick-up place) waiting for their next cell -- each costs
-about one ``travel_time`` of queueing on the way, at a merge or behind a deck. Without
-congestion ``q`` is 0 and NSF is the rule above, bit for bit. Under every rule the AGVs drive
+becomes ``moves + 2 q``, where ``q`` counts the AGVs that stand on the route's cells (after the
+AGV's own, up to and including the pick-up place) waiting for their next cell -- each is a
+queue to pass, at a merge or behind a deck, and a lane lets one AGV through per two travel
+times (``envs/agv/sim.py``), i.e. two moves' worth. Without congestion ``q`` is 0 and NSF is
+the rule above, bit for bit. Under every rule the AGVs drive
 the same shortest paths, queueing behind the AGVs ahead, and stop only at LD, Di, Pi and UD
 (where congestion lets any number stand), which is what makes congested runs deadlock-free
 (``envs/agv/sim.py``).
@@ -96,8 +97,8 @@ def select(code: int, shop: Any, capacity: int, loc: int, claims: Claims, dist, 
     out_times`` (``AGVSim`` and the SimPy model of ``scripts/bench_agv.py`` both do); M is
     ``len(pick)``. The choice minimises the rule's key over the serviceable requests; the last
     key entry is the subtask code, so candidates are scanned in code order and only a strictly
-    smaller key wins. ``queued(loc, place)``: NSF's congestion term (the AGVs waiting on the
-    route), None without congestion.
+    smaller key wins. ``queued(loc, place)``: NSF's congestion term in moves (twice the AGVs
+    waiting on the route), None without congestion.
     """
     wh, wht, ii, ic, oi, ot = shop.wh_items, shop.wh_times, shop.in_items, shop.in_inc, shop.out_items, shop.out_times
     cp, cs, ca = claims.part, claims.slot, claims.asm
@@ -119,21 +120,32 @@ def select(code: int, shop: Any, capacity: int, loc: int, claims: Claims, dist, 
                     best, bt = m + i, t
         return best
     bkey = None
-    dl = dist[loc]
-    q_ld = queued(loc, LD) if queued is not None and code == 2 else 0
+    if code == 1:  # HQF: the longest queue of unclaimed items
+        for i in range(m):
+            c = cp[i]
+            if wh[i] > c and capacity - ii[i] - ic[i] - cs[i] > 0:
+                key = (c - wh[i], wht[i][c])
+                if bkey is None or key < bkey:
+                    best, bkey = i, key
+        for i in range(m):
+            c = ca[i]
+            if oi[i] > c:
+                key = (c - oi[i], ot[i][c])
+                if bkey is None or key < bkey:
+                    best, bkey = m + i, key
+        return best
+    dl = dist[loc]  # NSF: the nearest pick-up place (+ the queues on the way, under congestion)
+    d_ld = dl[LD] if queued is None else dl[LD] + queued(loc, LD)
     for i in range(m):
         c = cp[i]
         if wh[i] > c and capacity - ii[i] - ic[i] - cs[i] > 0:
-            key = (c - wh[i], wht[i][c]) if code == 1 else (dl[LD] + q_ld, wht[i][c])
+            key = (d_ld, wht[i][c])
             if bkey is None or key < bkey:
                 best, bkey = i, key
     for i in range(m):
         c = ca[i]
         if oi[i] > c:
-            if code == 1:
-                key = (c - oi[i], ot[i][c])
-            else:
-                key = (dl[pick[i]] + (queued(loc, pick[i]) if queued is not None else 0), ot[i][c])
+            key = (dl[pick[i]] if queued is None else dl[pick[i]] + queued(loc, pick[i]), ot[i][c])
             if bkey is None or key < bkey:
                 best, bkey = m + i, key
     return best
@@ -175,13 +187,13 @@ class RuleDriver:
         return None if p < 0 else self.subtasks[p]
 
     def _queued_on_route(self, a: int, b: int) -> int:
-        """AGVs standing on the shortest route a -> b (a excluded, b included) that wait for their
-        next cell (NSF's congestion term)."""
+        """NSF's congestion term, in moves: twice the AGVs standing on the shortest route a -> b
+        (a excluded, b included) that wait for their next cell."""
         cells = self._routes.get((a, b))
         if cells is None:
             cells = self._routes[a, b] = tuple(self.sim.layout.path(a, b))
         nblk = self.sim._nblk
-        return sum(nblk[c] for c in cells)
+        return 2 * sum(nblk[c] for c in cells)
 
     def _nav(self, j: int, loc: int, dest: int) -> int:
         if self.macro:
@@ -234,12 +246,12 @@ class RuleDriver:
         if p < m:  # DMi: NavLoad, Load_i, NavPut_i, Unload
             if ld == EMPTY:
                 if loc != self._LD:
-                    return self._nav(j, loc, self._LD)
+                    return self._goto + self._LD if self.macro else self._nav(j, loc, self._LD)
                 c.part[p] -= 1
                 return self._lcode[p]
             dest = self._drop[p]
             if loc != dest:
-                return self._nav(j, loc, dest)
+                return self._goto + dest if self.macro else self._nav(j, loc, dest)
             c.slot[p] -= 1
             self.plan[j] = -1
             return UNLOAD
@@ -247,11 +259,11 @@ class RuleDriver:
         if ld == EMPTY:
             dest = self._pick[i]
             if loc != dest:
-                return self._nav(j, loc, dest)
+                return self._goto + dest if self.macro else self._nav(j, loc, dest)
             c.asm[i] -= 1
             return self._lcode[i]
         if loc != self._UD:
-            return self._nav(j, loc, self._UD)
+            return self._goto + self._UD if self.macro else self._nav(j, loc, self._UD)
         self.plan[j] = -1
         return UNLOAD
 

@@ -61,35 +61,39 @@ buffer has room (counting assemblies being loaded); the assembly appears at ``Pi
 Without congestion (the paper's model, the default) AGVs are points: any number may share a
 cell or load at the same place.
 
-**Congestion** (``AGVConfig.congestion=True``). At most one AGV stands on each cell of the
-guide path, except on the *unlimited* cells ``LD``, ``UD``, ``Di`` and ``Pi`` (the decks and the
-docks, where AGVs load, unload and wait for work: any number). An AGV holds one cell at a time:
-the cell it stands on or, while it drives, the cell it is driving into (it leaves the cell
-behind it as it sets off, so a queue of AGVs moves up together, one cell per ``travel_time``).
-A move -- FORWARD, BRANCH, and each cell of a GOTO, which is then driven cell by cell -- starts
-only when its next cell has room; otherwise the AGV joins that cell's queue and moves the
-instant the cell is left. A queue is first come, first served (at a merge, the AGVs from both
-ways in the order they arrived; at the same instant, the lower index first). A waiting AGV does
-not decide: its action just takes longer (``tau`` includes the wait). WAIT, loads and unloads
-keep the AGV on its cell. The observed location of a GOTO in progress is the last cell reached.
+**Congestion** (``AGVConfig.congestion=True``). At most one AGV on each cell of the guide
+path, except on the *unlimited* cells ``LD``, ``UD``, ``Di`` and ``Pi`` (the decks and the
+docks, where AGVs load, unload and wait for work: any number), by zone blocking: an AGV holds
+the cell it stands on; a move -- FORWARD, BRANCH, and each cell of a GOTO, which is then
+driven cell by cell -- sets off only when nobody holds the next cell, and while it drives
+(``travel_time``) the AGV holds both the cell it leaves and the one it enters, so the cell
+behind it is free only once it has fully arrived. An AGV whose next cell is held joins that
+cell's queue and sets off the instant the cell is free. Queues are first come, first served
+(at a merge, the AGVs from both ways in the order they came; at one instant, lower index
+first). A queued AGV does not decide: its action just takes longer (``tau`` includes the
+wait). WAIT, loads and unloads keep the AGV on its cell. So AGVs in a lane follow each other
+with one free cell between them, and a lane passes at most one AGV per two travel times. The
+observed location of a GOTO in progress is the last cell reached.
 
-*Why this cannot deadlock.* A deadlock is a set of AGVs A1 .. Ak, each waiting for a cell held
-by the next and Ak for one held by A1. An unlimited cell never makes anyone wait, so each of
-those cells is limited, and each is a successor of the one before (A(i+1) holds the cell Ai
-wants to enter from its own): they form a directed cycle of limited cells. ``AGVConfig``
-refuses congestion on a layout that has one (``Layout.limited_cycle``; on the paper's map and
-on every generated loop each cycle passes ``LD`` and ``UD``), so there is no such set. Every
-chain of waiting AGVs therefore ends at an AGV that is not waiting: one driving (it arrives
-within ``travel_time``) or one its policy has stopped on a limited cell (WAIT, or deciding).
-Liveness follows for every policy that keeps its AGVs driving while they are on limited cells
--- the dispatching rules (their AGVs stop only at ``LD``, ``Di``, ``Pi`` and ``UD``) and any
-shortest-path Nav(t): the limited cells form an acyclic graph, so by induction from its last
-cells backwards every AGV on a limited cell leaves it in finite time, and since queues are
-FIFO every waiting AGV gets its cell in finite time. (A policy that parks an AGV on a path cell
-blocks the AGVs behind it for as long as it parks there: its choice, never a cycle; tested.)
-``sim.waiting_for_cell(j)`` and ``sim.wait_for_cycle()`` expose the queues;
-``invariant_violations()`` checks them (one AGV per limited cell, queues consistent, no lost
-wake-up, no cycle).
+*Why this cannot deadlock.* A deadlock is a set of AGVs A1 .. Ak, each waiting for a cell
+held by the next and Ak for one held by A1. A waiting AGV stands on one cell and waits for a
+successor of it; an AGV that is driving waits for nothing (it arrives within ``travel_time``,
+then frees the cell behind it). So every Ai stands, waits for the cell Ai+1 stands on, and
+those cells, each a successor of the one before, are a directed cycle of the guide path; and
+none of them is unlimited (an unlimited cell never makes anyone wait). ``AGVConfig`` refuses
+congestion on a layout whose limited cells form a cycle (``Layout.limited_cycle``; on the
+paper's map and on every generated loop every cycle passes ``LD`` and ``UD``), so there is no
+such set. Every chain of waiting AGVs therefore ends at an AGV that is not waiting: one
+driving, or one its policy has stopped on a limited cell (WAIT, or deciding). Liveness follows
+for every policy that keeps its AGVs driving while they are on limited cells -- the dispatching
+rules (their AGVs stop only at ``LD``, ``Di``, ``Pi`` and ``UD``) and any shortest-path
+Nav(t): the limited cells form an acyclic graph, so by induction from its last cells backwards
+every AGV on a limited cell leaves it in finite time, and since queues are FIFO every waiting
+AGV gets its cell in finite time. (A policy that parks an AGV on a path cell blocks the AGVs
+behind it for as long as it parks there: its choice, never a cycle; tested.)
+``sim.held_cells(j)``, ``sim.waiting_for_cell(j)`` and ``sim.wait_for_cycle()`` expose the
+queues; ``invariant_violations()`` checks them (one AGV per limited cell, queues consistent, no
+lost wake-up, no cycle).
 
 **Observation** (a tuple of 2 + 3M small ints, 14 on the paper's factory; indices ``OBS_*``
 for M = 4, ``obs_index(M)`` in general): own location (0..n-1, 0..102 on the paper's map), own
@@ -341,6 +345,7 @@ class AGVSim:
         # Action codes: the load code of each type, and each code's type (-1: not a load).
         self._goto = goto_base(m)
         self._lcode = tuple(load_action(i + 1) for i in range(m))
+        self._lbit = tuple(1 << a for a in self._lcode)
         ltype = [-1] * self._goto
         for i, a in enumerate(self._lcode):
             ltype[a] = i
@@ -379,13 +384,15 @@ class AGVSim:
         self._waiting: list[int] = []
         self._wstart = [0] * na
         self._ready: list[int] = []
-        # Congestion: the cell each AGV holds (where it is, or the cell it is driving into), the
-        # cell it is entering or waiting to enter (-1: not moving), each limited cell's holder
-        # (-1: free), the AGVs waiting to enter each cell (FIFO), and per cell how many AGVs
-        # standing there wait for their next cell.
+        # Congestion: the cell each AGV is on (where it stands, or the cell it is driving into),
+        # the cell it is leaving while it drives (-1: none, or unlimited), the cell it is
+        # entering or waiting to enter (-1: not moving), each limited cell's holder (-1: free),
+        # the AGVs waiting to enter each cell (FIFO), and per cell how many AGVs standing there
+        # wait for their next cell.
         if self._congest:
             n = self.layout.n
             self._cell = [self._LD] * na
+            self._tail = [-1] * na
             self._hop = [-1] * na
             self._occ = [-1] * n
             self._queue: list[deque] = [deque() for _ in range(n)]
@@ -535,52 +542,50 @@ class AGVSim:
 
     # ================================================================== congestion
     def _advance(self, j: int, now: int) -> int:
-        """Congestion: agent j, moving towards ``_arg[j]`` and standing in ``_cell[j]``, enters its
-        next cell if that cell has room, else joins the cell's queue. Returns when j will be in
-        it, or ``now`` if it waits (the caller's event at ``now`` is then a placeholder that
-        ``_hop_end`` skips; a grant re-arms j with a fresh token)."""
+        """Congestion: agent j, moving towards ``_arg[j]`` and standing on ``_cell[j]``, sets off
+        into its next cell if nobody holds it, else joins the cell's queue. Returns when j will be
+        in it, or ``now`` if it waits (the caller's event at ``now`` is then a placeholder that
+        ``_hop_end`` skips; the grant re-arms j with a fresh token)."""
         cur = self._cell[j]
         nxt = self._br[cur] if self._next[cur][self._arg[j]] else self._fwd[cur]
         self._hop[j] = nxt
-        if self._free[nxt] or self._occ[nxt] < 0:
-            return self._enter(j, nxt, now)
+        if self._free[nxt]:
+            self._cell[j] = nxt
+            self._tail[j] = -1 if self._free[cur] else cur
+            return now + self._tt
+        if self._occ[nxt] < 0:
+            self._occ[nxt] = j
+            self._cell[j] = nxt
+            self._tail[j] = -1 if self._free[cur] else cur
+            return now + self._tt
         self._queue[nxt].append(j)
         self._nblk[cur] += 1
         return now
 
-    def _enter(self, j: int, nxt: int, now: int) -> int:
-        """Agent j takes cell nxt now; the cell it leaves goes to the first AGV queued for it,
-        which leaves its own cell to the first queued for that one, and so on back along the
-        queue (all at this instant). Returns when j will be in nxt (the caller schedules j)."""
-        cell, occ, free, queue, tok = self._cell, self._occ, self._free, self._queue, self._tok
-        t = now + self._tt
-        k = j
-        while True:
-            cur = cell[k]
-            cell[k] = nxt
-            if not free[nxt]:
-                occ[nxt] = k
-            if k != j:  # a queued AGV moves on: its own hop event, with a fresh token
-                self._nblk[cur] -= 1
-                tok[k] += 1
-                self._tend[k] = t
-                heappush(self._heap, (t, _EV_AGENT, k, tok[k]))
-            if free[cur]:
-                return t
-            occ[cur] = -1
-            q = queue[cur]
-            if not q:
-                return t
-            k = q.popleft()
-            nxt = cur
-
     def _hop_end(self, j: int, now: int) -> bool:
-        """Congestion: an event of moving agent j. False: j has reached its destination (the move
-        ends as without congestion); True: j has entered the next cell of its way and goes on (or
-        waits for the one after), or the event is the placeholder of a wait."""
+        """Congestion: an event of moving agent j. It has fully entered ``_cell[j]``: the cell it
+        came from is free again and goes to the first AGV queued for it. False: j has reached
+        its destination (the move ends as without congestion); True: j sets off into the next
+        cell of its way (or waits for it), or the event is the placeholder of a wait."""
         c = self._cell[j]
         if c != self._hop[j]:
             return True  # still waiting to enter _hop[j]: the placeholder of a blocked start
+        tail = self._tail[j]
+        if tail >= 0:
+            self._tail[j] = -1
+            q = self._queue[tail]
+            if q:  # the first AGV queued for it sets off into it now, with a fresh token
+                k = q.popleft()
+                self._occ[tail] = k
+                self._nblk[self._cell[k]] -= 1
+                self._tail[k] = -1 if self._free[self._cell[k]] else self._cell[k]
+                self._cell[k] = tail
+                self._tok[k] += 1
+                t = now + self._tt
+                self._tend[k] = t
+                heappush(self._heap, (t, _EV_AGENT, k, self._tok[k]))
+            else:
+                self._occ[tail] = -1
         self._loc[j] = c
         if c == self._arg[j]:
             self._hop[j] = -1
@@ -593,12 +598,19 @@ class AGVSim:
         return True
 
     def held_cell(self, agent: int) -> int:
-        """The cell ``agent`` holds: where it stands, or, while it drives, the cell it is entering
+        """The cell ``agent`` is on: where it stands, or, while it drives, the cell it is entering
         (without congestion, its location: AGVs are points and hold nothing)."""
         return self._cell[agent] if self._congest else self._loc[agent]
 
+    def held_cells(self, agent: int) -> tuple[int, ...]:
+        """Congestion: the limited cells ``agent`` holds -- the one it stands on, or while it
+        drives the one it is leaving and the one it is entering (unlimited cells are not held)."""
+        if not self._congest:
+            return ()
+        return tuple(c for c in (self._tail[agent], self._cell[agent]) if c >= 0 and not self._free[c])
+
     def waiting_for_cell(self, agent: int) -> int | None:
-        """Congestion: the cell ``agent`` is queued to enter (its next one is taken), else None."""
+        """Congestion: the cell ``agent`` is queued to enter (another AGV holds it), else None."""
         if not self._congest or self._hop[agent] < 0 or self._cell[agent] == self._hop[agent]:
             return None
         return self._hop[agent]
@@ -627,25 +639,32 @@ class AGVSim:
         L, free = self.layout, self._free
         holders: dict[int, list[int]] = {}
         for j in range(self.n_agents):
-            holders.setdefault(self._cell[j], []).append(j)
+            for c in self.held_cells(j):
+                holders.setdefault(c, []).append(j)
             c = self.waiting_for_cell(j)
+            moving = self._hop[j] >= 0 and c is None
             if self._hop[j] >= 0 and self._op[j] != _OP_MOVE and j not in self._ready:
                 out.append(f"AGV {j} is entering a cell but not moving")
+            if self._tail[j] >= 0 and not moving:
+                out.append(f"AGV {j} holds the cell behind it without moving")
             if c is not None:
                 if list(self._queue[c]).count(j) != 1:
                     out.append(f"AGV {j} waits for {L.name(c)} but is not in its queue once")
                 if free[c] or self._occ[c] < 0:
                     out.append(f"AGV {j} waits for {L.name(c)}, which has room (a lost wake-up)")
             elif self._hop[j] < 0 and self._cell[j] != self._loc[j]:
-                out.append(f"AGV {j} holds {L.name(self._cell[j])} but stands at {L.name(self._loc[j])}")
+                out.append(f"AGV {j} is on {L.name(self._cell[j])} but stands at {L.name(self._loc[j])}")
         for c in range(L.n):
             hs = holders.get(c, [])
-            if not free[c]:
+            if free[c]:
+                if self._occ[c] != -1 or self._queue[c]:
+                    out.append(f"unlimited cell {L.name(c)} has a holder or a queue")
+            else:
                 if len(hs) > 1:
                     out.append(f"congestion: AGVs {hs} share the cell {L.name(c)}")
                 if self._occ[c] != (hs[0] if hs else -1):
                     out.append(f"cell {L.name(c)}: recorded holder {self._occ[c]}, actual {hs}")
-            waiting_here = sum(1 for j in hs if self.waiting_for_cell(j) is not None)
+            waiting_here = sum(1 for j in range(self.n_agents) if self._cell[j] == c and self.waiting_for_cell(j) is not None)
             if self._nblk[c] != waiting_here:
                 out.append(f"cell {L.name(c)}: {self._nblk[c]} AGVs counted waiting there, {waiting_here} actual")
             if any(self.waiting_for_cell(j) != c for j in self._queue[c]):
@@ -690,6 +709,7 @@ class AGVSim:
         n_loc, cap, tt, tload, tunload, twait, hz = len(self._fwd), self._cap, self._tt, self._tload, self._tunload, self._twait, self._hz
         MOVE, WAITING, AGENT, ARRIVAL, NONE = _OP_MOVE, _OP_WAIT, _EV_AGENT, _EV_ARRIVAL, _OP_NONE
         M, GOTO, ltype, congest = self.n_machines, self._goto, self._ltype, self._congest
+        lmax = LOAD1 + min(M, 4) - 1  # the last of LOAD1..LOAD4 this factory has (then 8.. for M > 4)
         ev_loaded_part, ev_loaded_asm, ev_unloaded_part = self._ev_loaded_part, self._ev_loaded_asm, self._ev_unloaded_part
         released = None
         while True:
@@ -703,6 +723,7 @@ class AGVSim:
                     try:
                         if type(a) is not int:
                             a = self._as_action(a, j)
+                        # (the conditions are disjoint: their order only saves comparisons)
                         if a == WAIT:
                             ops[j] = WAITING
                             waiting.append(j)
@@ -721,7 +742,26 @@ class AGVSim:
                             ops[j] = MOVE
                             args[j] = br[locs[j]]
                             t = self._advance(j, now) if congest else now + tt
-                        elif (LOAD1 <= a <= LOAD4 or WAIT < a < GOTO) and loads[j] == EMPTY:
+                        elif a == UNLOAD and loads[j] != EMPTY:
+                            ld = loads[j]
+                            if ld <= M:  # a part into its drop-off buffer: the slot is reserved now
+                                i = ld - 1
+                                if locs[j] != drop[i] or in_items[i] + in_inc[i] >= cap:
+                                    self._reject(j, a)
+                                in_inc[i] += 1
+                                self.version += 1
+                                self._stale = True
+                                if waiting:
+                                    self._wake_waiting()
+                                ops[j] = _OP_UNLOAD_D
+                            else:
+                                if locs[j] != UD:
+                                    self._reject(j, a)
+                                i = ld - M - 1
+                                ops[j] = _OP_UNLOAD_UD
+                            args[j] = i
+                            t = now + tunload
+                        elif (LOAD1 <= a <= lmax or WAIT < a < GOTO) and loads[j] == EMPTY:
                             # A load takes the item out of what others may load when it starts.
                             i = ltype[a]
                             loc = locs[j]
@@ -744,29 +784,10 @@ class AGVSim:
                                 if waiting:
                                     self._wake_waiting()
                                 ops[j] = _OP_LOAD_P
-                            else:  # (also a code of a machine this factory does not have: i == -1)
+                            else:
                                 self._reject(j, a)
                             args[j] = i
                             t = now + tload
-                        elif a == UNLOAD and loads[j] != EMPTY:
-                            ld = loads[j]
-                            if ld <= M:  # a part into its drop-off buffer: the slot is reserved now
-                                i = ld - 1
-                                if locs[j] != drop[i] or in_items[i] + in_inc[i] >= cap:
-                                    self._reject(j, a)
-                                in_inc[i] += 1
-                                self.version += 1
-                                self._stale = True
-                                if waiting:
-                                    self._wake_waiting()
-                                ops[j] = _OP_UNLOAD_D
-                            else:
-                                if locs[j] != UD:
-                                    self._reject(j, a)
-                                i = ld - M - 1
-                                ops[j] = _OP_UNLOAD_UD
-                            args[j] = i
-                            t = now + tunload
                         else:
                             self._reject(j, a)
                     except BaseException:
@@ -1032,15 +1053,13 @@ class AGVSim:
         kind = self._kind[loc]
         if ld == EMPTY:
             if kind == _K_LD:
-                wh = self.wh_items
-                lc = self._lcode
-                for i in range(self.n_machines):
-                    if wh[i]:
-                        bits |= 1 << lc[i]
+                for w, b in zip(self.wh_items, self._lbit):
+                    if w:
+                        bits |= b
             elif kind == _K_PICK:
                 i = self._station[loc]
                 if self.out_items[i]:
-                    bits |= 1 << self._lcode[i]
+                    bits |= self._lbit[i]
         elif ld <= self.n_machines:
             if kind == _K_DROP:
                 i = ld - 1
@@ -1154,7 +1173,7 @@ class AGVSim:
         "wh_items", "wh_out", "in_items", "in_inc", "out_items", "out_res", "busy", "_mend",
         "arrived_by_type", "lost_by_type", "delivered_by_type", "_gaps", "_types", "_ak",
     )
-    _CONGESTION_LISTS = ("_cell", "_hop", "_occ", "_nblk")
+    _CONGESTION_LISTS = ("_cell", "_tail", "_hop", "_occ", "_nblk")
     _STATE_SCALARS = (
         "_now", "_gk", "_pending", "done", "arrived", "lost", "delivered", "n_decisions", "n_events", "version",
     )

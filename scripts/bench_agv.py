@@ -3,6 +3,7 @@
     python scripts/bench_agv.py                 # speed: ours vs SimPy under FCFS, + a 10^6 s run
     python scripts/bench_agv.py --rules         # each rule's throughput, fast and slow, 5 seeds
     python scripts/bench_agv.py --quick         # a smaller speed run (smoke test)
+    python scripts/bench_agv.py --factory8      # the rules on the 8-machine factory, 4..32 AGVs
     git show 6587330:envs/agv/sim.py > /tmp/sim_6587330.py
     python scripts/bench_agv.py --against /tmp/sim_6587330.py   # this sim.py vs that one
 
@@ -33,6 +34,12 @@ same claims and the same "nothing to do until a store changes" cache (``version`
 the microsecond, and in the order of simultaneous events (SimPy: scheduling order, and a change
 ends even a wait begun at that instant; ours: the arrival, machines, then AGVs by index, and a
 change ends only waits begun earlier), which gives SimPy ~1 % more decisions.
+
+``--factory8`` runs each rule on ``AGVConfig.factory8`` (congested, and without congestion for
+comparison) for ``--fleets`` AGVs, ``--seeds`` seeds on the learners' evaluation streams
+(``EVAL_SEED + seed``, what ``deepmaxq sweep configs/factory8_n16_congestion_<rule>.yaml
+env.kwargs.n_agvs=4,8,16,32 --seeds 5`` scores), ``--horizon`` (default 5000) simulated seconds
+each, with the capacity bound.
 
 "Where the time goes" splits our run into the simulator and the FCFS policy (the run replayed
 with the rule's recorded actions), and times a bare event loop of each engine (no model).
@@ -400,11 +407,12 @@ def against(args) -> None:
     cfg = AGVConfig(regime=args.regime)
     print(f"# AGVSim vs {args.against}: FCFS, regime {args.regime!r}, horizon {args.horizon:g} s, seeds 0..{args.repeats - 1}, "
           f"the fastest of {args.inner} interleaved runs each\n")
-    print("| trips | path | speed-up (median over seeds, min-max) | final states identical |")
-    print("|---|---|---|---|")
+    print("| trips | path | that sim.py: CPU s per run (median) | this sim.py | speed-up (median over seeds, min-max) "
+          "| final states identical |")
+    print("|---|---|---|---|---|---|")
     for macro in (True, False):
         for fast in (True, False):
-            ratios, same = [], True
+            ratios, same, t_other, t_this = [], True, [], []
             for s in range(args.repeats):
                 best = {}
                 for _ in range(args.inner):
@@ -415,10 +423,34 @@ def against(args) -> None:
                         c = time.process_time() - c0
                         best[cls] = min(best.get(cls, (math.inf,)), (c, sim.get_state()), key=lambda r: r[0])
                 ratios.append(best[other.AGVSim][0] / best[AGVSim][0])
+                t_other.append(best[other.AGVSim][0])
+                t_this.append(best[AGVSim][0])
                 same &= best[other.AGVSim][1] == best[AGVSim][1]
             path = "run_policy" if fast else "step"
-            print(f"| {'macro' if macro else 'primitive'} | {path} | **{statistics.median(ratios):.2f}x** "
-                  f"({min(ratios):.2f}-{max(ratios):.2f}) | {'yes' if same else 'NO'} |")
+            print(f"| {'macro' if macro else 'primitive'} | {path} | {statistics.median(t_other):.4f} | {statistics.median(t_this):.4f} "
+                  f"| **{statistics.median(ratios):.2f}x** ({min(ratios):.2f}-{max(ratios):.2f}) | {'yes' if same else 'NO'} |")
+
+
+def factory8(args) -> None:
+    from deepmaxq.domain import EVAL_SEED
+    from deepmaxq.envs.agv.rules import evaluate_rule
+
+    seeds = range(args.seeds)
+    print(f"# The rules on AGVConfig.factory8 (loop:8:cross): {args.horizon:g} s from an empty shop, seeds "
+          f"EVAL_SEED + 0..{args.seeds - 1}; assemblies per simulated second, mean ± std\n")
+    print("| AGVs | bound | rule | congestion | % of bound | no congestion | congestion costs |")
+    print("|---|---|---|---|---|---|---|")
+    for n in args.fleets:
+        bound = capacity_bound(AGVConfig.factory8(n_agvs=n))
+        for rule in ("fcfs", "hqf", "nsf"):
+            tp = {}
+            for cong in (True, False):
+                cfg = AGVConfig.factory8(n_agvs=n, congestion=cong)
+                tp[cong] = [evaluate_rule(cfg, rule, args.horizon, EVAL_SEED + s)["throughput"] for s in seeds]
+            on, off = statistics.mean(tp[True]), statistics.mean(tp[False])
+            sd = lambda xs: statistics.stdev(xs) if len(xs) > 1 else 0.0  # noqa: E731
+            print(f"| {n} | {bound:.4f} | {rule.upper()} | {on:.4f} ± {sd(tp[True]):.4f} | {100 * on / bound:.1f} % "
+                  f"| {off:.4f} ± {sd(tp[False]):.4f} | {f'{100 * (off - on) / off:+.1f} %' if off else 'n/a'} |")
 
 
 def rules(args) -> None:
@@ -438,7 +470,14 @@ def main(argv=None) -> None:
     ap.add_argument("--seeds", type=int, default=5, help="seeds per rule and regime (--rules)")
     ap.add_argument("--long", type=float, default=1e6, help="length of the single long FCFS run (0: skip)")
     ap.add_argument("--against", metavar="SIM_PY", help="time AGVSim against another version of envs/agv/sim.py")
+    ap.add_argument("--factory8", action="store_true", help="the rules on AGVConfig.factory8 for --fleets AGVs")
+    ap.add_argument("--fleets", type=lambda s: [int(x) for x in s.split(",")], default=[4, 8, 16, 32],
+                    help="fleet sizes for --factory8 (comma-separated)")
     args = ap.parse_args(argv)
+    if args.factory8:
+        args.horizon = args.horizon or 5_000.0
+        factory8(args)
+        return
     if args.rules:
         args.horizon = args.horizon or 20_000.0
         rules(args)

@@ -167,6 +167,9 @@ def test_bench_speed_and_rules_modes_run(capsys):
     bench.main(["--rules", "--horizon", "150", "--seeds", "2"])
     out = capsys.readouterr().out
     assert "| fast | FCFS |" in out and "| slow | NSF |" in out
+    bench.main(["--factory8", "--horizon", "100", "--seeds", "2", "--fleets", "2,5"])
+    out = capsys.readouterr().out
+    assert "| 5 | 0.1524 | NSF |" in out and out.count("| HQF |") == 2
     sim_py = pathlib.Path(__file__).resolve().parents[1] / "envs" / "agv" / "sim.py"
     bench.main(["--against", str(sim_py), "--horizon", "150", "--repeats", "1", "--inner", "1"])
     out = capsys.readouterr().out

@@ -533,7 +533,7 @@ def test_run_policy_is_the_step_loop_under_congestion(rule):
 
 def test_nsf_counts_the_queues_on_a_route_only_with_congestion():
     """select() on a hand-made shop: assemblies wait at P1 (2 moves away) and P2 (3 moves); NSF
-    takes P1 -- unless three AGVs queue on the way to it."""
+    takes P1 -- unless AGVs queue on the way to it (2 moves each)."""
     from types import SimpleNamespace
 
     shop = SimpleNamespace(wh_items=[0, 0], wh_times=[deque(), deque()], in_items=[0, 0], in_inc=[0, 0],
@@ -555,7 +555,7 @@ def test_nsf_counts_the_queues_on_a_route_only_with_congestion():
         for b in (L.LD, L.pick[2]):
             cells = set(L.path(d.obs[0], b))
             want = sum(1 for j in range(32) if sim.held_cell(j) in cells and sim.waiting_for_cell(j) is not None)
-            assert drv._queued_on_route(d.obs[0], b) == want
+            assert drv._queued_on_route(d.obs[0], b) == 2 * want
             seen += want
         ds = sim.step({d.agent: drv.act(d)})
     assert seen > 0
@@ -572,24 +572,32 @@ def _cfg1(**kw):
 def test_an_agv_behind_another_waits_until_the_cell_is_left():
     sim = AGVSim(_cfg1(n_agvs=3), seed=0)
     (d,) = sim.reset()
-    c1 = sim.layout.forward[sim.layout.LD]
-    for j in range(3):  # all three leave LD forward at t = 0: one enters c1, two queue for it
+    L = sim.layout
+    c1 = L.forward[L.LD]
+    c2, c3 = L.forward[c1], L.forward[L.forward[c1]]
+    for j in range(3):  # all three leave LD forward at t = 0: one sets off into c1, two queue for it
         assert d.agent == j and sim.time == 0.0
         (d,) = sim.step({j: FORWARD})
     assert d.agent == 0 and d.obs[0] == c1 and d.tau == 0.5  # the first arrives after one move
-    assert sim.waiting_for_cell(1) == c1 == sim.waiting_for_cell(2) and sim.held_cell(1) == sim.layout.LD
-    assert "waiting to enter" in sim.render()
+    assert sim.waiting_for_cell(1) == c1 == sim.waiting_for_cell(2) and sim.held_cell(1) == L.LD
+    assert sim.held_cells(0) == (c1,) and sim.held_cells(1) == ()  # (LD is unlimited: not held)
     (d,) = sim.step({0: WAIT})  # it parks on c1 for wait_time: the others keep waiting
+    assert "waiting to enter" in sim.render()
     assert d.agent == 0 and sim.time == 2.5 and d.events == frozenset()
-    (d,) = sim.step({0: FORWARD})  # it leaves: AGV 1 enters c1 at once, AGV 2 still waits
+    (d,) = sim.step({0: FORWARD})  # it drives on: c1 is free only once it is fully in c2
     assert d.agent == 0 and sim.time == 3.0
     assert sim.waiting_for_cell(1) is None and sim.held_cell(1) == c1 and sim.waiting_for_cell(2) == c1
-    (d,) = sim.step({0: FORWARD})  # AGV 1 (t = 2.5 + 0.5) reaches c1 at the same instant, after AGV 0
-    assert d.agent == 1 and sim.time == 3.0 and d.tau == 3.0 and d.events == {f"arrived:{sim.layout.name(c1)}"}
+    (d,) = sim.step({0: FORWARD})
+    assert d.agent == 0 and sim.time == 3.5  # AGV 1 reaches c1 at the same instant, released after AGV 0
+    assert sim.held_cells(0) == (c3,) and sim.held_cells(1) == (c1,)
+    (d,) = sim.step({0: FORWARD})
+    assert sim.held_cells(0) == (c3, L.forward[c3])  # driving: the cell it leaves and the one it enters
+    assert d.agent == 1 and sim.time == 3.5 and d.tau == 3.5 and d.events == {f"arrived:{L.name(c1)}"}
+    assert sim.waiting_for_cell(2) == c1  # AGV 1 stands on c1 now
     recount(sim)
 
 
-def test_a_queue_moves_up_together_and_a_goto_is_driven_cell_by_cell():
+def test_a_lane_keeps_one_free_cell_between_agvs_and_a_goto_is_driven_cell_by_cell():
     sim = AGVSim(_cfg1(n_agvs=4), seed=0, horizon=100.0)
     L = sim.layout
     target = L.drop[0]
@@ -604,8 +612,8 @@ def test_a_queue_moves_up_together_and_a_goto_is_driven_cell_by_cell():
             ds = sim.step({d.agent: sim.goto(target)})
         assert sim.invariant_violations() == []
     moves = L.dist[L.LD][target] * 0.5
-    # one behind the other, a travel time apart: the cell after LD takes one AGV at a time
-    assert [arrived[j] for j in range(4)] == pytest.approx([moves + 0.5 * j for j in range(4)])
+    # one behind the other, two travel times apart: a cell is free once the AGV ahead is in the next
+    assert [arrived[j] for j in range(4)] == pytest.approx([moves + 1.0 * j for j in range(4)])
 
 
 def test_unlimited_cells_hold_any_number_and_congestion_off_lets_agvs_share():
@@ -613,8 +621,8 @@ def test_unlimited_cells_hold_any_number_and_congestion_off_lets_agvs_share():
         sim = AGVSim(AGVConfig.factory8(n_agvs=32, congestion=congestion), seed=0, horizon=30.0)
         run_rule(sim, "fcfs")
         held = [sim.held_cell(j) for j in range(32)]
-        limited = [c for c in held if not sim.layout.unlimited[c]]
-        assert len(limited) == len(set(limited)) or not congestion
+        limited = [c for j in range(32) for c in sim.held_cells(j)]
+        assert len(limited) == len(set(limited)) and (limited or not congestion)
         assert len(held) > len(set(held))  # some share: the decks (and any cell without congestion)
         recount(sim)
 
@@ -627,6 +635,7 @@ def test_a_wait_for_cycle_would_be_reported():
     a = sim.layout.forward[sim.layout.LD]
     b = sim.layout.forward[a]
     sim._cell[:] = [a, b]
+    sim._tail[:] = [-1, -1]
     sim._loc[:] = [a, b]
     sim._occ[a], sim._occ[b] = 0, 1
     sim._hop[:] = [b, a]
@@ -644,9 +653,10 @@ def test_congested_checkpoints_resume_exactly():
     sim = AGVSim(cfg, seed=2, horizon=1500.0)
     ds = sim.reset()
     drv = RuleDriver(sim, "nsf")
-    for _ in range(3000):
+    k = 0
+    while k < 1000 or not any(sim.waiting_for_cell(j) is not None for j in range(20)):  # a moment with queues
         ds = sim.step({ds[0].agent: drv.act(ds[0])})
-    assert any(sim.waiting_for_cell(j) is not None for j in range(20)) or True
+        k += 1
     state = json.loads(json.dumps(sim.get_state()))
     assert "_queue" in state and "_queue" not in AGVSim(AGVConfig(), seed=0).get_state()
     twin = AGVSim(cfg, seed=99, horizon=1500.0)
@@ -679,8 +689,7 @@ def _liveness_run(cfg, seed, rule, horizon, check_every=25):
             last[d.agent] = sim.time
         if sim.done:
             break
-        held = [sim.held_cell(j) for j in range(cfg.n_agvs)]
-        limited = [c for c in held if not free[c]]
+        limited = [c for j in range(cfg.n_agvs) for c in sim.held_cells(j)]
         assert len(limited) == len(set(limited)), "two AGVs on one path cell"
         k += 1
         if k % check_every == 0:
@@ -730,8 +739,7 @@ def test_congestion_never_shares_a_cell_nor_forms_a_cycle_under_random_policies(
     for k in range(n):
         if sim.done:
             break
-        held = [sim.held_cell(j) for j in range(cfg.n_agvs)]
-        limited = [c for c in held if not free[c]]
+        limited = [c for j in range(cfg.n_agvs) for c in sim.held_cells(j)]
         assert len(limited) == len(set(limited))
         if k % 20 == 0:
             assert sim.invariant_violations() == []

@@ -32,20 +32,40 @@ types in order of increasing ``c_i``. Where transport does not bind, it is the t
 ``sum_i min(lambda_i, mu_i)``. It is an upper bound on the long-run throughput of *every* policy
 (it ignores buffer blocking, waiting and the time to start up from an empty shop, which is why
 any real dispatcher stays strictly below it).
+
+**Any factory.** Nothing above is particular to the paper's map: i runs over the M machines of
+the config's layout, the distances are that layout's, and ``min_Y`` over its ``LD`` and
+``P1..PM``. **With congestion** it remains an upper bound, but a looser one: an AGV waiting for
+a cell spends fleet time that ``c_i`` does not count (``c_i`` is the least time of an AGV that
+never waits), so congestion only lowers what a dispatcher can reach; the bound is what the
+fleet could do if it never queued.
 """
 
 from __future__ import annotations
 
-from deepmaxq.envs.agv.config import N_TYPES, AGVConfig
+from deepmaxq.envs.agv.config import AGVConfig
 from deepmaxq.envs.agv.layout import LAYOUT, Layout
 
 
+def _floor(config: AGVConfig, layout: Layout) -> Layout:
+    """The layout to bound on: the config's own unless another one is given. (The default,
+    ``LAYOUT``, stands for "the config's own" -- which is LAYOUT itself for the paper's configs --
+    so the documented signatures ``capacity_bound(config, layout=LAYOUT)`` keep their meaning.)"""
+    if layout is LAYOUT:
+        return config.floor
+    if layout.n_stations != config.n_machines:
+        raise ValueError(f"layout has {layout.n_stations} stations but the config {config.n_machines} machines")
+    return layout
+
+
 def transport_cost(config: AGVConfig, layout: Layout = LAYOUT) -> list[float]:
-    """``c_i``: the fleet seconds one assembly of type i = 1..4 needs at least (index i-1)."""
+    """``c_i``: the fleet seconds one assembly of type i = 1..M needs at least (index i-1), on the
+    config's own layout (or ``layout``, one with as many stations)."""
+    layout = _floor(config, layout)
     d = layout.dist
     loads = [layout.LD, *layout.pick]
     out = []
-    for i in range(N_TYPES):
+    for i in range(layout.n_stations):
         D, P = layout.drop[i], layout.pick[i]
         moves = d[layout.LD][D] + min(d[D][y] for y in loads) + d[P][layout.UD] + min(d[layout.UD][y] for y in loads)
         out.append(2 * (config.load_time + config.unload_time) + config.travel_time * moves)
@@ -54,13 +74,15 @@ def transport_cost(config: AGVConfig, layout: Layout = LAYOUT) -> list[float]:
 
 def capacity_bound_details(config: AGVConfig, layout: Layout = LAYOUT) -> dict:
     """The bound and its ingredients: per-type arrival, machine and transport limits."""
+    layout = _floor(config, layout)
+    m = layout.n_stations
     lam = [p / config.interarrival_mean for p in config.part_mix]
-    mu = [1.0 / config.assembly_time_mean(i) for i in range(1, N_TYPES + 1)]
+    mu = [1.0 / config.assembly_time_mean(i) for i in range(1, m + 1)]
     cap = [min(a, b) for a, b in zip(lam, mu)]
     c = transport_cost(config, layout)
     budget = float(config.n_agvs)
-    x = [0.0] * N_TYPES
-    for i in sorted(range(N_TYPES), key=lambda k: (c[k], k)):
+    x = [0.0] * m
+    for i in sorted(range(m), key=lambda k: (c[k], k)):
         take = min(cap[i], budget / c[i])
         x[i] = take
         budget -= take * c[i]
@@ -75,6 +97,7 @@ def capacity_bound_details(config: AGVConfig, layout: Layout = LAYOUT) -> dict:
         "type_rate": x,
         "flow_bound": flow,
         "transport_binds": bound < flow - 1e-12,
+        "congestion": config.congestion,  # True: an upper bound that ignores queueing (module docstring)
     }
 
 

@@ -110,14 +110,19 @@ def test_replay_contents_and_shapes():
         td = buf[:]
         n = len(buf)
         assert td["start"].shape == (n, 2) and td["start"].dtype == torch.long
-        assert td["next_view"].shape == (n, v.W) and td["next_view"].dtype == torch.int32
+        assert td["next_view_id"].shape == (n,) and td["next_view_id"].dtype == torch.long
+        assert (td["task"] == agent.backend.segment[nid]).all()  # the task-id field names the segment
+        views = agent.backend.view_of(td["next_view_id"])  # rows hold view ids into the view table
+        assert views.shape == (n, v.W) and views.dtype == np.int32
         assert td["discount"].shape == td["terminal"].shape == td["pseudo_reward"].shape == (n,)
         # every sample belongs to a Q node of this task, and its key row is that Q node's
         qs = td["start"][:, 0].tolist()
         assert {v.qnodes[q][0] for q in qs} == {nid}
         assert all(v.q_bank.keys[r][0] == q for q, r in td["start"].tolist())
-        # a child ending the task leaves no next state to bootstrap from
-        assert (td["next_view"][td["terminal"]] == 0).all()
+        # a child ending the task leaves no next state to bootstrap from: the zero view, id 0
+        assert (td["next_view_id"][td["terminal"]] == 0).all() and not views[td["terminal"].numpy()].any()
+        # a live row's view covers the task's own Q nodes
+        assert all(views[k][agent.backend._qslots[nid]].any() for k in range(n) if not td["terminal"][k])
         # discounts are gamma^N for N = steps from each visited state to the child's end
         ks = np.log(td["discount"].double().numpy()) / np.log(gamma)
         assert np.allclose(ks, np.round(ks), atol=1e-4) and ks.min() >= 1 - 1e-6

@@ -5,8 +5,11 @@ For a batch of completed child executions (one row per visited state s_k: Q node
 discount g_k, end state s' as its graph view) the targets are the brackets of the SMDP
 update written in :mod:`deepmaxq.learners.maxq`, times g_k: ``y`` for C and ``y~`` for C~
 (``0`` and ``R~_i(s')`` where task i ended in s'; R~ is 0 where the episode itself ended),
-with a* and the V of composite children evaluated through the graph for the whole batch at
-once (``NeuralValues.evaluate``) under the target networks. The target of V(a, s) is r.
+with a* and the V of composite children evaluated through the graph (``NeuralValues.evaluate``)
+under the target networks: for a batch that carries its end states' views, the whole batch at
+once; for one that carries view ids (replay), through a
+:class:`~deepmaxq.values.neural.TargetCache`, which evaluates each distinct view once per
+target update. The target of V(a, s) is r.
 Then
 
     loss_C  = sum_rows w l(C (i, s_k, a), y)
@@ -28,7 +31,7 @@ import torch.nn.functional as F
 from tensordict import TensorDict, TensorDictBase
 from torchrl.objectives import LossModule
 
-from deepmaxq.values.neural import NeuralValues
+from deepmaxq.values.neural import NeuralValues, TargetCache
 
 
 class MaxQLoss(LossModule):
@@ -37,7 +40,9 @@ class MaxQLoss(LossModule):
     Input (``batch_size=[]``), either part optional:
 
     * ``"q"`` (batch ``[B]``): ``start`` ``(B, 2)`` = (Q node, key row of s_k),
-      ``discount`` g_k, ``terminal``, ``pseudo_reward`` R~_i(s'), ``next_view`` (view of s');
+      ``discount`` g_k, ``terminal``, ``pseudo_reward`` R~_i(s'), and the end state s' as its
+      view ``next_view`` ``(B, W)`` or as ``next_view_id`` (B,) into the ``targets`` cache's
+      view table;
       optionally ``weight`` (row weights of the sum; default the mean); and, if a caller
       computed them already (:meth:`value_estimate`), ``target_C`` y and ``target_Ct`` y~
       -- otherwise they are computed here, under the target networks, and written there;
@@ -51,9 +56,11 @@ class MaxQLoss(LossModule):
     loss: ``"huber"`` (with ``delta``) or ``"mse"`` (``0.5 (pred - y)^2``). The trained
     networks are registered as ``value_network`` (so ``parameters()`` are theirs); the
     target networks are ``values.target`` (the same modules where there are none).
+    ``targets``: the :class:`TargetCache` that ``next_view_id`` rows read.
     """
 
-    def __init__(self, values: NeuralValues, *, loss: str = "huber", delta: float = 1.0):
+    def __init__(self, values: NeuralValues, *, loss: str = "huber", delta: float = 1.0,
+                 targets: TargetCache | None = None):
         super().__init__()
         if loss not in ("huber", "mse"):
             raise ValueError(f"loss must be 'huber' or 'mse', got {loss!r}")
@@ -61,7 +68,8 @@ class MaxQLoss(LossModule):
         self.value_network = values.net
         self.loss_function = loss
         self.delta = float(delta)
-        self._zero = torch.zeros((), dtype=values.dtype)  # the loss of a part the batch does not have
+        self.targets = targets
+        self._zero = torch.zeros((), dtype=values.dtype, device=values.device)  # a part the batch does not have
 
     def _elementwise(self, pred: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
         if self.loss_function == "mse":
@@ -73,39 +81,67 @@ class MaxQLoss(LossModule):
         """Write the targets ``target_C`` (y) and ``target_Ct`` (y~) of the rows of ``q``
         (module docstring) under the target networks; returns ``q``."""
         v = self.values
-        ev = v.evaluate(q["next_view"], v.target)
-        node = v.q_node[q["start"][:, 0]].unsqueeze(1)
-        V1 = ev["V"].gather(1, node).squeeze(1)  # V(i, s') = V(a*, s') + C(i, s', a*)
-        Vt1 = ev["Vt"].gather(1, node).squeeze(1)  # max_a' [V(a', s') + C~(i, s', a')]
+        node = v.q_node.index_select(0, q["start"][:, 0])
+        # V1 = V(i, s') = V(a*, s') + C(i, s', a*);  Vt1 = max_a' [V(a', s') + C~(i, s', a')]
+        if "next_view" in q.keys():
+            ev = v.evaluate(q["next_view"], v.target)
+            V1 = ev["V"].gather(1, node.unsqueeze(1)).squeeze(1)
+            Vt1 = ev["Vt"].gather(1, node.unsqueeze(1)).squeeze(1)
+        else:
+            V1, Vt1 = self.targets.lookup(q["next_view_id"], node)
         g, term = q["discount"], q["terminal"]
         q.set("target_C", g * torch.where(term, torch.zeros_like(V1), V1))
         q.set("target_Ct", g * torch.where(term, q["pseudo_reward"], Vt1))
         return q
 
+    def _core(self, q_idx, q_val, qn, y, yt, weight, l_idx, l_val, lp, reward):
+        """The differentiable part on plain tensors (what ``compile`` compiles): the losses of
+        the rows whose inputs ``(idx, val)`` were gathered from the key banks. A part the
+        batch does not have comes as None and gives 0."""
+        v = self.values
+        loss_C = loss_Ct = loss_V = self._zero
+        q_row = l_row = None
+        if qn is not None:
+            out = v.net.q.forward_sparse(q_idx, q_val, qn)
+            lc = self._elementwise(out[:, 0], y)
+            loss_C = lc.mean() if weight is None else (lc * weight).sum()
+            q_row = lc.detach()
+            if v.pseudo:  # C~ is learned only at the Q nodes of tasks with a pseudo-reward
+                has_ct = v.ct_col.index_select(0, qn) == 1
+                pred_t = out.gather(1, v.ct_col.index_select(0, qn).unsqueeze(1)).squeeze(1)
+                lct = torch.where(has_ct, self._elementwise(pred_t, yt), torch.zeros_like(lc))
+                loss_Ct = lct.mean() if weight is None else (lct * weight).sum()
+                q_row = q_row + lct.detach()
+        if lp is not None:
+            ll = self._elementwise(v.net.leaf.forward_sparse(l_idx, l_val, lp)[:, 0], reward)
+            loss_V = ll.mean()
+            l_row = ll.detach()
+        return loss_C, loss_Ct, loss_V, q_row, l_row
+
+    def compile_core(self, **kwargs) -> None:
+        """Run the differentiable part through ``torch.compile`` (``kwargs`` are its options)."""
+        self._core_fn = torch.compile(self._core, **kwargs)
+
     def forward(self, td: TensorDictBase) -> TensorDict:
         """The losses of a batch (see the class docstring)."""
         v = self.values
-        out = {"loss_C": self._zero, "loss_Ct": self._zero, "loss_V": self._zero}
         keys = td.keys()
+        args = [None] * 10
         if "q" in keys:
             q = td.get("q")
             if "target_C" not in q.keys():
                 self.value_estimate(q)
-            qn, rows = q["start"][:, 0], q["start"][:, 1]
-            pred = v.q_values(rows, qn)
-            weight = q.get("weight", None)
-            lc = self._elementwise(pred[:, 0], q["target_C"])
-            out["loss_C"] = lc.mean() if weight is None else (lc * weight).sum()
-            row_loss = lc.detach()
-            if v.pseudo:  # C~ is learned only at the Q nodes of tasks with a pseudo-reward
-                has_ct = v.ct_col[qn] == 1
-                lct = torch.where(has_ct, self._elementwise(pred[:, 1], q["target_Ct"]), torch.zeros_like(lc))
-                out["loss_Ct"] = lct.mean() if weight is None else (lct * weight).sum()
-                row_loss = row_loss + lct.detach()
-            out["q_row_loss"] = row_loss
+            start = q["start"]
+            qn = start[:, 0]
+            args[:6] = (*v.q_bank.gather(start[:, 1]), qn, q["target_C"], q["target_Ct"], q.get("weight", None))
         if "leaf" in keys:
             leaf = td.get("leaf")
-            ll = self._elementwise(v.leaf_values(leaf["start"][:, 1], leaf["start"][:, 0]), leaf["reward"])
-            out["loss_V"] = ll.mean()
-            out["leaf_row_loss"] = ll.detach()
+            start = leaf["start"]
+            args[6:] = (*v.leaf_bank.gather(start[:, 1]), start[:, 0], leaf["reward"])
+        loss_C, loss_Ct, loss_V, q_row, l_row = getattr(self, "_core_fn", self._core)(*args)
+        out = {"loss_C": loss_C, "loss_Ct": loss_Ct, "loss_V": loss_V}
+        if q_row is not None:
+            out["q_row_loss"] = q_row
+        if l_row is not None:
+            out["leaf_row_loss"] = l_row
         return TensorDict(out, batch_size=[])

@@ -87,9 +87,17 @@ class NeuralConfig:
     visited (Dietterich's MAXQ-Q), not only for the state it started in."""
     # ---- process
     num_threads: int | None = 1
-    """torch intra-op threads, set for the process when the learner is built. The per-node
-    networks are tiny: one thread is fastest, and on a busy machine several threads
-    spin-wait on each other. None = leave as is."""
+    """torch intra-op threads inside the learner's own torch work (its gradient steps and
+    their targets): set on entry and put back on exit, so the rest of the process keeps its
+    own setting. The per-node networks are tiny: one thread is fastest, and on a busy
+    machine several threads spin-wait on each other. None = use the process's setting."""
+    device: str = "cpu"
+    """Where the networks, the replay storage, the key banks, the view table and the target
+    cache live: ``cpu``, ``cuda`` (or ``cuda:N``) or ``auto`` (``cuda`` where a CUDA device is
+    available, else ``cpu``). Acting reads host copies of the weights (one copy per change)."""
+    compile: bool = False
+    """Run the differentiable part of the loss through ``torch.compile`` (static shapes once
+    every buffer has samples; the first steps pay the compilation, ~15 s on a CPU)."""
 
     def validate(self) -> None:
         """Raise :class:`ConfigError` (one clear line) on a bad value."""
@@ -125,6 +133,8 @@ class NeuralConfig:
             bad("tau must be in (0, 1]")
         if self.num_threads is not None and int(self.num_threads) < 1:
             bad("num_threads must be >= 1 or None")
+        if self.device not in ("auto", "cpu", "cuda") and not str(self.device).startswith("cuda:"):
+            bad(f"device must be auto, cpu or cuda (cuda:N), got {self.device!r}")
         if self.lr is not None and self.lr <= 0:
             bad("lr must be > 0")
         if self.lr_end is not None and (self.lr_end <= 0 or int(self.lr_decay_steps) < 1):
@@ -151,3 +161,15 @@ def neural_config(neural: NeuralConfig | Mapping[str, Any] | None, **defaults) -
         cfg = NeuralConfig(**raw)
     cfg.validate()
     return cfg
+
+
+def resolve_device(device: str) -> str:
+    """``NeuralConfig.device`` as a torch device string: ``auto`` is ``cuda`` where a CUDA
+    device is available, else ``cpu``; ``cuda`` without one is a :class:`ConfigError`."""
+    import torch
+
+    if device == "auto":
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    if device.startswith("cuda") and not torch.cuda.is_available():
+        raise ConfigError(f"neural.device={device}: no CUDA device is available (use cpu or auto)")
+    return device

@@ -1,25 +1,34 @@
 """Neural MAXQ-Q: the stack machine of :mod:`deepmaxq.learners.maxq` with a
 :class:`NeuralBackend` -- C, C~ and V held by per-Q-node MLPs (:mod:`deepmaxq.values.neural`),
-learned from TorchRL replay buffers through :class:`~deepmaxq.learners.maxq_loss.MaxQLoss`.
+learned from a TorchRL replay buffer through :class:`~deepmaxq.learners.maxq_loss.MaxQLoss`.
 
 Acting, exploration, termination, pseudo-rewards, all-states updating and joint contexts
 are the machine's (:class:`~deepmaxq.learners.maxq.MaxQQ`), the same code as the tabular
 mode's. What the backend does with the samples the machine hands it:
 
-* every primitive step ``(a, key(s), r)`` goes to the primitive replay buffer (the target
-  of ``V(a, s)`` is ``r``);
+* every primitive step ``(a, key(s), r)`` is a row of the primitives' segment of the replay
+  buffer (the target of ``V(a, s)`` is ``r``);
 * every completed child execution of task i gives, for each state ``s_k`` the child
-  visited, ``(Q node (i, a), key(s_k), g_k, terminal, R~_i(s'), view(s'))`` in task i's
-  ``TensorDictReplayBuffer``. ``g_k`` is the product of the per-step discounts from
-  ``s_k`` to ``s'`` (``gamma^N``, or ``exp(-beta tau)`` in continuous time); ``view(s')``
-  is the graph view of the end state (the key rows of every Q node reachable from i, with
-  the joint context at the end, see :mod:`deepmaxq.values.neural`). At joint levels the key
-  of ``s_k`` is ``(key, context at s_k)`` and the view of ``s'`` is built with the context
-  at the end, so both contexts travel with the sample as interned key rows
-  (``values.q_bank.keys[row]`` decodes them);
-* a training step samples a minibatch from every task's buffer and the primitive buffer
-  and takes one optimiser step on ``loss_C + loss_Ct + loss_V`` of :class:`MaxQLoss`,
-  whose targets are the tabular equations under the target networks.
+  visited, a row ``(Q node (i, a), key(s_k), g_k, terminal, R~_i(s'), view(s'))`` in task
+  i's segment. ``g_k`` is the product of the per-step discounts from ``s_k`` to ``s'``
+  (``gamma^N``, or ``exp(-beta tau)`` in continuous time); ``view(s')`` is the graph view of
+  the end state (the key rows of every Q node reachable from i, with the joint context at
+  the end, see :mod:`deepmaxq.values.neural`), stored as an id into the learner's
+  :class:`~deepmaxq.values.neural.ViewTable`. At joint levels the key of ``s_k`` is ``(key,
+  context at s_k)`` and the view of ``s'`` is built with the context at the end, so both
+  contexts travel with the sample as interned key rows (``values.q_bank.keys[row]`` decodes
+  them);
+* a training step draws ``batch_size`` rows from every non-empty segment -- one ``sample``
+  of the one buffer -- and takes one optimiser step on ``loss_C + loss_Ct + loss_V`` of
+  :class:`MaxQLoss`, whose targets are the tabular equations under the target networks,
+  read from a :class:`~deepmaxq.values.neural.TargetCache` (each distinct end-state view is
+  evaluated once per target update, not once per row per step).
+
+The replay buffer is one TorchRL ``TensorDictReplayBuffer`` per learner over a preallocated
+``TensorStorage``: segment k (task k, the primitives last) is a ring of ``buffer_size`` rows
+of its own, written by a :class:`SegmentWriter` (the row's ``task`` entry says where) and
+drawn from by a :class:`StratifiedSampler`. ``buffers[task]`` and ``leaf_buffer`` read one
+segment.
 
 With ``replay=False`` each sample is used once, at the moment the tabular learner would
 apply it, as a batch of one through the same loss (the targets of one child execution are
@@ -28,6 +37,10 @@ features of the full abstracted key, bias-free linear layers initialised to the 
 init and plain SGD with ``lr = alpha``, the loss ``0.5 (y - w)^2`` gives
 ``w <- (1 - alpha) w + alpha y`` and the learner reproduces the tabular MAXQ-Q values
 (``tests/test_neural_equivalence.py``).
+
+Acting evaluates one state's view in numpy over views of the weights
+(:meth:`~deepmaxq.values.neural.NeuralValues.evaluate_one`), cached per state until the
+parameters change.
 """
 
 from __future__ import annotations
@@ -40,22 +53,158 @@ from typing import Any, Callable, Hashable, Mapping
 import numpy as np
 import torch
 from tensordict import TensorDict
-from torchrl.data import LazyTensorStorage, RandomSampler, TensorDictReplayBuffer
+from torchrl.data import TensorDictReplayBuffer, TensorStorage
+from torchrl.data.replay_buffers.samplers import Sampler
+from torchrl.data.replay_buffers.writers import Writer
 
-from deepmaxq.errors import ConfigError, HierarchyError
+from deepmaxq.errors import CheckpointError, ConfigError, HierarchyError
 from deepmaxq.hierarchy import Hierarchy
 from deepmaxq.learners.backend import StateKeys, ValueBackend
 from deepmaxq.learners.maxq import EpsilonSchedule, MaxQQ
 from deepmaxq.learners.maxq_loss import MaxQLoss
-from deepmaxq.learners.neural_config import NeuralConfig, neural_config
+from deepmaxq.learners.neural_config import NeuralConfig, neural_config, resolve_device
 from deepmaxq.values.features import Encoder, FeatureMap, factored_one_hot
-from deepmaxq.values.neural import NeuralValues
+from deepmaxq.values.neural import NeuralValues, StackedMLP, TargetCache, ViewTable
 
-logging.getLogger("torchrl").setLevel(logging.WARNING)  # LazyTensorStorage logs every init at INFO
+logging.getLogger("torchrl").setLevel(logging.WARNING)
 
 _DTYPES = {"float32": torch.float32, "float64": torch.float64}  # NeuralConfig.dtype -> torch
-_Q_KEYS = ("start", "discount", "terminal", "pseudo_reward", "next_view")
+_Q_KEYS = ("start", "discount", "terminal", "pseudo_reward", "next_view_id")
 _LEAF_KEYS = ("start", "reward")
+MEMO_LIMIT = 1 << 15  # entries of each per-state memo before it starts afresh
+VIEWS_COMPACT_AT = 1 << 13  # views interned before the first compaction of the view table
+
+
+class BoundedDict(dict):
+    """A memo that empties itself when it reaches ``limit`` entries (reads stay plain
+    ``dict`` reads; only a new entry pays the size check)."""
+
+    def __init__(self, limit: int = MEMO_LIMIT):
+        super().__init__()
+        self.limit = int(limit)
+
+    def __setitem__(self, key, value) -> None:
+        if len(self) >= self.limit:
+            self.clear()
+        super().__setitem__(key, value)
+
+
+class SegmentWriter(Writer):
+    """A TorchRL writer for one storage split into segments: segment k holds rows
+    ``[offsets[k], offsets[k] + sizes[k])`` as a ring of its own (its oldest row is
+    overwritten first), and a row goes to the segment its ``task`` entry names.
+    ``count[k]``: rows segment k holds."""
+
+    def __init__(self, sizes: list[int]):
+        super().__init__()
+        self.sizes = [int(n) for n in sizes]
+        self.offsets = [int(x) for x in np.concatenate([[0], np.cumsum(self.sizes)[:-1]])]
+        self._empty()
+
+    def add(self, data) -> int:
+        return int(self.extend(data.unsqueeze(0))[0])
+
+    def place(self, tasks) -> tuple[list[int], list[int] | None]:
+        """Storage indices for new rows of segments ``tasks`` (in order), advancing the
+        cursors; and, where a segment wrapped within these rows, the positions of the rows
+        that survive (its last ones), else None."""
+        index = []
+        cursor, count, sizes, offsets = self.cursor, self.count, self.sizes, self.offsets
+        for t in tasks:
+            c = cursor[t]
+            index.append(offsets[t] + c)
+            cursor[t] = c + 1 if c + 1 < sizes[t] else 0
+            if count[t] < sizes[t]:
+                count[t] += 1
+        if len(set(index)) == len(index):
+            return index, None
+        last = {i: k for k, i in enumerate(index)}
+        keep = sorted(last.values())
+        return [index[k] for k in keep], keep
+
+    def extend(self, data) -> torch.Tensor:
+        index, keep = self.place(data.get("task").tolist())
+        if keep is not None:
+            data = data[torch.tensor(keep)]
+        index = torch.tensor(index, dtype=torch.long)
+        self._storage.set(index, data)
+        return index
+
+    def _empty(self, empty_write_count: bool = True) -> None:
+        self.cursor = [0] * len(self.sizes)
+        self.count = [0] * len(self.sizes)
+
+    def dumps(self, path):  # pragma: no cover - state_dict is the checkpoint path
+        raise NotImplementedError("SegmentWriter: use state_dict")
+
+    def loads(self, path):  # pragma: no cover
+        raise NotImplementedError("SegmentWriter: use load_state_dict")
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"cursor": list(self.cursor), "count": list(self.count)}
+
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        self.cursor = [int(c) for c in state_dict["cursor"]]
+        self.count = [int(c) for c in state_dict["count"]]
+
+
+class StratifiedSampler(Sampler):
+    """A TorchRL sampler over a :class:`SegmentWriter`'s storage: a batch of ``n`` rows is
+    ``n / (non-empty segments)`` rows drawn uniformly, with replacement, from each non-empty
+    segment, segment by segment in order. One draw of ``generator`` per batch; the segments'
+    fill counts are the writer's host-side counters (no read of the storage)."""
+
+    requires_shared_state = False
+
+    def __init__(self, writer: SegmentWriter, generator: torch.Generator):
+        self.writer = writer
+        self.generator = generator
+
+    def ready(self) -> list[int]:
+        """The non-empty segments."""
+        return [k for k, c in enumerate(self.writer.count) if c > 0]
+
+    def sample(self, storage, batch_size: int) -> tuple[torch.Tensor, dict]:
+        ready = self.ready()
+        if not ready or batch_size % len(ready):
+            raise RuntimeError(f"StratifiedSampler: {batch_size} rows do not split over {len(ready)} segments")
+        per = batch_size // len(ready)
+        dev = self.generator.device
+        count = torch.tensor([self.writer.count[k] for k in ready], device=dev).unsqueeze(1)
+        offset = torch.tensor([self.writer.offsets[k] for k in ready], device=dev).unsqueeze(1)
+        u = torch.rand((len(ready), per), generator=self.generator, dtype=torch.float64, device=dev)
+        index = (u * count).long().clamp_max_(count - 1).add_(offset).view(-1)
+        return index, {}
+
+    def _empty(self):
+        pass
+
+    def dumps(self, path):  # pragma: no cover
+        pass
+
+    def loads(self, path):  # pragma: no cover
+        pass
+
+    def state_dict(self) -> dict[str, Any]:
+        return {}
+
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        return
+
+
+class Segment:
+    """One task's (or the primitives') rows of the learner's replay buffer: ``len`` and
+    ``[index]`` over them, oldest first until the ring wraps (then in storage order)."""
+
+    def __init__(self, replay: TensorDictReplayBuffer, writer: SegmentWriter, k: int):
+        self.replay, self.writer, self.k = replay, writer, k
+
+    def __len__(self) -> int:
+        return self.writer.count[self.k]
+
+    def __getitem__(self, index):
+        off = self.writer.offsets[self.k]
+        return self.replay.storage[off : off + len(self)][index]
 
 
 class NeuralBackend(ValueBackend):
@@ -72,28 +221,33 @@ class NeuralBackend(ValueBackend):
         cfg = config or NeuralConfig()
         cfg.validate()
         self.cfg = cfg
-        if cfg.num_threads is not None and torch.get_num_threads() != cfg.num_threads:
-            torch.set_num_threads(cfg.num_threads)
+        self.device = torch.device(resolve_device(cfg.device))
         self.h = hierarchy
         self.nodes = hierarchy.nodes
         self.alpha = float(alpha)
         self.seed = int(seed)
-        self.generator = torch.Generator().manual_seed(self.seed)
+        self.generator = torch.Generator().manual_seed(self.seed)  # initial weights (and CPU sampling)
         self.dtype = _DTYPES[cfg.dtype]
-        self.values = v = NeuralValues(
-            hierarchy,
-            features,
-            hidden=cfg.hidden,
-            leaf_hidden=cfg.leaf_hidden,
-            activation=cfg.activation,
-            bias=cfg.bias,
-            output_init=cfg.output_init,
-            dtype=self.dtype,
-            batched=cfg.batched,
-            target=cfg.replay and cfg.target_every > 0,
-            generator=self.generator,
-        )
-        self.loss = MaxQLoss(v, loss=cfg.loss, delta=cfg.huber_delta)
+        with self._threads():
+            self.values = v = NeuralValues(
+                hierarchy,
+                features,
+                hidden=cfg.hidden,
+                leaf_hidden=cfg.leaf_hidden,
+                activation=cfg.activation,
+                bias=cfg.bias,
+                output_init=cfg.output_init,
+                dtype=self.dtype,
+                batched=cfg.batched,
+                target=cfg.replay and cfg.target_every > 0,
+                generator=self.generator,
+                device=self.device,
+            )
+        self.views = ViewTable(v.W, self.device)
+        self.targets = TargetCache(v, self.views)
+        self.loss = MaxQLoss(v, loss=cfg.loss, delta=cfg.huber_delta, targets=self.targets)
+        if cfg.compile:
+            self.loss.compile_core()
         self._qslots = {n.id: [v.qidx[(n.id, s.index)] for s in n.slots] for n in hierarchy.composites}
         lr = self._lr = self.alpha if cfg.lr is None else cfg.lr
         params = list(self.loss.parameters())
@@ -101,39 +255,77 @@ class NeuralBackend(ValueBackend):
             self.optimizer = torch.optim.SGD(params, lr=lr)
         else:  # the fused kernel is ~3x faster than the per-tensor loop on CPU
             self.optimizer = torch.optim.Adam(params, lr=lr, fused=True)
-        self.buffers: dict[int, TensorDictReplayBuffer] = {}
+        # ---- replay: one buffer, a segment per composite task and one for the primitives
+        self.segment = {n.id: k for k, n in enumerate(hierarchy.composites)}
+        self.leaf_segment = len(self.segment)
+        if self.device.type == "cpu":
+            self.sample_generator = self.generator
+        else:  # indices are drawn where the storage is: no host round trip per step
+            self.sample_generator = torch.Generator(self.device).manual_seed(self.seed)
+        self.replay: TensorDictReplayBuffer | None = None
+        self.buffers: dict[int, Segment] = {}
+        self.leaf_buffer: Segment | None = None
+        self._cols: dict[str, torch.Tensor] = {}  # the storage's fields (direct I/O)
+        self._np_cols: dict[str, np.ndarray] | None = None
         if cfg.replay:
-            for n in hierarchy.composites:
-                self.buffers[n.id] = self._make_buffer()
-            self.leaf_buffer = self._make_buffer()
-        self._pending_leaf: list = []  # samples not yet in the buffers (flush_replay)
-        self._pending_q: dict[int, list] = {nid: [] for nid in self.buffers}
+            self.writer = SegmentWriter([cfg.buffer_size] * (self.leaf_segment + 1))
+            self.replay = TensorDictReplayBuffer(
+                storage=TensorStorage(self._empty_rows(sum(self.writer.sizes)), max_size=sum(self.writer.sizes)),
+                sampler=StratifiedSampler(self.writer, self.sample_generator),
+                writer=self.writer,
+            )
+            self.buffers = {nid: Segment(self.replay, self.writer, k) for nid, k in self.segment.items()}
+            self.leaf_buffer = Segment(self.replay, self.writer, self.leaf_segment)
+            self._bind_storage()
+        self._pending: list[tuple] = []  # rows not yet in the buffer (flush_replay)
+        self._weights: dict[int, torch.Tensor] = {}
+        self._compact_at = VIEWS_COMPACT_AT
         # counters
         self.steps = 0  # primitive steps observed while training (with replay)
-        self.grad_steps = 0
-        self.samples_used = 0  # transitions consumed by gradient steps
-        self.train_time = 0.0
+        self.grad_steps = 0  # training steps (replay) -- one optimiser update each when batched
+        self.updates = 0  # optimiser updates (replay and online)
+        self.samples_used = 0  # transitions consumed by updates
+        self.train_time = 0.0  # wall-clock seconds of training steps and online updates
         self.version = 0  # bumped on every parameter change (invalidates the value caches)
         # for metrics(): the last (batch, MaxQLoss output) holding samples of each task (by node
         # id) and of the primitives (-1: the last replayed batch; online: by primitive)
         self._recent: dict[int, tuple[TensorDict, TensorDict]] = {}
-        self._views: dict = {}
+        self._views = BoundedDict()  # (s, ctx) -> (view, covered nodes): acting
+        self._view_ids = BoundedDict()  # (s', ctx, task, depth) -> view id: replay rows
         self._ev_cache: dict = {}
         self._ev_version = -1
+        self._host_eval = isinstance(v.net.q, StackedMLP)
 
     # ================================================================= setup
-    def _make_buffer(self) -> TensorDictReplayBuffer:
-        return TensorDictReplayBuffer(
-            storage=LazyTensorStorage(self.cfg.buffer_size),
-            sampler=RandomSampler(),
-            generator=self.generator,
+    def _empty_rows(self, n: int) -> TensorDict:
+        """``n`` zero replay rows (the preallocated storage)."""
+        dev = self.device
+        return TensorDict(
+            {
+                "task": torch.zeros(n, dtype=torch.long, device=dev),
+                "start": torch.zeros((n, 2), dtype=torch.long, device=dev),
+                "discount": torch.zeros(n, dtype=self.dtype, device=dev),
+                "terminal": torch.zeros(n, dtype=torch.bool, device=dev),
+                "pseudo_reward": torch.zeros(n, dtype=self.dtype, device=dev),
+                "next_view_id": torch.zeros(n, dtype=torch.long, device=dev),
+                "reward": torch.zeros(n, dtype=self.dtype, device=dev),
+            },
+            batch_size=[n],
+            device=dev,
         )
+
+    def _threads(self):
+        """``num_threads`` for the learner's own torch work, the caller's setting restored after."""
+        return _Threads(self.cfg.num_threads)
 
     def bind(self, keys: StateKeys) -> None:
         """A composite at a joint depth must have one depth only (its key carries
-        ``context[depth]``, and its MLP's input width depends on being joint)."""
+        ``context[depth]``, and its MLP's input width depends on being joint). The machine's
+        per-state key memos are bounded here (:class:`BoundedDict`)."""
         super().bind(keys)
         self.cache_keys = keys.cache
+        if keys.cache:
+            keys._cache = [BoundedDict() for _ in keys._cache]
         if keys.joint_levels == 0:
             return
         depths: dict[int, set] = {self.h.root: {0}}
@@ -166,7 +358,7 @@ class NeuralBackend(ValueBackend):
     def _own_view(self, s, ctx: tuple, nid: int, depth: int) -> np.ndarray:
         """A view of ``s`` covering ``nid``'s reachable nodes only, to store with a sample:
         what a replay row holds must not depend on what the cache had covered before (a
-        resumed run starts with an empty cache). int32: replay holds one per sample."""
+        resumed run starts with an empty cache)."""
         arr = np.zeros(self.values.W, dtype=np.int32)
         self._fill_view(arr, set(), s, ctx, nid, depth)
         return arr
@@ -191,8 +383,24 @@ class NeuralBackend(ValueBackend):
                 arr[Q + q] = child
                 todo.append((child, d + 1))
 
+    def _view_id(self, s1, ctx: tuple, nid: int, depth: int) -> int:
+        """The view id of ``_own_view(s1, ...)`` (0 where nothing can run in s1 under ``nid``),
+        memoised per (state, context, task)."""
+        k = (s1, ctx, nid, depth)
+        i = self._view_ids.get(k) if self.cache_keys else None
+        if i is None:
+            view = self._own_view(s1, ctx, nid, depth)
+            i = self.views.intern(view) if view[self._qslots[nid]].any() else 0
+            if self.cache_keys:
+                self._view_ids[k] = i
+        return i
+
+    def view_of(self, ids) -> np.ndarray:
+        """The views with ids ``ids`` (replay rows hold ids: ``next_view_id``), ``(n, W)``."""
+        return np.stack([self.views.view(int(i)) for i in np.asarray(ids).reshape(-1)])
+
     def _evaluation(self, s, ctx: tuple, nid: int, depth: int):
-        """(view, evaluate(view)) for one state under the online networks, cached until the
+        """(view, (V, C, best)) for one state under the online networks, cached until the
         parameters change."""
         if self._ev_version != self.version:
             self._ev_cache.clear()
@@ -201,41 +409,45 @@ class NeuralBackend(ValueBackend):
         hit = self._ev_cache.get((s, ctx))
         if hit is not None and hit[0] == len(covered):
             return view, hit[1]
-        with torch.inference_mode():
-            ev = self.values.evaluate(torch.from_numpy(view).unsqueeze(0), best=True)
-            ev = {"V": ev["V"][0].tolist(), "C": ev["CC"][0, :, 0].tolist(), "best": ev["best"][0].tolist()}
+        if self._host_eval:
+            V, CC, best = self.values.evaluate_one(view, self.version)
+        else:
+            with self._threads(), torch.inference_mode():
+                ev = self.values.evaluate(torch.from_numpy(view).unsqueeze(0).to(self.device), best=True)
+                V, CC, best = (ev[k][0].cpu().numpy() for k in ("V", "CC", "best"))
+        ev = (V, CC[:, 0], best)
         if self.cache_keys:
             self._ev_cache[(s, ctx)] = (len(covered), ev)
         return view, ev
 
     # ================================================================= greedy reads
     def evaluate(self, nid: int, s, depth: int, ctx, average: bool = False) -> float:
-        """V(i, s) through the graph, batched (see ``NeuralValues.evaluate``)."""
+        """V(i, s) through the graph (see ``NeuralValues.evaluate_one``)."""
         _, ev = self._evaluation(s, ctx, nid, depth)
-        return ev["V"][nid]
+        return float(ev[0][nid])
 
     def greedy(self, nid: int, s, depth: int, ctx, average: bool = False):
         """argmax_j [V(j,s) + C~(i,s,j)] -> (slot, child, key, V(j,s), C(i,s,j)) or None."""
-        view, ev = self._evaluation(s, ctx, nid, depth)
-        j = ev["best"][nid]
+        view, (V, C, best) = self._evaluation(s, ctx, nid, depth)
+        j = int(best[nid])
         if j < 0:
             return None
         v = self.values
         q = v.qidx[(nid, j)]
         child = int(view[v.Q + q])
         key = next(k for sl, _, k in self.keys.children(nid, s) if sl == j)
-        return j, child, self.keys.qkey(key, depth, ctx, child), ev["V"][child], ev["C"][q]
+        return j, child, self.keys.qkey(key, depth, ctx, child), float(V[child]), float(C[q])
 
     # ================================================================= samples
     def leaf_sample(self, prim: int, key, reward: float) -> None:
         """Primitive a ran in s with reward r: a sample for V(a, s) <- r."""
         v = self.values
         p = v.pidx[prim]
-        item = (p, v.leaf_bank.row(p, key), float(reward))
         if self.cfg.replay:
-            self._pending_leaf.append(item)
-        else:
-            self._learn(TensorDict(leaf=self._leaf_td([item]), batch_size=[]), (prim,))
+            self._pending.append((self.leaf_segment, p, v.leaf_bank.row(p, key), 0.0, False, 0.0, 0, float(reward)))
+            return
+        item = (p, v.leaf_bank.row(p, key), float(reward))
+        self._learn(TensorDict(leaf=self._leaf_td([item]), batch_size=[]), (prim,))
 
     def smdp_sample(self, nid: int, slot: int, depth: int, visited, s1, ctx_end, pseudo: float | None) -> None:
         """One replay row per visited state (its own discount; with ``all_states=False`` the
@@ -245,78 +457,126 @@ class NeuralBackend(ValueBackend):
         if not self.cfg.all_states:
             visited = list(visited)[-1:]
         done = pseudo is not None
+        q = v.qidx[(nid, slot)]
+        if self.cfg.replay:
+            if done:
+                vid = 0
+            else:
+                vid = self._view_id(s1, ctx_end, nid, depth)
+                if vid == 0:  # nothing can run in s1 under this task: no sample to learn from
+                    return
+                pseudo = 0.0
+            seg, row, pseudo = self.segment[nid], v.q_bank.row, float(pseudo)
+            self._pending.extend((seg, q, row(q, key), g, done, pseudo, vid, 0.0) for key, g in visited)
+            return
         if done:
             view1 = np.zeros(v.W, dtype=np.int32)
         else:
             view1 = self._own_view(s1, ctx_end, nid, depth)
-            if not view1[self._qslots[nid]].any():  # nothing can run in s1 under this task
+            if not view1[self._qslots[nid]].any():
                 return
             pseudo = 0.0
         rows, gs = [], []
-        q = v.qidx[(nid, slot)]
         for key, g in visited:
             rows.append(v.q_bank.row(q, key))
             gs.append(g)
-        item = (q, rows, gs, done, float(pseudo), view1)
-        if self.cfg.replay:
-            self._pending_q[nid].append(item)
-            return
         # online: the rows of this execution one at a time, their common targets computed once
         # before any of them is applied (as in the tabular update)
-        td = self.loss.value_estimate(self._q_td([item]))
+        with self._threads():
+            td = self.loss.value_estimate(self._q_td([(q, rows, gs, done, float(pseudo), view1)]))
         for b in range(td.shape[0]):
             self._learn(TensorDict(q=td[b : b + 1], batch_size=[]), (nid,))
 
     def _leaf_td(self, items: list) -> TensorDict:
+        dev = self.device
         return TensorDict(
             {
-                "start": torch.tensor([[p, r] for p, r, _ in items], dtype=torch.long),
-                "reward": torch.tensor([x for _, _, x in items], dtype=self.dtype),
+                "start": torch.tensor([[p, r] for p, r, _ in items], dtype=torch.long, device=dev),
+                "reward": torch.tensor([x for _, _, x in items], dtype=self.dtype, device=dev),
             },
             batch_size=[len(items)],
         )
 
     def _q_td(self, items: list) -> TensorDict:
-        """Replay rows from completed child executions ``(q, rows, discounts, terminal,
-        R~, view of s')``, one row per visited state."""
+        """Online rows from completed child executions ``(q, rows, discounts, terminal, R~,
+        view of s')``, one row per visited state."""
         n = [len(it[1]) for it in items]
+        dev = self.device
         return TensorDict(
             {
-                "start": torch.tensor([[q, r] for q, rows, *_ in items for r in rows], dtype=torch.long),
-                "discount": torch.tensor([g for it in items for g in it[2]], dtype=self.dtype),
-                "terminal": torch.tensor([it[3] for it, k in zip(items, n) for _ in range(k)], dtype=torch.bool),
-                "pseudo_reward": torch.tensor([it[4] for it, k in zip(items, n) for _ in range(k)], dtype=self.dtype),
-                "next_view": torch.from_numpy(np.repeat(np.stack([it[5] for it in items]), n, axis=0)),
+                "start": torch.tensor([[q, r] for q, rows, *_ in items for r in rows], dtype=torch.long, device=dev),
+                "discount": torch.tensor([g for it in items for g in it[2]], dtype=self.dtype, device=dev),
+                "terminal": torch.tensor([it[3] for it, k in zip(items, n) for _ in range(k)], dtype=torch.bool,
+                                         device=dev),
+                "pseudo_reward": torch.tensor([it[4] for it, k in zip(items, n) for _ in range(k)], dtype=self.dtype,
+                                              device=dev),
+                "next_view": torch.from_numpy(np.repeat(np.stack([it[5] for it in items]), n, axis=0)).to(dev),
             },
             batch_size=[sum(n)],
         )
 
     def flush_replay(self) -> None:
-        """Write the samples gathered since the last gradient step into the replay buffers.
-        Writing them in one batch per buffer is several times cheaper than one TorchRL
-        ``add`` per sample, and the buffers' contents at every sampling are the same."""
-        if self._pending_leaf:
-            self.leaf_buffer.extend(self._leaf_td(self._pending_leaf))
-            self._pending_leaf = []
-        for nid, items in self._pending_q.items():
-            if items:
-                self.buffers[nid].extend(self._q_td(items))
-        self._pending_q = {nid: [] for nid in self.buffers}
+        """Write the samples gathered since the last gradient step into the replay storage:
+        the writer places them (its segment rings), and each field is written with one
+        indexed assignment into the preallocated storage (numpy views of its memory on the
+        CPU). The buffer's contents at every sampling are those of writing each sample as it
+        came. (``replay.extend(td)`` does the same through TorchRL's ``extend``, ~5x slower
+        per step: scripts/bench_neural.py.)"""
+        if not self._pending:
+            return
+        task, q, row, g, term, pseudo, vid, reward = zip(*self._pending)
+        self._pending = []
+        index, keep = self.writer.place(task)
+        cols = {"task": task, "start": list(zip(q, row)), "discount": g, "terminal": term, "pseudo_reward": pseudo,
+                "next_view_id": vid, "reward": reward}
+        if keep is not None:
+            cols = {k: [c[i] for i in keep] for k, c in cols.items()}
+        if self._np_cols is not None:
+            for k, c in cols.items():
+                self._np_cols[k][index] = c
+        else:
+            at = torch.tensor(index, dtype=torch.long).to(self.device)
+            for k, c in cols.items():
+                col = self._cols[k]
+                col.index_copy_(0, at, torch.tensor(c, dtype=col.dtype).to(self.device))
+        if len(self.views) >= self._compact_at:
+            self._compact_views()
+
+    def _bind_storage(self) -> None:
+        """The storage's field tensors (and numpy views of them on the CPU), for direct I/O."""
+        self._cols = dict(self.replay.storage._storage.items())
+        self._np_cols = {k: t.numpy() for k, t in self._cols.items()} if self.device.type == "cpu" else None
+
+    def _compact_views(self) -> None:
+        """Drop the views no replay row refers to any more (rows overwritten by newer ones),
+        renumbering the rest (in the storage, the target cache and the memo)."""
+        ids = self._cols["next_view_id"]
+        remap = self.views.compact(torch.unique(ids).cpu().numpy())
+        ids.copy_(torch.from_numpy(remap).to(ids.device)[ids])
+        self.targets.compacted(np.flatnonzero(remap >= 0))
+        self._view_ids.clear()
+        self._compact_at = max(VIEWS_COMPACT_AT, 2 * len(self.views))
 
     # ================================================================= learning
     def _learn(self, td: TensorDict, holds: tuple) -> None:
         """The one update: MaxQLoss on ``td``, one optimiser step on ``loss_C + loss_Ct + loss_V``.
         ``holds``: the tasks (node ids) and primitives (node ids; -1: any) ``td`` has samples of."""
-        out = self.loss(td)
-        self.optimizer.zero_grad(set_to_none=True)
-        (out["loss_C"] + out["loss_Ct"] + out["loss_V"]).backward()
-        if self.cfg.max_grad_norm is not None:
-            self.values.net.q.clip_grad_norm_(self.cfg.max_grad_norm)
-            self.values.net.leaf.clip_grad_norm_(self.cfg.max_grad_norm)
-        self.optimizer.step()
+        t0 = time.perf_counter()
+        with self._threads():
+            out = self.loss(td)
+            self.optimizer.zero_grad(set_to_none=True)
+            (out["loss_C"] + out["loss_Ct"] + out["loss_V"]).backward()
+            if self.cfg.max_grad_norm is not None:
+                self.values.net.q.clip_grad_norm_(self.cfg.max_grad_norm)
+                self.values.net.leaf.clip_grad_norm_(self.cfg.max_grad_norm)
+            self.optimizer.step()
         self.version += 1
+        self.updates += 1
+        self.samples_used += sum(td[k].shape[0] for k in td.keys())
         for key in holds:
             self._recent[key] = (td, out)
+        if not self.cfg.replay:
+            self.train_time += time.perf_counter() - t0
 
     def after_observe(self) -> None:
         """Train on schedule (replay only): ``updates_per_step`` steps every ``train_every``
@@ -328,50 +588,62 @@ class NeuralBackend(ValueBackend):
             for _ in range(self.cfg.updates_per_step):
                 self.train_step()
 
-    def _sample(self, buffers: list[TensorDictReplayBuffer], keys, weight: bool = False) -> TensorDict:
-        """A minibatch from each of ``buffers``, concatenated (in this order: the draws).
-        ``weight``: each row weighs 1 / its minibatch's size in the loss (``MaxQLoss``), so each
-        buffer's loss is the mean over its own minibatch."""
-        parts = [buf.sample(self.cfg.batch_size) for buf in buffers]
-        sizes = [p.shape[0] for p in parts]
-        self.samples_used += sum(sizes)
-        batch = {k: torch.cat([p[k] for p in parts]) for k in keys}
-        if weight:
-            sizes_t = torch.tensor(sizes)
-            batch["weight"] = (1.0 / sizes_t.to(self.dtype)).repeat_interleave(sizes_t)
-        return TensorDict(batch, batch_size=[sum(sizes)])
+    def _weight(self, n: int) -> torch.Tensor:
+        """Row weights 1 / batch_size for ``n`` rows: each task's loss is the mean over its rows."""
+        w = self._weights.get(n)
+        if w is None:
+            w = self._weights[n] = torch.full((n,), 1.0 / self.cfg.batch_size, dtype=self.dtype, device=self.device)
+        return w
 
     def train_step(self) -> None:
-        """One training step on a minibatch from every non-empty buffer: with ``batched``,
-        every task's and the primitives' minibatches in one loss and one optimiser step (one
-        graph evaluation for all targets, one pass over the stacked networks); otherwise one
-        loss and step per task, then one for the primitives (the same updates where there
-        are target networks: the tasks' parameters are disjoint)."""
+        """One training step on ``batch_size`` rows from every non-empty segment of the
+        buffer (one ``sample``): with ``batched``, every task's and the primitives' rows in
+        one loss and one optimiser step (one pass over the stacked networks, targets from the
+        target cache); otherwise one loss and step per task, then one for the primitives
+        (the same updates where there are target networks: the tasks' parameters are
+        disjoint)."""
         t0 = time.perf_counter()
-        self.flush_replay()
-        ready = [(nid, b) for nid, b in self.buffers.items() if len(b) > 0]
-        leaf = len(self.leaf_buffer) > 0
-        if not ready and not leaf:
-            return
-        if self.cfg.batched:
-            parts = {}
-            if ready:
-                parts["q"] = self._sample([b for _, b in ready], _Q_KEYS, weight=True)
+        with self._threads():
+            self.flush_replay()
+            ready = self.replay.sampler.ready()
+            if not ready:
+                return
+            bs = self.cfg.batch_size
+            index, _ = self.replay.sampler.sample(self.replay.storage, bs * len(ready))
+            leaf = ready[-1] == self.leaf_segment
+            tasks = ready[:-1] if leaf else ready
+            nq = bs * len(tasks)
+            cols = self._cols
+            start = cols["start"].index_select(0, index)
+            q = lf = None
+            if tasks:
+                iq = index[:nq]
+                q = TensorDict({"start": start[:nq], **{k: cols[k].index_select(0, iq) for k in _Q_KEYS[1:]}},
+                               batch_size=[nq])
             if leaf:
-                parts["leaf"] = self._sample([self.leaf_buffer], _LEAF_KEYS)
-            self._learn(TensorDict(parts, batch_size=[]), (*(nid for nid, _ in ready), *((-1,) if leaf else ())))
-        else:
-            for nid, b in ready:
-                self._learn(TensorDict(q=self._sample([b], _Q_KEYS), batch_size=[]), (nid,))
-            if leaf:
-                self._learn(TensorDict(leaf=self._sample([self.leaf_buffer], _LEAF_KEYS), batch_size=[]), (-1,))
-        self.grad_steps += 1
-        if self.cfg.target_every and self.grad_steps % self.cfg.target_every == 0:
-            self.values.update_target(self.cfg.tau)
-        if self.cfg.lr_end is not None:
-            frac = min(1.0, self.grad_steps / max(1, self.cfg.lr_decay_steps))
-            for group in self.optimizer.param_groups:
-                group["lr"] = self._lr + frac * (self.cfg.lr_end - self._lr)
+                lf = TensorDict({"start": start[nq:], "reward": cols["reward"].index_select(0, index[nq:])},
+                                batch_size=[bs])
+            nids = [self.h.composites[k].id for k in tasks]
+            if self.cfg.batched:
+                parts = {}
+                if q is not None:
+                    q.set("weight", self._weight(nq))
+                    parts["q"] = q
+                if lf is not None:
+                    parts["leaf"] = lf
+                self._learn(TensorDict(parts, batch_size=[]), (*nids, *((-1,) if leaf else ())))
+            else:
+                for j, nid in enumerate(nids):
+                    self._learn(TensorDict(q=q[j * bs : (j + 1) * bs], batch_size=[]), (nid,))
+                if lf is not None:
+                    self._learn(TensorDict(leaf=lf, batch_size=[]), (-1,))
+            self.grad_steps += 1
+            if self.cfg.target_every and self.grad_steps % self.cfg.target_every == 0:
+                self.values.update_target(self.cfg.tau)
+            if self.cfg.lr_end is not None:
+                frac = min(1.0, self.grad_steps / max(1, self.cfg.lr_decay_steps))
+                for group in self.optimizer.param_groups:
+                    group["lr"] = self._lr + frac * (self.cfg.lr_end - self._lr)
         self.train_time += time.perf_counter() - t0
 
     # ================================================================= metrics
@@ -380,7 +652,8 @@ class NeuralBackend(ValueBackend):
         ``charts/primitive_steps``, ``charts/updates_per_s``, ``charts/samples_per_s``
         (see :meth:`NeuralMaxQ.metrics`)."""
         out: dict[str, float] = {}
-        self.flush_replay()  # replay sizes count every sample seen
+        if self.cfg.replay:
+            self.flush_replay()  # replay sizes count every sample seen
         v = self.values
         for td, loss in {id(r[1]): r for r in self._recent.values()}.values():  # each batch once
             parts = []  # (node of each row, row losses): each node's loss is the mean over its rows
@@ -389,8 +662,8 @@ class NeuralBackend(ValueBackend):
             if "leaf_row_loss" in loss.keys():
                 parts.append((v.prim_ids[td["leaf", "start"][:, 0]], loss["leaf_row_loss"]))
             for node, rows in parts:
-                sums = torch.zeros(v.N, dtype=rows.dtype).index_add_(0, node, rows)
-                count = torch.bincount(node, minlength=v.N)
+                sums = rows.new_zeros(v.N).index_add_(0, node, rows).cpu()
+                count = torch.bincount(node, minlength=v.N).cpu()
                 for n in count.nonzero().squeeze(1).tolist():
                     out[f"losses/{self.nodes[n].name}"] = float(sums[n] / count[n])
         for nid, b in self.buffers.items():
@@ -399,32 +672,30 @@ class NeuralBackend(ValueBackend):
             out["charts/replay_size/primitives"] = float(len(self.leaf_buffer))
         out["charts/grad_steps"] = float(self.grad_steps)
         out["charts/primitive_steps"] = float(self.steps)
-        out["charts/updates_per_s"] = self.grad_steps / self.train_time if self.train_time > 0 else 0.0
+        out["charts/updates_per_s"] = self.updates / self.train_time if self.train_time > 0 else 0.0
         out["charts/samples_per_s"] = self.samples_used / self.train_time if self.train_time > 0 else 0.0
         return out
 
     # ================================================================= checkpoints
     def state_dict(self) -> dict:
-        """Networks, target networks, interned keys, optimiser, replay contents (storage +
-        writer cursor), counters and the torch generator -- tensors and plain Python only,
-        for ``torch.load(weights_only=True)``."""
-        self.flush_replay()
-
-        def rb_state(b: TensorDictReplayBuffer) -> dict:
-            sd = b.state_dict()
-            sd["_rng"] = None  # the backend's generator is saved once, below
-            return sd
-
+        """Networks, target networks, interned keys and views, the target cache, optimiser,
+        replay contents (storage + segment cursors), counters and the torch generators --
+        tensors and plain Python only, for ``torch.load(weights_only=True)``."""
+        if self.cfg.replay:
+            self.flush_replay()
         return {
             "values": self.values.state_dict(),
             "config": asdict(self.cfg),
             "optimizer": self.optimizer.state_dict(),
-            "replay": {self.nodes[nid].name: rb_state(b) for nid, b in self.buffers.items()},
-            "leaf_replay": rb_state(self.leaf_buffer) if self.cfg.replay else None,
+            "replay": self.replay.state_dict() if self.cfg.replay else None,
+            "views": self.views.state_dict(),
+            "target_cache": self.targets.state_dict(),
             "torch_generator": self.generator.get_state(),
+            "sample_generator": None if self.sample_generator is self.generator else self.sample_generator.get_state(),
             "counters": {
                 "steps": self.steps,
                 "grad_steps": self.grad_steps,
+                "updates": self.updates,
                 "samples_used": self.samples_used,
                 "train_time": self.train_time,
             },
@@ -432,19 +703,50 @@ class NeuralBackend(ValueBackend):
 
     def load_state_dict(self, state: dict) -> None:
         """Restore what :meth:`state_dict` wrote."""
+        if "views" not in state:
+            raise CheckpointError("this neural checkpoint was written by an older deepmaxq (one replay buffer per "
+                                  "task, views stored whole): retrain, or resume it with that version")
         self.values.load_state_dict(state["values"])
-        self._pending_leaf, self._pending_q = [], {nid: [] for nid in self.buffers}
+        self._pending = []
         self.optimizer.load_state_dict(state["optimizer"])
-        for name, sd in state["replay"].items():
-            self.buffers[self.h.by_name[name].id].load_state_dict(sd)
-        if state["leaf_replay"] is not None:
-            self.leaf_buffer.load_state_dict(state["leaf_replay"])
+        if state["replay"] is not None:
+            self.replay.load_state_dict(state["replay"])
+            self._bind_storage()
+        self.views.load_state_dict(state["views"])
+        self.targets.load_state_dict(state["target_cache"])
         self.generator.set_state(state["torch_generator"])
+        if state["sample_generator"] is not None:
+            self.sample_generator.set_state(state["sample_generator"])
         c = state["counters"]
         self.steps, self.grad_steps = int(c["steps"]), int(c["grad_steps"])
-        self.samples_used, self.train_time = int(c["samples_used"]), float(c["train_time"])
+        self.updates, self.samples_used, self.train_time = int(c["updates"]), int(c["samples_used"]), float(c["train_time"])
+        self._compact_at = max(VIEWS_COMPACT_AT, 2 * len(self.views))
         self.version += 1
         self._views.clear()
+        self._view_ids.clear()
+
+
+class _Threads:
+    """``with _Threads(n):`` torch uses ``n`` intra-op threads inside, the caller's setting after
+    (None: leave as is)."""
+
+    __slots__ = ("n", "prev")
+
+    def __init__(self, n: int | None):
+        self.n, self.prev = n, None
+
+    def __enter__(self):
+        if self.n is not None:
+            prev = torch.get_num_threads()
+            if prev != self.n:
+                self.prev = prev
+                torch.set_num_threads(self.n)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self.prev is not None:
+            torch.set_num_threads(self.prev)
+            self.prev = None
 
 
 class NeuralMaxQ(MaxQQ):
@@ -486,13 +788,20 @@ class NeuralMaxQ(MaxQQ):
         return self.backend.cfg
 
     @property
-    def buffers(self) -> dict[int, TensorDictReplayBuffer]:
-        """Each composite task's replay buffer, by node id (empty with ``replay=False``)."""
+    def replay(self) -> TensorDictReplayBuffer | None:
+        """The learner's replay buffer (one segment per composite task, one for the
+        primitives; None with ``replay=False``)."""
+        return self.backend.replay
+
+    @property
+    def buffers(self) -> dict[int, Segment]:
+        """Each composite task's segment of the replay buffer, by node id (empty with
+        ``replay=False``): ``len`` and ``[:]`` (a TensorDict of its rows)."""
         return self.backend.buffers
 
     @property
-    def leaf_buffer(self) -> TensorDictReplayBuffer:
-        """The primitives' replay buffer."""
+    def leaf_buffer(self) -> Segment | None:
+        """The primitives' segment of the replay buffer."""
         return self.backend.leaf_buffer
 
     @property
@@ -506,7 +815,8 @@ class NeuralMaxQ(MaxQQ):
         return self.backend.train_time
 
     def train_step(self) -> None:
-        """One gradient step on a minibatch from every buffer (``observe`` calls it on schedule)."""
+        """One gradient step on a minibatch from every segment of the buffer (``observe``
+        calls it on schedule)."""
         self.backend.train_step()
 
     def flush_replay(self) -> None:
@@ -519,9 +829,10 @@ class NeuralMaxQ(MaxQQ):
         ``losses/<node>`` (the loss of the last minibatch holding samples of each composite
         task's C/C~ and of each primitive's V), ``charts/replay_size/<node>``
         (``charts/replay_size/primitives``), ``charts/epsilon/<node>``,
-        ``charts/grad_steps``, ``charts/updates_per_s`` (gradient steps per second of
-        training time), ``charts/samples_per_s`` (replayed transitions per second of
-        training time), ``charts/primitive_steps``.
+        ``charts/grad_steps``, ``charts/updates_per_s`` (optimiser updates per second of
+        training time: the wall-clock time of training steps, or of the online updates),
+        ``charts/samples_per_s`` (transitions those updates consumed, per second of training
+        time), ``charts/primitive_steps``.
         """
         out = self.backend.metrics()
         for n in self.h.composites:

@@ -10,16 +10,20 @@ own small MLP over its own abstracted key, with output ``C(i, s, a)`` and, where
 has a pseudo-reward, a second output ``C~(i, s, a)``. A task's "heads" are its Q nodes' MLPs.
 
 To keep that fast, the MLPs of *all* Q nodes are one :class:`StackedMLP`: parameters of
-shape ``(members, in, out)``, inputs zero-padded to the widest Q node. A minibatch's
-(sample, Q node) pairs are grouped by member into one padded block, so evaluating every Q
-node a minibatch needs -- across all tasks -- is one batched matmul per layer.
-:class:`LoopMLP` holds the same members as separate ``nn.Linear`` stacks and loops over
-them (same initial weights, same numbers; it exists to measure what stacking buys).
+shape ``(members, in, out)`` (a member's unused input rows stay zero). Inputs are sparse
+one-hot blocks, so the first layer is a gather-and-sum of weight rows (``embedding_bag``
+over each key's active inputs) rather than a matmul over zero-padded one-hots; the later
+layers multiply each row by its member's gathered weights. Every shape depends on the batch
+size alone -- no grouping by member, no data-dependent sizes, no host syncs -- so a whole
+minibatch across all tasks is a handful of ops (and compiles, ``NeuralConfig.compile``).
+:class:`LoopMLP` holds the same members as separate ``nn.Linear`` stacks over dense inputs
+and loops over them (same initial weights, same numbers; it exists to measure what stacking
+buys).
 
-Keys are interned: each distinct (Q node, key) pair seen gets a *row* (>= 1) in a feature
-bank holding its encoded vector; row 0 is the all-zero "absent" row. Replay buffers and
-graph views store rows (ints), never floats, so their size does not depend on the
-encoders' widths.
+Keys are interned: each distinct (Q node, key) pair seen gets a *row* (>= 1) in a
+:class:`KeyBank` holding its encoding as ``nnz`` (input index, value) pairs; row 0 is the
+empty "absent" row. Replay buffers and graph views store rows (ints), never floats, so their
+size does not depend on the encoders' widths.
 
 A **graph view** of a state s is a long vector ``[kid(Q) | child(Q) | leaf(P)]``: the row
 of every Q node's key at s (0 where that Q node cannot run at s, or was not reached),
@@ -27,6 +31,11 @@ the node id each Q node runs at s (parameterised children resolve per state), an
 of each primitive's V key. :meth:`NeuralValues.evaluate` turns a batch of views into
 ``V(n, s)`` for every node, level by level (primitives, then composites by height), with no
 per-sample Python -- the MAXQ graph recursion of Dietterich's EvaluateMaxNode, batched.
+:meth:`NeuralValues.evaluate_one` is the same recursion for one view in numpy, over views
+of the weights (the cheap path for acting: a single state is ~50 tiny ops, which numpy does
+several times faster than torch). A :class:`ViewTable` interns views (replay rows hold a
+view id), and a :class:`TargetCache` holds ``V`` and ``Vt`` of every interned view under the
+target networks, each evaluated once per target update.
 """
 
 from __future__ import annotations
@@ -36,13 +45,17 @@ import copy
 import math
 from typing import Hashable, Sequence
 
+import numpy as np
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from deepmaxq.hierarchy import Hierarchy
-from deepmaxq.values.features import FeatureMap
+from deepmaxq.values.features import FeatureMap, Joint, KeyIndex, OneHot, Values
 
 _ACTIVATIONS = {"relu": torch.relu, "tanh": torch.tanh}
+_NP_ACTIVATIONS = {"relu": lambda h: np.maximum(h, 0, out=h), "tanh": lambda h: np.tanh(h, out=h)}
+_NP_DTYPES = {torch.float32: np.float32, torch.float64: np.float64}
 
 
 def _init_member(in_dim: int, hidden: Sequence[int], out_dim: int, bias: bool, output_init: float | None,
@@ -68,12 +81,75 @@ def _init_member(in_dim: int, hidden: Sequence[int], out_dim: int, bias: bool, o
     return layers
 
 
+def nnz_bound(encoder) -> int:
+    """The most non-zero entries ``encoder`` can output: one per component of a factored
+    one-hot, one for a key index, one per other agent for a context; an encoder of another
+    kind may say so with an ``nnz`` attribute, else it counts as dense (``dim``)."""
+    if isinstance(encoder, OneHot):
+        return max(1, len(encoder.cards))
+    if isinstance(encoder, KeyIndex):
+        return 1
+    if isinstance(encoder, Values):
+        return encoder.n
+    if isinstance(encoder, Joint):
+        return nnz_bound(encoder.base) + nnz_bound(encoder.context)
+    return int(getattr(encoder, "nnz", encoder.dim))
+
+
+class HostTable:
+    """Rows appended on the host -- a numpy array that doubles as it fills -- and read in
+    batches as a tensor on ``device``: on the CPU that tensor *is* the array's memory; on
+    another device the rows added since the last read are copied over at the next
+    :meth:`tensor` (a handful of rows, once)."""
+
+    def __init__(self, tail: tuple, dtype, device="cpu", capacity: int = 64):
+        self.np = np.zeros((capacity, *tail), dtype=dtype)
+        self.n = 0
+        self.device = torch.device(device)
+        self._t: torch.Tensor | None = None
+        self._synced = 0
+
+    def add(self) -> int:
+        """A new (zero) row's index."""
+        if self.n == len(self.np):
+            grown = np.zeros((2 * len(self.np), *self.np.shape[1:]), dtype=self.np.dtype)
+            grown[: self.n] = self.np
+            self.np = grown
+            if self.device.type == "cpu":
+                self._t = None
+        self.n += 1
+        return self.n - 1
+
+    def replace(self, rows: np.ndarray) -> None:
+        """Hold exactly ``rows`` (compaction, checkpoints)."""
+        cap = max(64, 1 << max(0, int(len(rows) - 1).bit_length()))
+        self.np = np.zeros((cap, *self.np.shape[1:]), dtype=self.np.dtype)
+        self.np[: len(rows)] = rows
+        self.n = len(rows)
+        self._t, self._synced = None, 0
+
+    def tensor(self) -> torch.Tensor:
+        """All rows (and the zero capacity after them) as a tensor on ``device``."""
+        if self.device.type == "cpu":
+            if self._t is None:
+                self._t = torch.from_numpy(self.np)
+            return self._t
+        if self._t is None or self._t.shape[0] != len(self.np):
+            self._t = torch.from_numpy(self.np).to(self.device)
+            self._synced = self.n
+        elif self._synced < self.n:
+            self._t[self._synced : self.n].copy_(torch.from_numpy(self.np[self._synced : self.n]))
+            self._synced = self.n
+        return self._t
+
+
 class StackedMLP(nn.Module):
     """``M`` independent MLPs as stacked parameters ``W_l: (M, in_l, out_l)``.
 
-    Member m reads the first ``in_dims[m]`` input columns (the rest are zero padding) and
-    writes the first ``out_dims[m]`` outputs; ``forward(x, m)`` evaluates member ``m[b]`` on
-    row ``b``.
+    Member m reads the first ``in_dims[m]`` input columns (its other input rows of ``W_0``
+    stay zero) and writes the first ``out_dims[m]`` outputs. :meth:`forward_sparse`
+    evaluates member ``m[b]`` on the sparse input of row ``b``; :meth:`forward` on a dense
+    one (same numbers).
     """
 
     def __init__(self, in_dims: Sequence[int], out_dims: Sequence[int], hidden: Sequence[int], *,
@@ -82,6 +158,7 @@ class StackedMLP(nn.Module):
         super().__init__()
         self.M, self.in_dim, self.out_dim = len(in_dims), max(in_dims), max(out_dims)
         self.in_dims, self.out_dims = list(in_dims), list(out_dims)
+        self.activation = activation
         self.act = _ACTIVATIONS[activation]
         sizes = [self.in_dim, *hidden, self.out_dim]
         Ws = [torch.zeros((self.M, a, b), dtype=dtype) for a, b in zip(sizes[:-1], sizes[1:])]
@@ -94,48 +171,39 @@ class StackedMLP(nn.Module):
         self.weights = nn.ParameterList([nn.Parameter(W) for W in Ws])
         self.biases = nn.ParameterList([nn.Parameter(B) for B in Bs]) if bias else None
 
-    def _forward(self, h: torch.Tensor) -> torch.Tensor:
-        """Every member on its own rows: ``h: (M, rows, in) -> (M, rows, out)``."""
-        n = len(self.weights)
-        for li in range(n):
-            h = torch.bmm(h, self.weights[li])
+    def forward_sparse(self, idx: torch.Tensor, val: torch.Tensor, m: torch.Tensor) -> torch.Tensor:
+        """Member ``m[b]`` on the input with value ``val[b, j]`` at column ``idx[b, j]``
+        (``idx, val: (B, nnz)``, unused slots with value 0): ``(B, out)``.
+
+        Layer 0 gathers the weight rows of the active inputs and sums them, weighted by their
+        values (the one-hot matmul without the zeros); each later layer multiplies each row by
+        its member's gathered weights (elementwise and a sum for a narrow output layer, a
+        batched matmul otherwise). Static shapes throughout: no grouping by member."""
+        W0 = self.weights[0]
+        B, K = idx.shape
+        flat = ((m * self.in_dim).unsqueeze(1) + idx).view(-1)
+        h = (W0.view(-1, W0.shape[2]).index_select(0, flat).view(B, K, W0.shape[2]) * val.unsqueeze(2)).sum(1)
+        if self.biases is not None:
+            h = h + self.biases[0].index_select(0, m)
+        for li in range(1, len(self.weights)):
+            h = self.act(h)
+            W = self.weights[li].index_select(0, m)
+            h = (h.unsqueeze(2) * W).sum(1) if W.shape[2] <= 4 else torch.bmm(h.unsqueeze(1), W).squeeze(1)
             if self.biases is not None:
-                h = h + self.biases[li].unsqueeze(1)
-            if li < n - 1:
-                h = self.act(h)
+                h = h + self.biases[li].index_select(0, m)
         return h
 
-    def _forward_rows(self, x: torch.Tensor, m: torch.Tensor) -> torch.Tensor:
-        """Gathered weights, one row per sample: ``(B, in) -> (B, out)``."""
+    def forward(self, x: torch.Tensor, m: torch.Tensor) -> torch.Tensor:
+        """Member ``m[b]`` on the dense input ``x[b]``: ``x: (B, in)``, ``m: (B,) -> (B, out)``."""
         h = x.unsqueeze(1)
         n = len(self.weights)
         for li in range(n):
-            h = torch.bmm(h, self.weights[li][m])
+            h = torch.bmm(h, self.weights[li].index_select(0, m))
             if self.biases is not None:
-                h = h + self.biases[li][m].unsqueeze(1)
+                h = h + self.biases[li].index_select(0, m).unsqueeze(1)
             if li < n - 1:
                 h = self.act(h)
         return h.squeeze(1)
-
-    def forward(self, x: torch.Tensor, m: torch.Tensor, distinct: bool = False) -> torch.Tensor:
-        """Member ``m[b]`` on input ``x[b]``: ``x: (B, in)``, ``m: (B,) -> (B, out)``.
-
-        The rows are grouped by member into a zero-padded ``(M, k, in)`` block (k = the
-        most rows any member gets), so the whole batch is one ``bmm`` per layer however
-        the rows are spread over members. ``distinct``: the caller knows no member repeats
-        (one state's view), so k = 1."""
-        if x.shape[0] <= 1:  # one row (online updates): no grouping needed
-            return self._forward_rows(x, m) if x.shape[0] else x.new_zeros((0, self.out_dim))
-        if distinct:
-            X = x.new_zeros((self.M, 1, x.shape[1]))
-            X[m, 0] = x
-            return self._forward(X)[m, 0]
-        onehot = torch.nn.functional.one_hot(m, self.M)  # (B, M)
-        pos = (onehot.cumsum(0) * onehot).sum(1) - 1  # rank of each row within its member
-        k = int(pos.max()) + 1
-        X = x.new_zeros((self.M, k, x.shape[1]))
-        X[m, pos] = x
-        return self._forward(X)[m, pos]
 
     @torch.no_grad()
     def clip_grad_norm_(self, max_norm: float) -> None:
@@ -153,6 +221,13 @@ class StackedMLP(nn.Module):
         sizes = [self.in_dims[m], *[w.shape[2] for w in self.weights[:-1]], self.out_dims[m]]
         return sum(a * b + (b if self.biases is not None else 0) for a, b in zip(sizes[:-1], sizes[1:]))
 
+    def host_layers(self) -> list[tuple[np.ndarray, np.ndarray | None]]:
+        """``[(W_l, b_l | None), ...]`` as numpy arrays: views of the parameters' memory on the
+        CPU (they follow every optimiser step), copies elsewhere."""
+        bs = list(self.biases) if self.biases is not None else [None] * len(self.weights)
+        return [(W.detach().cpu().numpy(), None if b is None else b.detach().cpu().numpy())
+                for W, b in zip(self.weights, bs)]
+
 
 class LoopMLP(nn.Module):
     """The same ``M`` MLPs as :class:`StackedMLP` (same initial weights), as separate
@@ -164,6 +239,7 @@ class LoopMLP(nn.Module):
         super().__init__()
         self.M, self.in_dim, self.out_dim = len(in_dims), max(in_dims), max(out_dims)
         self.in_dims, self.out_dims = list(in_dims), list(out_dims)
+        self.activation = activation
         self.act = _ACTIVATIONS[activation]
         self.members = nn.ModuleList()
         for d, o in zip(in_dims, out_dims):
@@ -189,13 +265,18 @@ class LoopMLP(nn.Module):
     def _pad(self, y: torch.Tensor) -> torch.Tensor:
         return y if y.shape[-1] == self.out_dim else torch.nn.functional.pad(y, (0, self.out_dim - y.shape[-1]))
 
-    def forward(self, x: torch.Tensor, m: torch.Tensor, distinct: bool = False) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, m: torch.Tensor) -> torch.Tensor:
         """Member ``m[b]`` on input ``x[b]``, one member at a time."""
         out = x.new_zeros((x.shape[0], self.out_dim))
         for u in torch.unique(m).tolist():
             idx = (m == u).nonzero().squeeze(1)
             out = out.index_put((idx,), self._pad(self._member(u, x[idx])))
         return out
+
+    def forward_sparse(self, idx: torch.Tensor, val: torch.Tensor, m: torch.Tensor) -> torch.Tensor:
+        """As :meth:`StackedMLP.forward_sparse`, over the dense inputs."""
+        x = val.new_zeros((idx.shape[0], self.in_dim)).scatter_add_(1, idx, val)
+        return self.forward(x, m)
 
     @torch.no_grad()
     def clip_grad_norm_(self, max_norm: float) -> None:
@@ -221,20 +302,25 @@ class Nets(nn.Module):
 
 
 class KeyBank:
-    """Interned keys of one ensemble: each distinct (member, key) seen gets a row >= 1 of a
-    growing tensor holding its encoding (``encoders[member](key)``); row 0 is the all-zero
-    "absent" row. ``keys[row]`` decodes a row."""
+    """Interned keys of one ensemble: each distinct (member, key) seen gets a row >= 1
+    holding its encoding (``encoders[member](key)``) as ``nnz`` (input index, value) pairs,
+    unused pairs ``(0, 0.0)``; row 0 is the empty "absent" row. ``keys[row]`` decodes a row.
+    ``idx`` / ``val``: the rows as tensors on ``device`` (:class:`HostTable`)."""
 
-    def __init__(self, encoders: Sequence, dtype):
+    def __init__(self, encoders: Sequence, dtype, device="cpu"):
         self.encoders = list(encoders)
         self.dtype = dtype
+        self.device = torch.device(device)
         self.width = max(e.dim for e in self.encoders)
+        self.nnz = max(nnz_bound(e) for e in self.encoders)
         self.reset()
 
     def reset(self) -> None:
         self.rows: dict[tuple[int, Hashable], int] = {}
         self.keys: list[tuple[int, Hashable]] = [(-1, None)]
-        self.x = torch.zeros((64, self.width), dtype=self.dtype)
+        self._idx = HostTable((self.nnz,), np.int64, self.device)
+        self._val = HostTable((self.nnz,), _NP_DTYPES[self.dtype], self.device)
+        self._idx.add(), self._val.add()  # row 0: absent
 
     def encode(self, member: int, key: Hashable) -> torch.Tensor:
         """``key``'s encoding for ``member``, zero-padded to the bank's width: ``(1, width)``."""
@@ -243,22 +329,72 @@ class KeyBank:
         x[0, : len(vec)] = torch.as_tensor(vec, dtype=self.dtype)
         return x
 
+    def sparse(self, member: int, key: Hashable) -> tuple[np.ndarray, np.ndarray]:
+        """``key``'s encoding for ``member`` as ``(idx, val)``, each ``(nnz,)``."""
+        vec = np.asarray(self.encoders[member](key), dtype=np.float64)
+        nz = np.flatnonzero(vec)
+        if len(nz) > self.nnz:
+            raise ValueError(f"encoder {self.encoders[member]!r} gave {len(nz)} non-zero inputs for {key!r}, more than "
+                             f"its bound {self.nnz} (give a custom encoder an `nnz` attribute)")
+        idx = np.zeros(self.nnz, dtype=np.int64)
+        val = np.zeros(self.nnz, dtype=self._val.np.dtype)
+        idx[: len(nz)], val[: len(nz)] = nz, vec[nz]
+        return idx, val
+
     def row(self, member: int, key: Hashable) -> int:
         """Row of ``member``'s ``key`` (encoded on first sight)."""
         r = self.rows.get((member, key))
         if r is None:
-            r = self.rows[(member, key)] = len(self.keys)
+            idx, val = self.sparse(member, key)
+            r = self._idx.add()
+            self._val.add()
+            self._idx.np[r], self._val.np[r] = idx, val
+            self.rows[(member, key)] = r
             self.keys.append((member, key))
-            if r >= self.x.shape[0]:
-                self.x = torch.cat([self.x, torch.zeros_like(self.x)])
-            self.x[r] = self.encode(member, key)[0]
         return r
 
-    def lookup(self, member: int, key: Hashable) -> torch.Tensor:
-        """``(1, width)`` input for a read: the interned row if seen, else encoded afresh
-        (a read must not grow the bank)."""
+    def __len__(self) -> int:
+        return self._idx.n
+
+    @property
+    def idx(self) -> torch.Tensor:
+        """``(capacity, nnz)`` input indices of every row (on ``device``)."""
+        return self._idx.tensor()
+
+    @property
+    def val(self) -> torch.Tensor:
+        """``(capacity, nnz)`` input values of every row (on ``device``)."""
+        return self._val.tensor()
+
+    @property
+    def np_idx(self) -> np.ndarray:
+        return self._idx.np
+
+    @property
+    def np_val(self) -> np.ndarray:
+        return self._val.np
+
+    def gather(self, rows: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(idx, val)`` of ``rows``: ``(B, nnz)`` each."""
+        return self.idx.index_select(0, rows), self.val.index_select(0, rows)
+
+    @property
+    def x(self) -> torch.Tensor:
+        """Every row's dense encoding, ``(rows, width)`` (for inspection)."""
+        n = len(self)
+        idx, val = self.idx[:n], self.val[:n]
+        return val.new_zeros((n, self.width)).scatter_add_(1, idx, val)
+
+    def lookup(self, member: int, key: Hashable) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(idx, val)``, each ``(1, nnz)``, for a read: the interned row if seen, else encoded
+        afresh (a read must not grow the bank)."""
         r = self.rows.get((member, key))
-        return self.x[r : r + 1] if r is not None else self.encode(member, key)
+        if r is not None:
+            idx, val = self._idx.np[r], self._val.np[r]
+        else:
+            idx, val = self.sparse(member, key)
+        return (torch.from_numpy(idx[None].copy()).to(self.device),
+                torch.from_numpy(val[None].copy()).to(self.device))
 
     def state_dict(self) -> list:
         return [[m, repr(k)] for m, k in self.keys[1:]]
@@ -270,10 +406,65 @@ class KeyBank:
             self.row(int(m), ast.literal_eval(k))
 
 
+class ViewTable:
+    """Interned graph views: each distinct view (an int32 ``(W,)`` array) gets an id, 0 for
+    the all-zero view (a task that ended: nothing to bootstrap from). Replay rows hold ids;
+    :meth:`tensor` gives the ``(capacity, W)`` table on ``device``. :meth:`compact` drops
+    the views no replay row refers to any more, so the table stays as large as what the
+    buffers hold, not what the run has seen."""
+
+    def __init__(self, width: int, device="cpu"):
+        self.W = int(width)
+        self.device = torch.device(device)
+        self._rows = HostTable((self.W,), np.int32, self.device)
+        self.ids: dict[bytes, int] = {}
+        self.intern(np.zeros(self.W, dtype=np.int32))
+
+    def __len__(self) -> int:
+        return self._rows.n
+
+    def intern(self, view: np.ndarray) -> int:
+        """The id of ``view`` (a new one on first sight)."""
+        k = view.tobytes()
+        i = self.ids.get(k)
+        if i is None:
+            i = self.ids[k] = self._rows.add()
+            self._rows.np[i] = view
+        return i
+
+    def view(self, i: int) -> np.ndarray:
+        """The view with id ``i``."""
+        return self._rows.np[i]
+
+    def tensor(self) -> torch.Tensor:
+        """``(capacity, W)`` int32: row i is view i (on ``device``)."""
+        return self._rows.tensor()
+
+    def compact(self, live: np.ndarray) -> np.ndarray:
+        """Keep only the views with ids in ``live`` (and view 0), renumbered in their order;
+        returns ``remap`` with ``remap[old id] = new id`` (-1 for a dropped view)."""
+        keep = np.union1d(np.asarray(live, dtype=np.int64), [0])
+        remap = np.full(len(self), -1, dtype=np.int64)
+        remap[keep] = np.arange(len(keep))
+        self._load(self._rows.np[keep])
+        return remap
+
+    def _load(self, rows: np.ndarray) -> None:
+        self._rows.replace(rows)
+        self.ids = {self._rows.np[i].tobytes(): i for i in range(len(rows))}
+
+    def state_dict(self) -> torch.Tensor:
+        return torch.from_numpy(self._rows.np[: len(self)].copy())
+
+    def load_state_dict(self, rows: torch.Tensor) -> None:
+        self._load(rows.cpu().numpy())
+
+
 class NeuralValues:
     """The neural value store: same reads as :class:`~deepmaxq.values.tabular.TabularValues`
     (``completion``, ``completion_tilde``, ``leaf``, ``num_values``), plus batched graph
-    evaluation over views.
+    evaluation over views (:meth:`evaluate`) and a numpy one for a single view
+    (:meth:`evaluate_one`).
 
     Parameters
     ----------
@@ -284,17 +475,19 @@ class NeuralValues:
     activation, bias, output_init, dtype: see :class:`~deepmaxq.learners.neural_config.NeuralConfig`.
     batched: all members in one :class:`StackedMLP` (True) or a :class:`LoopMLP`.
     target: keep a separate target copy of the networks (False: ``self.target is self.net``).
-    generator: the learner's ``torch.Generator`` (initial weights are drawn from it).
+    generator: the learner's ``torch.Generator`` (initial weights are drawn from it, on the CPU).
+    device: where the networks, the key banks and every index table live.
     """
 
     def __init__(self, hierarchy: Hierarchy, features: FeatureMap, *, hidden: Sequence[int] = (64,),
                  leaf_hidden: Sequence[int] | None = None, activation: str = "relu", bias: bool = True,
                  output_init: float | None = 0.0, dtype=torch.float32, batched: bool = True, target: bool = True,
-                 generator: torch.Generator | None = None):
+                 generator: torch.Generator | None = None, device="cpu"):
         features.check(hierarchy)
         self.h = hierarchy
         self.features = features
         self.dtype = dtype
+        self.device = dev = torch.device(device)
         self.init = 0.0 if output_init is None else float(output_init)
         nodes = hierarchy.nodes
         self.N = len(nodes)
@@ -304,7 +497,7 @@ class NeuralValues:
         self.Q = len(self.qnodes)
         self.prims = [n.id for n in hierarchy.primitives]
         self.pidx = {nid: p for p, nid in enumerate(self.prims)}
-        self.prim_ids = torch.tensor(self.prims, dtype=torch.long)
+        self.prim_ids = torch.tensor(self.prims, dtype=torch.long, device=dev)
         self.P = len(self.prims)
         self.W = 2 * self.Q + self.P  # width of a graph view
         self.pseudo = {n.id for n in hierarchy.composites if n.has_pseudo_reward}
@@ -312,17 +505,27 @@ class NeuralValues:
         q_out = [2 if qs[0] in self.pseudo else 1 for qs in self.qnodes]
         leaf_in = [features.leaves[nid].dim for nid in self.prims]
         g = generator if generator is not None else torch.Generator().manual_seed(0)
+        self.activation = activation
         self.net = Nets(q_in, q_out, leaf_in, hidden=tuple(hidden),
                         leaf_hidden=tuple(hidden if leaf_hidden is None else leaf_hidden), activation=activation,
-                        bias=bias, output_init=output_init, batched=batched, generator=g, dtype=dtype)
+                        bias=bias, output_init=output_init, batched=batched, generator=g, dtype=dtype).to(dev)
         self.target = copy.deepcopy(self.net).requires_grad_(False) if target else self.net
+        self.target_version = 0  # bumped whenever the target networks change (TargetCache)
         # column of C~ in each Q node's output (C~ aliases C where there is no pseudo-reward)
-        self.ct_col = torch.tensor([1 if o == 2 else 0 for o in q_out], dtype=torch.long)
+        ct = [1 if o == 2 else 0 for o in q_out]
+        self.ct_col = torch.tensor(ct, dtype=torch.long, device=dev)
         self.cc_cols = torch.stack([torch.zeros_like(self.ct_col), self.ct_col], dim=1)  # [C, C~] columns
-        self.q_node = torch.tensor([qs[0] for qs in self.qnodes], dtype=torch.long)  # parent node of each Q node
+        self._single_out = max(q_out) == 1  # then [C, C~] is C twice: no gather
+        self.q_node = torch.tensor([qs[0] for qs in self.qnodes], dtype=torch.long, device=dev)  # parent of each Q node
         # ---- interned keys (replay buffers and views hold rows, never floats)
-        self.q_bank = KeyBank([features.qnodes[qs] for qs in self.qnodes], dtype)
-        self.leaf_bank = KeyBank([features.leaves[nid] for nid in self.prims], dtype)
+        self.q_bank = KeyBank([features.qnodes[qs] for qs in self.qnodes], dtype, dev)
+        self.leaf_bank = KeyBank([features.leaves[nid] for nid in self.prims], dtype, dev)
+        # ---- host copies for evaluate_one
+        self._np_prims = np.asarray(self.prims, dtype=np.int64)
+        self._np_ct = np.asarray(ct, dtype=np.int64)
+        self._np_dtype = _NP_DTYPES[dtype]
+        self._host: tuple | None = None
+        self._host_version = None
         self._build_levels()
 
     # ------------------------------------------------------------------ structure
@@ -336,28 +539,33 @@ class NeuralValues:
                 height[node.id] = 0
             else:
                 height[node.id] = 1 + max(height[c] for s in node.slots for c in h.slot_nodes(s))
-        self.levels = []
+        self.levels, self._np_levels = [], []
         for lv in sorted({height[n.id] for n in h.composites}):
             ids = [n.id for n in h.composites if height[n.id] == lv]
             k = max(len(h.nodes[i].slots) for i in ids)
-            qtab = torch.zeros((len(ids), k), dtype=torch.long)
-            valid = torch.zeros((len(ids), k), dtype=torch.bool)
+            qtab = np.zeros((len(ids), k), dtype=np.int64)
+            valid = np.zeros((len(ids), k), dtype=bool)
             for r, i in enumerate(ids):
                 for s in h.nodes[i].slots:
                     qtab[r, s.index] = self.qidx[(i, s.index)]
                     valid[r, s.index] = True
-            self.levels.append((torch.tensor(ids, dtype=torch.long), qtab.reshape(-1), valid, len(ids), k))
+            dev = self.device
+            self.levels.append((torch.tensor(ids, dtype=torch.long, device=dev),
+                                torch.from_numpy(qtab.reshape(-1)).to(dev), torch.from_numpy(valid).to(dev),
+                                len(ids), k))
+            self._np_levels.append((np.asarray(ids, dtype=np.int64), qtab.reshape(-1), valid, len(ids), k))
 
     # ------------------------------------------------------------------ evaluation
     def q_values(self, rows: torch.Tensor, q: torch.Tensor, net: Nets | None = None) -> torch.Tensor:
         """``[C, C~]`` of Q node ``q[b]`` at key row ``rows[b]``: shape (B, 2). Differentiable."""
         net = self.net if net is None else net
-        return net.q(self.q_bank.x.index_select(0, rows), q).gather(1, self.cc_cols.index_select(0, q))
+        out = net.q.forward_sparse(*self.q_bank.gather(rows), q)
+        return out.expand(-1, 2) if self._single_out else out.gather(1, self.cc_cols.index_select(0, q))
 
     def leaf_values(self, rows: torch.Tensor, p: torch.Tensor, net: Nets | None = None) -> torch.Tensor:
         """V(a, s) of primitive index ``p[b]`` at key row ``rows[b]``: shape (B,). Differentiable."""
         net = self.net if net is None else net
-        return net.leaf(self.leaf_bank.x.index_select(0, rows), p)[:, 0]
+        return net.leaf.forward_sparse(*self.leaf_bank.gather(rows), p)[:, 0]
 
     def evaluate(self, view: torch.Tensor, net: Nets | None = None, best: bool = False) -> dict[str, torch.Tensor]:
         """Batched MAXQ graph evaluation on views ``(B, W)`` (call under ``no_grad`` or
@@ -375,23 +583,19 @@ class NeuralValues:
         """
         net = self.net if net is None else net
         view = view.long()  # views are stored as int32
-        Q = self.Q
+        Q, dev = self.Q, self.device
         B = view.shape[0]
-        one = B == 1  # one state: no Q node appears twice
         kid, child, lrow = view[:, :Q], view[:, Q : 2 * Q], view[:, 2 * Q :]
         present = kid > 0
         # Only the (sample, Q node) pairs present in the views are evaluated.
         b, q = present.nonzero(as_tuple=True)
-        out = net.q(self.q_bank.x.index_select(0, kid.masked_select(present)), q, distinct=one)
-        CC = torch.zeros((B, Q, 2), dtype=self.dtype)
-        CC[b, q] = out.gather(1, self.cc_cols.index_select(0, q))
-        V = torch.zeros((B, self.N), dtype=self.dtype)
-        lpresent = lrow > 0
-        b, p = lpresent.nonzero(as_tuple=True)
-        rows = lrow.masked_select(lpresent)
-        V[b, self.prim_ids[p]] = net.leaf(self.leaf_bank.x.index_select(0, rows), p, distinct=one)[:, 0]
-        Vt = torch.zeros((B, self.N), dtype=self.dtype)
-        Best = torch.full((B, self.N), -1, dtype=torch.long) if best else None
+        CC = torch.zeros((B, Q, 2), dtype=self.dtype, device=dev)
+        CC[b, q] = self.q_values(kid[b, q], q, net)
+        V = torch.zeros((B, self.N), dtype=self.dtype, device=dev)
+        b, p = (lrow > 0).nonzero(as_tuple=True)
+        V[b, self.prim_ids[p]] = self.leaf_values(lrow[b, p], p, net)
+        Vt = torch.zeros((B, self.N), dtype=self.dtype, device=dev)
+        Best = torch.full((B, self.N), -1, dtype=torch.long, device=dev) if best else None
         for ids, flat, valid, n, k in self.levels:
             vch = V.gather(1, child.index_select(1, flat)).view(B, n, k)
             cc = CC.index_select(1, flat).view(B, n, k, 2)
@@ -408,11 +612,64 @@ class NeuralValues:
             out["best"] = Best
         return out
 
+    def _host_layers(self, version) -> tuple:
+        """The online networks' layers as numpy arrays (:meth:`StackedMLP.host_layers`): on the
+        CPU views made once; elsewhere copies, made again when ``version`` changes."""
+        if self._host is None or (self.device.type != "cpu" and version != self._host_version):
+            self._host = (self.net.q.host_layers(), self.net.leaf.host_layers())
+            self._host_version = version
+        return self._host
+
+    def _np_mlp(self, layers, bank: KeyBank, members: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        """Members ``members`` on key rows ``rows`` (numpy, as ``StackedMLP.forward_sparse``)."""
+        W0, b0 = layers[0]
+        flat = (members * W0.shape[1])[:, None] + bank.np_idx[rows]
+        h = np.einsum("nkh,nk->nh", W0.reshape(-1, W0.shape[2])[flat], bank.np_val[rows])
+        if b0 is not None:
+            h += b0[members]
+        act = _NP_ACTIVATIONS[self.activation]
+        for W, b in layers[1:]:
+            h = np.einsum("nh,nho->no", act(h), W[members])
+            if b is not None:
+                h += b[members]
+        return h
+
+    def evaluate_one(self, view: np.ndarray, version=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`evaluate` (``best=True``) for one view, in numpy over the online networks:
+        ``(V (N,), CC (Q, 2), best (N,))``. ``version``: the parameters' version (devices other
+        than the CPU copy the weights when it changes). Needs a :class:`StackedMLP`."""
+        qlayers, llayers = self._host_layers(version)
+        Q, dt = self.Q, self._np_dtype
+        kid, child, lrow = view[:Q], view[Q : 2 * Q], view[2 * Q :]
+        present = kid > 0
+        qs = np.flatnonzero(present)
+        CC = np.zeros((Q, 2), dtype=dt)
+        if len(qs):
+            out = self._np_mlp(qlayers, self.q_bank, qs, kid[qs])
+            CC[qs, 0] = out[:, 0]
+            CC[qs, 1] = out[np.arange(len(qs)), self._np_ct[qs]]
+        V = np.zeros(self.N, dtype=dt)
+        ps = np.flatnonzero(lrow)
+        if len(ps):
+            V[self._np_prims[ps]] = self._np_mlp(llayers, self.leaf_bank, ps, lrow[ps])[:, 0]
+        best = np.full(self.N, -1, dtype=np.int64)
+        for ids, flat, valid, n, k in self._np_levels:
+            vch = V[child[flat]].reshape(n, k)
+            cc = CC[flat].reshape(n, k, 2)
+            avail = present[flat].reshape(n, k) & valid
+            qt = np.where(avail, vch + cc[..., 1], -np.inf)
+            j = qt.argmax(1)
+            none = ~avail.any(1)
+            r = np.arange(n)
+            V[ids] = np.where(none, 0.0, vch[r, j] + cc[r, j, 0])
+            best[ids] = np.where(none, -1, j)
+        return V, CC, best
+
     # ------------------------------------------------------------------ reads (tabular interface)
     @torch.no_grad()
     def _q_read(self, node: int, slot: int, key: Hashable) -> torch.Tensor:
         q = self.qidx[(node, slot)]
-        return self.net.q(self.q_bank.lookup(q, key), torch.tensor([q]))[0]
+        return self.net.q.forward_sparse(*self.q_bank.lookup(q, key), torch.tensor([q], device=self.device))[0]
 
     def completion(self, node: int, slot: int, key: Hashable) -> float:
         """C(node, s, slot) at the Q node's (abstracted) key."""
@@ -426,7 +683,8 @@ class NeuralValues:
     def leaf(self, node: int, key: Hashable) -> float:
         """V(a, s) of primitive ``node`` at its key."""
         p = self.pidx[node]
-        return float(self.net.leaf(self.leaf_bank.lookup(p, key), torch.tensor([p]))[0, 0])
+        return float(self.net.leaf.forward_sparse(*self.leaf_bank.lookup(p, key),
+                                                  torch.tensor([p], device=self.device))[0, 0])
 
     # ------------------------------------------------------------------ counting
     def counts(self) -> dict[str, int]:
@@ -454,6 +712,7 @@ class NeuralValues:
                 tp.copy_(p)
             else:
                 tp.lerp_(p, tau)
+        self.target_version += 1
 
     # ------------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict:
@@ -473,3 +732,78 @@ class NeuralValues:
             self.target.load_state_dict(state["target"])
         self.q_bank.load_state_dict(state["q_keys"])
         self.leaf_bank.load_state_dict(state["leaf_keys"])
+        self.target_version += 1
+        self._host = None
+
+
+class TargetCache:
+    """``V(n, s')`` and ``Vt(n, s')`` of the views of a :class:`ViewTable` under the target
+    networks, for the SMDP targets of :class:`~deepmaxq.learners.maxq_loss.MaxQLoss`.
+
+    The target networks change only at a target update, so each view is evaluated once per
+    target update -- all views after an update, at the next read; between updates, those
+    interned since -- instead of every replay row at every step. Without target networks
+    (``values.target is values.net``, which change at every step) a read evaluates each
+    distinct view it is asked for, once."""
+
+    def __init__(self, values: NeuralValues, views: ViewTable, chunk: int = 4096):
+        self.values, self.views, self.chunk = values, views, int(chunk)
+        self.V = torch.zeros((0, values.N), dtype=values.dtype, device=values.device)
+        self.Vt = torch.zeros_like(self.V)
+        self.valid = 0  # views [0, valid) are evaluated under target_version
+        self.version = values.target_version
+
+    @torch.no_grad()
+    def refresh(self) -> None:
+        """Evaluate what is not evaluated under the current target networks."""
+        v = self.values
+        if self.version != v.target_version:
+            self.valid, self.version = 0, v.target_version
+        n = len(self.views)
+        if self.valid >= n:
+            return
+        if self.V.shape[0] < n:
+            cap = max(64, 1 << (n - 1).bit_length())
+            V = self.V.new_zeros((cap, v.N))
+            Vt = self.V.new_zeros((cap, v.N))
+            V[: self.valid], Vt[: self.valid] = self.V[: self.valid], self.Vt[: self.valid]
+            self.V, self.Vt = V, Vt
+        table = self.views.tensor()
+        for a in range(self.valid, n, self.chunk):
+            b = min(n, a + self.chunk)
+            ev = v.evaluate(table[a:b], v.target)
+            self.V[a:b], self.Vt[a:b] = ev["V"], ev["Vt"]
+        self.valid = n
+
+    @torch.no_grad()
+    def lookup(self, ids: torch.Tensor, node: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(V(node[b], view ids[b]), Vt(node[b], view ids[b]))`` under the target networks."""
+        v = self.values
+        if v.target is v.net:
+            uniq, inv = torch.unique(ids, return_inverse=True)
+            ev = v.evaluate(self.views.tensor().index_select(0, uniq), v.net)
+            flat = inv * v.N + node
+            return ev["V"].take(flat), ev["Vt"].take(flat)
+        self.refresh()
+        flat = ids * v.N + node
+        return self.V.take(flat), self.Vt.take(flat)
+
+    def compacted(self, keep: np.ndarray) -> None:
+        """The view table kept views ``keep`` (old ids, ascending), renumbered 0, 1, ...: keep
+        their evaluations."""
+        keep = torch.as_tensor(keep[keep < self.valid], device=self.V.device)
+        k = int(keep.numel())
+        self.V[:k], self.Vt[:k] = self.V[keep], self.Vt[keep]
+        self.valid = k
+
+    def state_dict(self) -> dict:
+        return {"V": self.V[: self.valid].clone(), "Vt": self.Vt[: self.valid].clone()}
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore the evaluations of a checkpoint (valid for the target networks loaded with it)."""
+        n = state["V"].shape[0]
+        cap = max(64, 1 << max(0, n - 1).bit_length())
+        self.V = torch.zeros((cap, self.values.N), dtype=self.values.dtype, device=self.values.device)
+        self.Vt = torch.zeros_like(self.V)
+        self.V[:n], self.Vt[:n] = state["V"].to(self.V.device), state["Vt"].to(self.V.device)
+        self.valid, self.version = n, self.values.target_version

@@ -79,9 +79,9 @@ class BoundedDict(dict):
     """A memo that empties itself when it reaches ``limit`` entries (reads stay plain
     ``dict`` reads; only a new entry pays the size check)."""
 
-    def __init__(self, limit: int = MEMO_LIMIT):
+    def __init__(self, limit: int | None = None):
         super().__init__()
-        self.limit = int(limit)
+        self.limit = int(MEMO_LIMIT if limit is None else limit)
 
     def __setitem__(self, key, value) -> None:
         if len(self) >= self.limit:

@@ -1,0 +1,286 @@
+"""The neural learner's fast paths compute what the plain ones do: numpy acting makes the
+torch graph evaluation's choices, the per-view target cache gives the per-row targets,
+the segmented replay buffer holds and draws what per-task buffers would; plus the device
+option, the learner's scoped thread setting, bounded memos and the benchmark's smoke run."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+
+from deepmaxq.envs.taxi.hierarchy import N_STATES, taxi_features, taxi_hierarchy
+from deepmaxq.errors import ConfigError
+from deepmaxq.learners import neural_maxq
+from deepmaxq.learners.maxq import EpsilonSchedule
+from deepmaxq.learners.neural_config import resolve_device
+from deepmaxq.learners.neural_maxq import BoundedDict, NeuralConfig, NeuralMaxQ, SegmentWriter, StratifiedSampler
+from deepmaxq.values.features import exact_one_hot
+from script_util import load_script
+from taxi_util import CORRIDOR_STATES, corridor_hierarchy, corridor_model, train_on_gym, train_on_model
+
+SMALL = dict(hidden=(16,), batch_size=16, learning_starts=50, target_every=25, buffer_size=5000)
+
+
+def taxi(seed=0, **cfg) -> NeuralMaxQ:
+    h = taxi_hierarchy()
+    return NeuralMaxQ(h, features=taxi_features(h), config=NeuralConfig(**{**SMALL, **cfg}), alpha=1.0, gamma=1.0,
+                      epsilon=EpsilonSchedule(1.0, 0.05, 100), rng=np.random.default_rng(seed), seed=seed)
+
+
+def corridor(**cfg) -> NeuralMaxQ:
+    h = corridor_hierarchy(pseudo=-10.0)
+    agent = NeuralMaxQ(h, features=exact_one_hot(h, range(CORRIDOR_STATES)), config=NeuralConfig(**{**SMALL, **cfg}),
+                       alpha=0.5, gamma=0.95, epsilon=EpsilonSchedule(1.0, 0.1, 100), rng=np.random.default_rng(0))
+    train_on_model(agent, corridor_model(slip=0.2), list(range(5)), 40, np.random.default_rng(1), cap=60)
+    return agent
+
+
+def all_views(agent, states) -> list[np.ndarray]:
+    root = agent.h.root
+    return [agent.backend._own_view(s, (), root, 0) for s in states if not agent.h.nodes[root].terminal(s)]
+
+
+# ============================================================================ acting
+
+
+@pytest.mark.parametrize("make", ["taxi", "corridor"])
+def test_numpy_acting_makes_the_torch_choices(make):
+    """evaluate_one (numpy, one view) vs evaluate (torch, batched): the same greedy child
+    at every composite of every state's view, the same values to float precision; trained
+    networks with a hidden layer (Taxi) and C~ != C (the corridor's pseudo-reward)."""
+    if make == "taxi":
+        agent = taxi(hidden=(64,))
+        train_on_gym(agent, 2000, seed=0)
+        states = range(N_STATES)
+    else:
+        agent = corridor(hidden=(8,))
+        states = range(CORRIDOR_STATES)
+    v = agent.values
+    views = all_views(agent, states)
+    assert len(views) > 5 and agent.grad_steps > 100
+    with torch.no_grad():
+        ev = v.evaluate(torch.from_numpy(np.stack(views)), best=True)
+    composites = [n.id for n in agent.h.composites]
+    for k, view in enumerate(views):
+        V, CC, best = v.evaluate_one(view)
+        assert best[composites].tolist() == ev["best"][k, composites].tolist()
+        np.testing.assert_allclose(V, ev["V"][k].numpy(), rtol=1e-5, atol=1e-5)
+        np.testing.assert_allclose(CC, ev["CC"][k].numpy(), rtol=1e-5, atol=1e-5)
+
+
+def test_greedy_policy_follows_the_parameters():
+    """The per-state evaluation cache is dropped at every parameter change: the greedy reads
+    after a gradient step are those of a fresh evaluation."""
+    agent = taxi()
+    train_on_gym(agent, 400, seed=1)
+    b = agent.backend
+    s = next(s for s in range(N_STATES) if not agent.h.nodes[agent.h.root].terminal(s))
+    before = b.evaluate(agent.h.root, s, 0, ())
+    with torch.no_grad():
+        for p in agent.values.net.parameters():
+            p.add_(0.5)
+    b.version += 1  # what every optimiser step does
+    after = b.evaluate(agent.h.root, s, 0, ())
+    V, _, _ = agent.values.evaluate_one(b._own_view(s, (), agent.h.root, 0))
+    assert after != before and after == pytest.approx(float(V[agent.h.root]))
+
+
+# ============================================================================ targets
+
+
+def per_row_targets(agent, q: TensorDict) -> tuple[torch.Tensor, torch.Tensor]:
+    """The targets of replay rows with each row's view evaluated on its own (the plain way)."""
+    b = agent.backend
+    rows = TensorDict({k: q[k] for k in ("start", "discount", "terminal", "pseudo_reward")}, batch_size=q.batch_size)
+    rows.set("next_view", torch.from_numpy(b.view_of(q["next_view_id"])))
+    b.loss.value_estimate(rows)
+    return rows["target_C"], rows["target_Ct"]
+
+
+@pytest.mark.parametrize("target_every", [25, 0])
+def test_target_cache_gives_the_per_row_targets(target_every):
+    """The cache (each distinct view once per target update; without target networks, once
+    per read) and evaluating every row's view give the same targets, before and after a
+    target update."""
+    agent = corridor(target_every=target_every)
+    b = agent.backend
+    rows = TensorDict({k: v for k, v in b.buffers[agent.h.by_name["Fetch"].id][:].items()}, batch_size=[])
+    n = len(b.buffers[agent.h.by_name["Fetch"].id])
+    q = TensorDict({k: rows[k] for k in ("start", "discount", "terminal", "pseudo_reward", "next_view_id")},
+                   batch_size=[n])
+    assert n > 20 and len(set(q["next_view_id"].tolist())) > 3
+    for _ in range(2):
+        want_c, want_ct = per_row_targets(agent, q)
+        got = b.loss.value_estimate(q.clone())
+        torch.testing.assert_close(got["target_C"], want_c, rtol=1e-6, atol=1e-6)
+        torch.testing.assert_close(got["target_Ct"], want_ct, rtol=1e-6, atol=1e-6)
+        with torch.no_grad():
+            for p in agent.values.net.parameters():
+                p.mul_(1.5).add_(0.1)
+        agent.values.update_target()  # the cache must follow (a no-op without target networks)
+
+
+def test_view_compaction_keeps_rows_and_targets(monkeypatch):
+    """Compacting the view table renumbers the views the buffer still holds and drops the
+    rest: every row decodes to the same view, and its target is unchanged."""
+    agent = taxi()
+    train_on_gym(agent, 1500, seed=2)
+    b = agent.backend
+    b.flush_replay()
+    nid = agent.h.by_name["Get"].id
+    before = b.buffers[nid][:]
+    views_before = b.view_of(before["next_view_id"])
+    q = TensorDict({k: before[k] for k in ("start", "discount", "terminal", "pseudo_reward", "next_view_id")},
+                   batch_size=before.batch_size)
+    y_before = b.loss.value_estimate(q.clone())["target_C"]
+    # drop most rows' views: overwrite every segment but Get's with copies of its first row
+    n_views = len(b.views)
+    for k, seg in enumerate(b.writer.count):
+        if k != b.segment[nid] and seg:
+            off = b.writer.offsets[k]
+            b._cols["next_view_id"][off : off + seg] = 0
+    b._compact_views()
+    assert len(b.views) < n_views
+    after = b.buffers[nid][:]
+    assert np.array_equal(b.view_of(after["next_view_id"]), views_before)
+    q.set("next_view_id", after["next_view_id"])
+    torch.testing.assert_close(b.loss.value_estimate(q.clone())["target_C"], y_before, rtol=0, atol=0)
+
+
+# ============================================================================ replay
+
+
+def test_segment_writer_rings_and_stratified_draws():
+    """Each segment is a ring of its own (a write larger than the ring keeps its last rows);
+    a draw takes the same number of rows from every non-empty segment, inside its filled part."""
+    w = SegmentWriter([4, 3, 5])
+    index, keep = w.place([0, 0, 2, 1, 1, 1, 1, 1])  # segment 1 (3 rows) gets 5: the last 3 stay
+    assert keep == [0, 1, 2, 5, 6, 7] and index == [0, 1, 7, 4 + 2, 4 + 0, 4 + 1]
+    assert w.count == [2, 3, 1] and w.cursor == [2, 2, 1]
+    sampler = StratifiedSampler(w, torch.Generator().manual_seed(0))
+    idx, _ = sampler.sample(None, 3 * 1000)
+    parts = idx.view(3, 1000)
+    assert set(parts[0].tolist()) == {0, 1} and set(parts[1].tolist()) == {4, 5, 6} and set(parts[2].tolist()) == {7}
+    with pytest.raises(RuntimeError, match="split"):
+        sampler.sample(None, 1000)
+
+
+def test_replay_batch_is_batch_size_rows_of_each_task_and_the_primitives(monkeypatch):
+    calls = []
+    agent = taxi()
+    real = agent.backend.loss.forward
+
+    def forward(td):
+        calls.append({k: td[k]["start"][:, 0].tolist() for k in td.keys()})
+        return real(td)
+
+    monkeypatch.setattr(agent.backend.loss, "forward", forward)
+    train_on_gym(agent, 300, seed=0)
+    v, bs = agent.values, agent.cfg.batch_size
+    last = calls[-1]
+    assert len(last["leaf"]) == bs
+    tasks = [v.qnodes[q][0] for q in last["q"]]
+    ready = [nid for nid, seg in agent.buffers.items() if len(seg)]
+    assert [tasks[k] for k in range(0, len(tasks), bs)] == ready  # segment order, batch_size each
+    assert all(tasks[k] == tasks[k - k % bs] for k in range(len(tasks)))
+
+
+# ============================================================================ device, threads, memos
+
+
+def test_device_auto_is_cpu_without_cuda_and_cuda_needs_one():
+    cfg = NeuralConfig(device="auto")
+    if torch.cuda.is_available():
+        assert resolve_device("auto") == "cuda"
+    else:
+        assert resolve_device("auto") == "cpu"
+        with pytest.raises(ConfigError, match="no CUDA device"):
+            taxi(device="cuda")
+    assert NeuralConfig().device == "cpu"
+    agent = taxi(device="auto")
+    assert agent.backend.device.type == resolve_device(cfg.device)
+    with pytest.raises(ConfigError, match="device"):
+        NeuralConfig(device="tpu").validate()
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+def test_taxi_config_on_cuda():
+    """configs/taxi_maxq_neural.yaml's learner with device=cuda: every tensor of the learner on
+    the GPU, training and greedy acting work, and a checkpoint resumes there."""
+    from deepmaxq.experiments.config import load_config
+    from deepmaxq.experiments.run import build_agent
+    from pathlib import Path
+
+    cfg = load_config(Path(__file__).resolve().parent.parent / "configs" / "taxi_maxq_neural.yaml", ["neural.device=cuda"])
+    agent = build_agent(cfg, np.random.default_rng(0))
+    train_on_gym(agent, 1200, seed=0)
+    b = agent.backend
+    assert agent.grad_steps > 500
+    assert all(p.is_cuda for p in agent.values.net.parameters()) and all(p.is_cuda for p in agent.values.target.parameters())
+    assert all(t.is_cuda for t in b._cols.values()) and b.targets.V.is_cuda and b.views.tensor().is_cuda
+    assert agent.values.q_bank.idx.is_cuda
+    state = agent.state_dict()
+    other = build_agent(cfg, np.random.default_rng(1))
+    other.load_state_dict(state)
+    agent.training = other.training = False
+    for s in range(0, N_STATES, 11):
+        agent.reset(), other.reset()
+        assert agent.act(s) == other.act(s)
+
+
+def test_building_and_training_leave_the_process_threads_alone(monkeypatch):
+    """num_threads applies inside the learner's own torch work, not to the process."""
+    before = torch.get_num_threads()
+    want = 2 if before != 2 else 1
+    torch.set_num_threads(want)
+    try:
+        agent = taxi(num_threads=3)
+        assert torch.get_num_threads() == want
+        seen = []
+        real = agent.backend.optimizer.step
+        monkeypatch.setattr(agent.backend.optimizer, "step", lambda *a, **k: (seen.append(torch.get_num_threads()), real())[1])
+        train_on_gym(agent, 120, seed=0)
+        assert seen and set(seen) == {3} and torch.get_num_threads() == want
+    finally:
+        torch.set_num_threads(before)
+
+
+def test_memos_are_bounded(monkeypatch):
+    d = BoundedDict(3)
+    for k in range(7):
+        d[k] = k
+    assert len(d) <= 3 and d[6] == 6
+    monkeypatch.setattr(neural_maxq, "MEMO_LIMIT", 50)
+    agent = taxi()
+    assert all(isinstance(c, BoundedDict) for c in agent.keys._cache)
+    train_on_gym(agent, 600, seed=0)
+    b = agent.backend
+    for memo in (b._views, b._view_ids, *agent.keys._cache):
+        assert len(memo) <= 50
+
+
+def test_updates_per_s_counts_optimiser_updates():
+    agent = taxi()
+    train_on_gym(agent, 300, seed=0)
+    b = agent.backend
+    assert b.updates == b.grad_steps == 300 - SMALL["learning_starts"] + 1
+    m = agent.metrics()
+    assert m["charts/updates_per_s"] == pytest.approx(b.updates / b.train_time)
+    h = corridor_hierarchy(pseudo=-10.0)
+    online = NeuralMaxQ(h, features=exact_one_hot(h, range(CORRIDOR_STATES)),
+                        config=NeuralConfig(replay=False, target_every=0, hidden=()), alpha=0.5,
+                        epsilon=EpsilonSchedule(1.0, 0.1, 100), rng=np.random.default_rng(0))
+    steps = train_on_model(online, corridor_model(slip=0.2), list(range(5)), 5, np.random.default_rng(1), cap=60)
+    assert online.backend.updates >= steps and online.metrics()["charts/updates_per_s"] > 0  # online updates count
+
+
+# ============================================================================ benchmark
+
+
+def test_bench_neural_quick_runs(capsys):
+    load_script("bench_neural").main(["--quick"])
+    out = capsys.readouterr().out
+    for line in ("deepmaxq neural MAXQ", "plain DQN", "TorchRL DQN", "replay I/O per env step"):
+        assert line in out

@@ -68,6 +68,10 @@ def test_numpy_acting_makes_the_torch_choices(make):
         assert best[composites].tolist() == ev["best"][k, composites].tolist()
         np.testing.assert_allclose(V, ev["V"][k].numpy(), rtol=1e-5, atol=1e-5)
         np.testing.assert_allclose(CC, ev["CC"][k].numpy(), rtol=1e-5, atol=1e-5)
+        for nid in composites:  # the subgraph a task reaches, evaluated alone: the same choice and values
+            Vn, _, bn = v.evaluate_one(view, node=nid)
+            sub = sorted(v.reach(nid))
+            assert bn[sub].tolist() == best[sub].tolist() and np.array_equal(Vn[sub], V[sub])
 
 
 def test_greedy_policy_follows_the_parameters():
@@ -284,3 +288,30 @@ def test_bench_neural_quick_runs(capsys):
     out = capsys.readouterr().out
     for line in ("deepmaxq neural MAXQ", "plain DQN", "TorchRL DQN", "replay I/O per env step"):
         assert line in out
+
+
+@pytest.mark.slow
+def test_compiled_loss_matches_eager():
+    """neural.compile: the compiled differentiable part gives the eager losses and gradients."""
+    agent = taxi()
+    train_on_gym(agent, 300, seed=0)
+    b = agent.backend
+    eager = b.loss
+    compiled = NeuralMaxQ(agent.h, features=taxi_features(agent.h), config=NeuralConfig(**{**SMALL, "compile": True}),
+                          alpha=1.0).backend.loss
+    compiled.values = eager.values  # the same networks and banks
+    compiled.targets = eager.targets
+    idx, _ = b.replay.sampler.sample(None, 16 * len(b.replay.sampler.ready()))
+    nq = len(idx) - 16
+    cols = b._cols
+    q = TensorDict({k: cols[k][idx[:nq]] for k in ("start", "discount", "terminal", "pseudo_reward", "next_view_id")},
+                   batch_size=[nq])
+    lf = TensorDict({k: cols[k][idx[nq:]] for k in ("start", "reward")}, batch_size=[16])
+    grads = []
+    for loss in (eager, compiled):
+        out = loss(TensorDict(q=q.clone(), leaf=lf.clone(), batch_size=[]))
+        agent.values.net.zero_grad(set_to_none=True)
+        (out["loss_C"] + out["loss_Ct"] + out["loss_V"]).backward()
+        grads.append([p.grad.clone() for p in agent.values.net.parameters()])
+    for ge, gc in zip(*grads):
+        torch.testing.assert_close(gc, ge, rtol=1e-5, atol=1e-6)

@@ -88,10 +88,12 @@ class MaxQLoss(LossModule):
             V1 = ev["V"].gather(1, node.unsqueeze(1)).squeeze(1)
             Vt1 = ev["Vt"].gather(1, node.unsqueeze(1)).squeeze(1)
         else:
-            V1, Vt1 = self.targets.lookup(q["next_view_id"], node)
+            V1, Vt1 = self.targets.lookup(q["next_view_id"], node, tilde=bool(v.pseudo))
         g, term = q["discount"], q["terminal"]
-        q.set("target_C", g * torch.where(term, torch.zeros_like(V1), V1))
-        q.set("target_Ct", g * torch.where(term, q["pseudo_reward"], Vt1))
+        y = g * V1.masked_fill(term, 0.0)
+        q.set("target_C", y)
+        # without a pseudo-reward anywhere C~ is C, Vt1 is V1 and R~ is 0: y~ is y
+        q.set("target_Ct", g * torch.where(term, q["pseudo_reward"], Vt1) if v.pseudo else y)
         return q
 
     def _core(self, q_idx, q_val, qn, y, yt, weight, l_idx, l_val, lp, reward):
@@ -120,7 +122,7 @@ class MaxQLoss(LossModule):
 
     def compile_core(self, **kwargs) -> None:
         """Run the differentiable part through ``torch.compile`` (``kwargs`` are its options)."""
-        self._core_fn = torch.compile(self._core, **kwargs)
+        self._core_fn = torch.compile(self._core, **({"dynamic": False} | kwargs))
 
     def forward(self, td: TensorDictBase) -> TensorDict:
         """The losses of a batch (see the class docstring)."""

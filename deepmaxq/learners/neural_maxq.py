@@ -257,6 +257,7 @@ class NeuralBackend(ValueBackend):
             self.optimizer = torch.optim.Adam(params, lr=lr, fused=True)
         # ---- replay: one buffer, a segment per composite task and one for the primitives
         self.segment = {n.id: k for k, n in enumerate(hierarchy.composites)}
+        self._segment_task = list(self.segment)  # segment -> task node id
         self.leaf_segment = len(self.segment)
         if self.device.type == "cpu":
             self.sample_generator = self.generator
@@ -400,24 +401,27 @@ class NeuralBackend(ValueBackend):
         return np.stack([self.views.view(int(i)) for i in np.asarray(ids).reshape(-1)])
 
     def _evaluation(self, s, ctx: tuple, nid: int, depth: int):
-        """(view, (V, C, best)) for one state under the online networks, cached until the
-        parameters change."""
+        """(view, (V, C, best)) of the subgraph ``nid`` reaches in one state, under the online
+        networks; cached per state until the parameters change (an evaluation for a task
+        serves every task below it: a descent from the root evaluates once)."""
         if self._ev_version != self.version:
             self._ev_cache.clear()
             self._ev_version = self.version
         view, covered = self._view(s, ctx, nid, depth)
         hit = self._ev_cache.get((s, ctx))
-        if hit is not None and hit[0] == len(covered):
-            return view, hit[1]
+        if hit is not None and hit[0] == len(covered) and nid in hit[1]:
+            return view, hit[2]
         if self._host_eval:
-            V, CC, best = self.values.evaluate_one(view, self.version)
+            V, CC, best = self.values.evaluate_one(view, self.version, nid)
+            done = self.values.reach(nid)
         else:
             with self._threads(), torch.inference_mode():
                 ev = self.values.evaluate(torch.from_numpy(view).unsqueeze(0).to(self.device), best=True)
                 V, CC, best = (ev[k][0].cpu().numpy() for k in ("V", "CC", "best"))
+            done = self.values.reach(self.h.root)
         ev = (V, CC[:, 0], best)
         if self.cache_keys:
-            self._ev_cache[(s, ctx)] = (len(covered), ev)
+            self._ev_cache[(s, ctx)] = (len(covered), done, ev)
         return view, ev
 
     # ================================================================= greedy reads
@@ -623,7 +627,7 @@ class NeuralBackend(ValueBackend):
             if leaf:
                 lf = TensorDict({"start": start[nq:], "reward": cols["reward"].index_select(0, index[nq:])},
                                 batch_size=[bs])
-            nids = [self.h.composites[k].id for k in tasks]
+            nids = [self._segment_task[k] for k in tasks]
             if self.cfg.batched:
                 parts = {}
                 if q is not None:

@@ -554,6 +554,24 @@ class NeuralValues:
                                 torch.from_numpy(qtab.reshape(-1)).to(dev), torch.from_numpy(valid).to(dev),
                                 len(ids), k))
             self._np_levels.append((np.asarray(ids, dtype=np.int64), qtab.reshape(-1), valid, len(ids), k))
+        # per composite: the Q nodes, primitives and level rows of the subgraph it reaches
+        # (evaluate_one(view, node) evaluates that subgraph only)
+        self._np_reach = {}
+        for node in h.composites:
+            reach, todo = set(), [node.id]
+            while todo:
+                n = todo.pop()
+                if n not in reach:
+                    reach.add(n)
+                    todo.extend(c for sl in h.nodes[n].slots for c in h.slot_nodes(sl))
+            qmask = np.array([qs[0] in reach for qs in self.qnodes], dtype=bool)
+            pmask = np.array([p in reach for p in self.prims], dtype=bool)
+            levels = []
+            for ids, flat, valid, n, k in self._np_levels:
+                rows = np.flatnonzero(np.isin(ids, list(reach)))
+                if len(rows):
+                    levels.append((ids[rows], flat.reshape(n, k)[rows].reshape(-1), valid[rows], len(rows), k))
+            self._np_reach[node.id] = (qmask, pmask, levels, frozenset(c for c in reach if not h.nodes[c].primitive))
 
     # ------------------------------------------------------------------ evaluation
     def q_values(self, rows: torch.Tensor, q: torch.Tensor, net: Nets | None = None) -> torch.Tensor:
@@ -634,26 +652,32 @@ class NeuralValues:
                 h += b[members]
         return h
 
-    def evaluate_one(self, view: np.ndarray, version=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def evaluate_one(self, view: np.ndarray, version=None, node: int | None = None
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """:meth:`evaluate` (``best=True``) for one view, in numpy over the online networks:
-        ``(V (N,), CC (Q, 2), best (N,))``. ``version``: the parameters' version (devices other
-        than the CPU copy the weights when it changes). Needs a :class:`StackedMLP`."""
+        ``(V (N,), CC (Q, 2), best (N,))``. ``node``: evaluate only the subgraph composite
+        ``node`` reaches (the rest is left 0 / -1): what its greedy choice reads.
+        ``version``: the parameters' version (devices other than the CPU copy the weights
+        when it changes). Needs a :class:`StackedMLP`."""
         qlayers, llayers = self._host_layers(version)
         Q, dt = self.Q, self._np_dtype
         kid, child, lrow = view[:Q], view[Q : 2 * Q], view[2 * Q :]
         present = kid > 0
-        qs = np.flatnonzero(present)
+        if node is None:
+            levels, qs, ps = self._np_levels, np.flatnonzero(present), np.flatnonzero(lrow)
+        else:
+            qmask, pmask, levels, _ = self._np_reach[node]
+            qs, ps = np.flatnonzero(present & qmask), np.flatnonzero((lrow > 0) & pmask)
         CC = np.zeros((Q, 2), dtype=dt)
         if len(qs):
             out = self._np_mlp(qlayers, self.q_bank, qs, kid[qs])
             CC[qs, 0] = out[:, 0]
             CC[qs, 1] = out[np.arange(len(qs)), self._np_ct[qs]]
         V = np.zeros(self.N, dtype=dt)
-        ps = np.flatnonzero(lrow)
         if len(ps):
             V[self._np_prims[ps]] = self._np_mlp(llayers, self.leaf_bank, ps, lrow[ps])[:, 0]
         best = np.full(self.N, -1, dtype=np.int64)
-        for ids, flat, valid, n, k in self._np_levels:
+        for ids, flat, valid, n, k in levels:
             vch = V[child[flat]].reshape(n, k)
             cc = CC[flat].reshape(n, k, 2)
             avail = present[flat].reshape(n, k) & valid
@@ -664,6 +688,10 @@ class NeuralValues:
             V[ids] = np.where(none, 0.0, vch[r, j] + cc[r, j, 0])
             best[ids] = np.where(none, -1, j)
         return V, CC, best
+
+    def reach(self, node: int) -> frozenset:
+        """The composites of the subgraph composite ``node`` reaches (itself included)."""
+        return self._np_reach[node][3]
 
     # ------------------------------------------------------------------ reads (tabular interface)
     @torch.no_grad()
@@ -776,17 +804,19 @@ class TargetCache:
         self.valid = n
 
     @torch.no_grad()
-    def lookup(self, ids: torch.Tensor, node: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(V(node[b], view ids[b]), Vt(node[b], view ids[b]))`` under the target networks."""
+    def lookup(self, ids: torch.Tensor, node: torch.Tensor, tilde: bool = True
+               ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """``(V(node[b], view ids[b]), Vt(node[b], view ids[b]))`` under the target networks
+        (``Vt`` None unless ``tilde``)."""
         v = self.values
         if v.target is v.net:
             uniq, inv = torch.unique(ids, return_inverse=True)
             ev = v.evaluate(self.views.tensor().index_select(0, uniq), v.net)
             flat = inv * v.N + node
-            return ev["V"].take(flat), ev["Vt"].take(flat)
+            return ev["V"].take(flat), ev["Vt"].take(flat) if tilde else None
         self.refresh()
         flat = ids * v.N + node
-        return self.V.take(flat), self.Vt.take(flat)
+        return self.V.take(flat), self.Vt.take(flat) if tilde else None
 
     def compacted(self, keep: np.ndarray) -> None:
         """The view table kept views ``keep`` (old ids, ascending), renumbered 0, 1, ...: keep

@@ -551,8 +551,8 @@ class NeuralValues:
                     valid[r, s.index] = True
             dev = self.device
             self.levels.append((torch.tensor(ids, dtype=torch.long, device=dev),
-                                torch.from_numpy(qtab.reshape(-1)).to(dev), torch.from_numpy(valid).to(dev),
-                                len(ids), k))
+                                torch.from_numpy(qtab.reshape(-1)).to(dev),
+                                torch.from_numpy(valid.reshape(-1, 1)).to(dev), len(ids), k))
             self._np_levels.append((np.asarray(ids, dtype=np.int64), qtab.reshape(-1), valid, len(ids), k))
         # per composite: the Q nodes, primitives and level rows of the subgraph it reaches
         # (evaluate_one(view, node) evaluates that subgraph only)
@@ -592,7 +592,7 @@ class NeuralValues:
         Returns ``V`` (B, N): ``V(n, s)`` for every node n reached in the view (0 elsewhere,
         and 0 for a composite with no child available, as in the tabular learner);
         ``Vt`` (B, N): ``max_j [V(j,s) + C~(n,s,j)]`` for composites (the value driving n's
-        own policy); ``CC`` (B, Q, 2): every Q node's ``[C, C~]``; with ``best``, also
+        own policy); with ``best``, also ``CC`` (B, Q, 2): every Q node's ``[C, C~]``, and
         ``best`` (B, N): the greedy slot of each composite (-1 if none).
 
         Level by level, children first: ``j* = argmax_j [V(j,s) + C~(n,s,j)]`` over the
@@ -600,34 +600,39 @@ class NeuralValues:
         ``V(n,s) = V(j*,s) + C(n,s,j*)``.
         """
         net = self.net if net is None else net
-        view = view.long()  # views are stored as int32
-        Q, dev = self.Q, self.device
+        Q, N, dev, dt = self.Q, self.N, self.device, self.dtype
         B = view.shape[0]
-        kid, child, lrow = view[:, :Q], view[:, Q : 2 * Q], view[:, 2 * Q :]
+        viewT = view.t().long()  # (W, B): one row per Q node / primitive, gathered whole below
+        kid, child, lrow = viewT[:Q], viewT[Q : 2 * Q], viewT[2 * Q :]
         present = kid > 0
-        # Only the (sample, Q node) pairs present in the views are evaluated.
-        b, q = present.nonzero(as_tuple=True)
-        CC = torch.zeros((B, Q, 2), dtype=self.dtype, device=dev)
-        CC[b, q] = self.q_values(kid[b, q], q, net)
-        V = torch.zeros((B, self.N), dtype=self.dtype, device=dev)
-        b, p = (lrow > 0).nonzero(as_tuple=True)
-        V[b, self.prim_ids[p]] = self.leaf_values(lrow[b, p], p, net)
-        Vt = torch.zeros((B, self.N), dtype=self.dtype, device=dev)
-        Best = torch.full((B, self.N), -1, dtype=torch.long, device=dev) if best else None
+        # Only the (Q node, sample) pairs present in the views are evaluated.
+        q, b = present.nonzero(as_tuple=True)
+        cc = self.q_values(kid[q, b], q, net)
+        C = torch.zeros((Q, B), dtype=dt, device=dev).index_put_((q, b), cc[:, 0])
+        Ct = torch.zeros((Q, B), dtype=dt, device=dev).index_put_((q, b), cc[:, 1]) if self.pseudo else C
+        V = torch.zeros((N, B), dtype=dt, device=dev)
+        p, b = (lrow > 0).nonzero(as_tuple=True)
+        V.index_put_((self.prim_ids[p], b), self.leaf_values(lrow[p, b], p, net))
+        Vt = V.clone() if self.pseudo else V
+        Best = torch.full((N, B), -1, dtype=torch.long, device=dev) if best else None
         for ids, flat, valid, n, k in self.levels:
-            vch = V.gather(1, child.index_select(1, flat)).view(B, n, k)
-            cc = CC.index_select(1, flat).view(B, n, k, 2)
-            avail = present.index_select(1, flat).view(B, n, k) & valid
-            none = ~avail.any(2)
-            qt = (vch + cc[..., 1]).masked_fill(~avail, -math.inf)
-            j = qt.argmax(2, keepdim=True)  # first max
-            V[:, ids] = (vch + cc[..., 0]).gather(2, j).squeeze(2).masked_fill(none, 0.0)
-            Vt[:, ids] = qt.gather(2, j).squeeze(2).masked_fill(none, 0.0)
+            vch = V.gather(0, child.index_select(0, flat))  # (n k, B): V of each slot's child
+            off = ~(present.index_select(0, flat) & valid)
+            qt = (vch + Ct.index_select(0, flat)).masked_fill_(off, -math.inf).view(n, k, B)
+            vt, j = qt.max(1)  # the first maximum (ties: the lowest slot, as the tabular _greedy)
+            none = vt == -math.inf  # no child available: V = 0, as in the tabular learner
+            if self.pseudo:
+                v = (vch + C.index_select(0, flat)).view(n, k, B).gather(1, j.unsqueeze(1)).squeeze(1)
+                Vt.index_copy_(0, ids, vt.masked_fill(none, 0.0))
+                V.index_copy_(0, ids, v.masked_fill(none, 0.0))
+            else:
+                V.index_copy_(0, ids, vt.masked_fill_(none, 0.0))
             if best:
-                Best[:, ids] = j.squeeze(2).masked_fill(none, -1)
-        out = {"V": V, "Vt": Vt, "CC": CC}
+                Best.index_copy_(0, ids, j.masked_fill_(none, -1))
+        out = {"V": V.t(), "Vt": Vt.t()}
         if best:
-            out["best"] = Best
+            out["CC"] = torch.stack([C.t(), Ct.t()], dim=2)
+            out["best"] = Best.t()
         return out
 
     def _host_layers(self, version) -> tuple:

@@ -9,7 +9,8 @@
 same width and batch run in this one process, in interleaved windows (each loop runs
 ``--window`` env steps in turn, ``--rounds`` times), timed in process CPU time
 (``time.process_time``: other load on the machine does not leak in); the table gives the
-median env steps/s over the windows and each loop's ratio to the plain DQN's:
+median env steps/s over the windows and each loop's ratio to the plain DQN's (the median over the
+rounds of the ratio within a round, robust to load that drifts between rounds):
 
 - ``deepmaxq neural MAXQ``: ``NeuralMaxQ`` with the default ``NeuralConfig`` (MLPs of 64
   hidden units, batch 64 from every task's segment, targets every 100 steps), the
@@ -277,15 +278,16 @@ def taxi(args) -> None:
     rates = interleaved(loops, args.rounds, args.window)
     io = [ReplayIO(maxq.agent, plain=False), ReplayIO(maxq.agent, plain=True)]
     io_rates = interleaved(io, args.rounds, args.window)
-    base = statistics.median(rates[PlainDQN.name])
     print(f"Taxi-v4, one gradient step per env step, hidden {HIDDEN}, batch {BATCH}, 1 torch thread; "
           f"{args.rounds} interleaved windows of {args.window} env steps, process CPU time, medians "
           f"(min-max); {os.cpu_count()} CPUs, torch {torch.__version__}\n")
-    print("| loop | env steps / CPU s | vs plain DQN |")
+    print("| loop | env steps / CPU s | vs plain DQN (paired by round) |")
     print("|---|---|---|")
     for name, r in rates.items():
         med = statistics.median(r)
-        print(f"| {name} | {med:,.0f} ({min(r):,.0f}-{max(r):,.0f}) | {med / base:.2f}x |")
+        paired = [x / y for x, y in zip(r, rates[PlainDQN.name])]
+        print(f"| {name} | {med:,.0f} ({min(r):,.0f}-{max(r):,.0f}) | {statistics.median(paired):.2f}x "
+              f"({min(paired):.2f}-{max(paired):.2f}) |")
     t_rl, t_plain = (1e6 / statistics.median(io_rates[lp.name]) for lp in io)
     print(f"\nreplay I/O per env step ({io[0].n} rows sampled, 3 written): TorchRL buffer {t_rl:.0f} us, "
           f"plain tensors {t_plain:.0f} us ({t_rl / t_plain:.1f}x)")

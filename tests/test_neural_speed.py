@@ -315,3 +315,29 @@ def test_compiled_loss_matches_eager():
         grads.append([p.grad.clone() for p in agent.values.net.parameters()])
     for ge, gc in zip(*grads):
         torch.testing.assert_close(gc, ge, rtol=1e-5, atol=1e-6)
+
+
+def test_lean_adam_is_fused_adam():
+    """LeanAdam's own step is torch's fused Adam step: the same parameters, bit for bit,
+    through steps with and without gradients, a learning-rate change and a reload."""
+    from deepmaxq.learners.neural_maxq import LeanAdam
+
+    g = torch.Generator().manual_seed(0)
+    init = [torch.randn(5, 3, generator=g), torch.randn(4, generator=g)]
+    a = [torch.nn.Parameter(t.clone()) for t in init]
+    b = [torch.nn.Parameter(t.clone()) for t in init]
+    ref, lean = torch.optim.Adam(a, lr=0.01, fused=True), LeanAdam(b, lr=0.01)
+    for k in range(12):
+        grads = [torch.randn(t.shape, generator=g) for t in init]
+        for ps in (a, b):
+            for p, gr in zip(ps, grads):
+                p.grad = None if (k == 0 and p is ps[1]) else gr.clone()
+        if k == 5:
+            for opt in (ref, lean):
+                opt.param_groups[0]["lr"] = 0.003
+        if k == 8:
+            lean.load_state_dict(lean.state_dict())
+        ref.step(), lean.step()
+        for p, q in zip(a, b):
+            assert torch.equal(p, q), k
+    assert lean._fast is not None

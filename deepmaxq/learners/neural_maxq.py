@@ -192,6 +192,50 @@ class StratifiedSampler(Sampler):
         return
 
 
+class LeanAdam(torch.optim.Adam):
+    """``torch.optim.Adam(fused=True)`` whose :meth:`step`, once every parameter has its
+    state and a gradient, calls the fused kernel itself: the same update (the same kernel on
+    the same tensors), without the general optimiser's per-step Python, which is most of
+    the time of a step on networks this small. Anything else goes through ``Adam.step``."""
+
+    def __init__(self, params, **kwargs):
+        super().__init__(params, **{**kwargs, "fused": True})
+        self._fast = None  # (params, exp_avgs, exp_avg_sqs, steps) once the state exists
+
+    def _prepare(self):
+        group = self.param_groups[0]
+        if len(self.param_groups) != 1 or group["amsgrad"] or group["maximize"] or group["decoupled_weight_decay"]:
+            return None
+        params = group["params"]
+        if not all(p in self.state and "exp_avg" in self.state[p] for p in params):
+            return None
+        st = [self.state[p] for p in params]
+        return params, [x["exp_avg"] for x in st], [x["exp_avg_sq"] for x in st], [x["step"] for x in st]
+
+    @torch.no_grad()
+    def step(self, closure=None):
+        """One Adam update (see the class docstring)."""
+        fast = self._fast
+        if closure is None and fast is not None:
+            params, exp_avgs, exp_avg_sqs, steps = fast
+            grads = [p.grad for p in params]
+            if all(g is not None for g in grads):
+                group = self.param_groups[0]
+                beta1, beta2 = group["betas"]
+                torch._foreach_add_(steps, 1)
+                torch._fused_adam_(params, grads, exp_avgs, exp_avg_sqs, [], steps, amsgrad=False, lr=group["lr"],
+                                   beta1=beta1, beta2=beta2, weight_decay=group["weight_decay"], eps=group["eps"],
+                                   maximize=False)
+                return None
+        out = super().step(closure)
+        self._fast = self._prepare()
+        return out
+
+    def load_state_dict(self, state_dict) -> None:
+        super().load_state_dict(state_dict)
+        self._fast = None
+
+
 class Segment:
     """One task's (or the primitives') rows of the learner's replay buffer: ``len`` and
     ``[index]`` over them, oldest first until the ring wraps (then in storage order)."""
@@ -254,7 +298,8 @@ class NeuralBackend(ValueBackend):
         if cfg.optimizer == "sgd":
             self.optimizer = torch.optim.SGD(params, lr=lr)
         else:  # the fused kernel is ~3x faster than the per-tensor loop on CPU
-            self.optimizer = torch.optim.Adam(params, lr=lr, fused=True)
+            self.optimizer = LeanAdam(params, lr=lr)
+        self._params = params
         # ---- replay: one buffer, a segment per composite task and one for the primitives
         self.segment = {n.id: k for k, n in enumerate(hierarchy.composites)}
         self._segment_task = list(self.segment)  # segment -> task node id
@@ -568,7 +613,8 @@ class NeuralBackend(ValueBackend):
         t0 = time.perf_counter()
         with self._threads():
             out = self.loss(td)
-            self.optimizer.zero_grad(set_to_none=True)
+            for p in self._params:
+                p.grad = None
             (out["loss_C"] + out["loss_Ct"] + out["loss_V"]).backward()
             if self.cfg.max_grad_norm is not None:
                 self.values.net.q.clip_grad_norm_(self.cfg.max_grad_norm)

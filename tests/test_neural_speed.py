@@ -74,6 +74,19 @@ def test_numpy_acting_makes_the_torch_choices(make):
             assert bn[sub].tolist() == best[sub].tolist() and np.array_equal(Vn[sub], V[sub])
 
 
+def test_pad_rows_stay_zero_and_one_hot_banks_carry_no_values():
+    """Unused sparse slots point at each member's pad row of W_0, which no step moves; a
+    one-hot key bank gathers no values (the first layer is a plain sum of weight rows)."""
+    agent = taxi(hidden=(16,))
+    train_on_gym(agent, 400, seed=0)
+    v = agent.values
+    assert v.q_bank.binary and v.q_bank.gather(torch.tensor([1, 2]))[1] is None
+    assert (v.q_bank.np_idx[1 : len(v.q_bank)] == v.net.q.in_dim).any()  # 1-component keys pad a slot
+    for ens in (v.net.q, v.net.leaf):
+        assert ens.weights[0][:, ens.in_dim].abs().sum() == 0
+        assert agent.backend.optimizer.state[ens.weights[0]]["exp_avg"][:, ens.in_dim].abs().sum() == 0
+
+
 def test_greedy_policy_follows_the_parameters():
     """The per-state evaluation cache is dropped at every parameter change: the greedy reads
     after a gradient step are those of a fresh evaluation."""

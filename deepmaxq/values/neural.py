@@ -143,13 +143,25 @@ class HostTable:
         return self._t
 
 
+class _PadGrad:
+    """After each backward: drop the gradient of the pad rows ``W_0[:, pad]`` (they stay 0)."""
+
+    def __init__(self, pad: int):
+        self.pad = pad
+
+    def __call__(self, p: torch.Tensor) -> None:
+        p.grad[:, self.pad].zero_()
+
+
 class StackedMLP(nn.Module):
     """``M`` independent MLPs as stacked parameters ``W_l: (M, in_l, out_l)``.
 
     Member m reads the first ``in_dims[m]`` input columns (its other input rows of ``W_0``
-    stay zero) and writes the first ``out_dims[m]`` outputs. :meth:`forward_sparse`
-    evaluates member ``m[b]`` on the sparse input of row ``b``; :meth:`forward` on a dense
-    one (same numbers).
+    stay zero) and writes the first ``out_dims[m]`` outputs. ``W_0`` has one more row per
+    member, ``W_0[m, in_dim]``, the *pad* row an unused sparse slot points at: always zero
+    (its gradient is dropped), so a one-hot input's slots need no value to multiply by.
+    :meth:`forward_sparse` evaluates member ``m[b]`` on the sparse input of row ``b``;
+    :meth:`forward` on a dense one (same numbers).
     """
 
     def __init__(self, in_dims: Sequence[int], out_dims: Sequence[int], hidden: Sequence[int], *,
@@ -160,7 +172,7 @@ class StackedMLP(nn.Module):
         self.in_dims, self.out_dims = list(in_dims), list(out_dims)
         self.activation = activation
         self.act = _ACTIVATIONS[activation]
-        sizes = [self.in_dim, *hidden, self.out_dim]
+        sizes = [self.in_dim + 1, *hidden, self.out_dim]  # + the pad row of W_0
         Ws = [torch.zeros((self.M, a, b), dtype=dtype) for a, b in zip(sizes[:-1], sizes[1:])]
         Bs = [torch.zeros((self.M, b), dtype=dtype) for b in sizes[1:]] if bias else None
         for m, (d, o) in enumerate(zip(in_dims, out_dims)):
@@ -170,10 +182,12 @@ class StackedMLP(nn.Module):
                     Bs[li][m, : B.shape[0]] = B
         self.weights = nn.ParameterList([nn.Parameter(W) for W in Ws])
         self.biases = nn.ParameterList([nn.Parameter(B) for B in Bs]) if bias else None
+        self.weights[0].register_post_accumulate_grad_hook(_PadGrad(self.in_dim))
 
-    def forward_sparse(self, idx: torch.Tensor, val: torch.Tensor, m: torch.Tensor) -> torch.Tensor:
+    def forward_sparse(self, idx: torch.Tensor, val: torch.Tensor | None, m: torch.Tensor) -> torch.Tensor:
         """Member ``m[b]`` on the input with value ``val[b, j]`` at column ``idx[b, j]``
-        (``idx, val: (B, nnz)``, unused slots with value 0): ``(B, out)``.
+        (``idx, val: (B, nnz)``, unused slots at the pad column ``in_dim``; ``val`` None: every
+        value 1, a one-hot input): ``(B, out)``.
 
         Layer 0 gathers the weight rows of the active inputs and sums them, weighted by their
         values (the one-hot matmul without the zeros); each later layer multiplies each row by
@@ -181,8 +195,9 @@ class StackedMLP(nn.Module):
         batched matmul otherwise). Static shapes throughout: no grouping by member."""
         W0 = self.weights[0]
         B, K = idx.shape
-        flat = ((m * self.in_dim).unsqueeze(1) + idx).view(-1)
-        h = (W0.view(-1, W0.shape[2]).index_select(0, flat).view(B, K, W0.shape[2]) * val.unsqueeze(2)).sum(1)
+        flat = ((m * W0.shape[1]).unsqueeze(1) + idx).view(-1)
+        rows = W0.view(-1, W0.shape[2]).index_select(0, flat).view(B, K, W0.shape[2])
+        h = (rows if val is None else rows * val.unsqueeze(2)).sum(1)
         if self.biases is not None:
             h = h + self.biases[0].index_select(0, m)
         for li in range(1, len(self.weights)):
@@ -198,7 +213,8 @@ class StackedMLP(nn.Module):
         h = x.unsqueeze(1)
         n = len(self.weights)
         for li in range(n):
-            h = torch.bmm(h, self.weights[li].index_select(0, m))
+            W = self.weights[li] if li else self.weights[0][:, : self.in_dim]
+            h = torch.bmm(h, W.index_select(0, m))
             if self.biases is not None:
                 h = h + self.biases[li].index_select(0, m).unsqueeze(1)
             if li < n - 1:
@@ -275,7 +291,9 @@ class LoopMLP(nn.Module):
 
     def forward_sparse(self, idx: torch.Tensor, val: torch.Tensor, m: torch.Tensor) -> torch.Tensor:
         """As :meth:`StackedMLP.forward_sparse`, over the dense inputs."""
-        x = val.new_zeros((idx.shape[0], self.in_dim)).scatter_add_(1, idx, val)
+        if val is None:
+            val = torch.ones(idx.shape, dtype=self.members[0][0].weight.dtype, device=idx.device)
+        x = val.new_zeros((idx.shape[0], self.in_dim + 1)).scatter_add_(1, idx, val)[:, : self.in_dim]
         return self.forward(x, m)
 
     @torch.no_grad()
@@ -304,8 +322,10 @@ class Nets(nn.Module):
 class KeyBank:
     """Interned keys of one ensemble: each distinct (member, key) seen gets a row >= 1
     holding its encoding (``encoders[member](key)``) as ``nnz`` (input index, value) pairs,
-    unused pairs ``(0, 0.0)``; row 0 is the empty "absent" row. ``keys[row]`` decodes a row.
-    ``idx`` / ``val``: the rows as tensors on ``device`` (:class:`HostTable`)."""
+    unused pairs ``(width, 0.0)`` (the networks' pad column); row 0 is the empty "absent"
+    row. ``keys[row]`` decodes a row. ``idx`` / ``val``: the rows as tensors on ``device``
+    (:class:`HostTable`). ``binary``: every value so far is 1 (one-hot encoders), so
+    :meth:`gather` gives no values to multiply by."""
 
     def __init__(self, encoders: Sequence, dtype, device="cpu"):
         self.encoders = list(encoders)
@@ -321,6 +341,8 @@ class KeyBank:
         self._idx = HostTable((self.nnz,), np.int64, self.device)
         self._val = HostTable((self.nnz,), _NP_DTYPES[self.dtype], self.device)
         self._idx.add(), self._val.add()  # row 0: absent
+        self._idx.np[0] = self.width
+        self.binary = True
 
     def encode(self, member: int, key: Hashable) -> torch.Tensor:
         """``key``'s encoding for ``member``, zero-padded to the bank's width: ``(1, width)``."""
@@ -336,7 +358,7 @@ class KeyBank:
         if len(nz) > self.nnz:
             raise ValueError(f"encoder {self.encoders[member]!r} gave {len(nz)} non-zero inputs for {key!r}, more than "
                              f"its bound {self.nnz} (give a custom encoder an `nnz` attribute)")
-        idx = np.zeros(self.nnz, dtype=np.int64)
+        idx = np.full(self.nnz, self.width, dtype=np.int64)
         val = np.zeros(self.nnz, dtype=self._val.np.dtype)
         idx[: len(nz)], val[: len(nz)] = nz, vec[nz]
         return idx, val
@@ -349,6 +371,8 @@ class KeyBank:
             r = self._idx.add()
             self._val.add()
             self._idx.np[r], self._val.np[r] = idx, val
+            if self.binary and not np.all((val == 0) | (val == 1)):
+                self.binary = False
             self.rows[(member, key)] = r
             self.keys.append((member, key))
         return r
@@ -374,16 +398,16 @@ class KeyBank:
     def np_val(self) -> np.ndarray:
         return self._val.np
 
-    def gather(self, rows: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(idx, val)`` of ``rows``: ``(B, nnz)`` each."""
-        return self.idx.index_select(0, rows), self.val.index_select(0, rows)
+    def gather(self, rows: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """``(idx, val)`` of ``rows``: ``(B, nnz)`` each (``val`` None where ``binary``)."""
+        return self.idx.index_select(0, rows), None if self.binary else self.val.index_select(0, rows)
 
     @property
     def x(self) -> torch.Tensor:
         """Every row's dense encoding, ``(rows, width)`` (for inspection)."""
         n = len(self)
         idx, val = self.idx[:n], self.val[:n]
-        return val.new_zeros((n, self.width)).scatter_add_(1, idx, val)
+        return val.new_zeros((n, self.width + 1)).scatter_add_(1, idx, val)[:, : self.width]
 
     def lookup(self, member: int, key: Hashable) -> tuple[torch.Tensor, torch.Tensor]:
         """``(idx, val)``, each ``(1, nnz)``, for a read: the interned row if seen, else encoded
@@ -393,8 +417,9 @@ class KeyBank:
             idx, val = self._idx.np[r], self._val.np[r]
         else:
             idx, val = self.sparse(member, key)
+        one_hot = self.binary and np.all((val == 0) | (val == 1))
         return (torch.from_numpy(idx[None].copy()).to(self.device),
-                torch.from_numpy(val[None].copy()).to(self.device))
+                None if one_hot else torch.from_numpy(val[None].copy()).to(self.device))
 
     def state_dict(self) -> list:
         return [[m, repr(k)] for m, k in self.keys[1:]]
@@ -647,7 +672,8 @@ class NeuralValues:
         """Members ``members`` on key rows ``rows`` (numpy, as ``StackedMLP.forward_sparse``)."""
         W0, b0 = layers[0]
         flat = (members * W0.shape[1])[:, None] + bank.np_idx[rows]
-        h = np.einsum("nkh,nk->nh", W0.reshape(-1, W0.shape[2])[flat], bank.np_val[rows])
+        g = W0.reshape(-1, W0.shape[2])[flat]
+        h = g.sum(1) if bank.binary else np.einsum("nkh,nk->nh", g, bank.np_val[rows])
         if b0 is not None:
             h += b0[members]
         act = _NP_ACTIVATIONS[self.activation]

@@ -96,7 +96,7 @@ class MaxQLoss(LossModule):
         q.set("target_Ct", g * torch.where(term, q["pseudo_reward"], Vt1) if v.pseudo else y)
         return q
 
-    def _core(self, q_idx, q_val, qn, y, yt, weight, l_idx, l_val, lp, reward):
+    def _core(self, q_flat, q_val, qn, y, yt, weight, l_flat, l_val, lp, reward):
         """The differentiable part on plain tensors (what ``compile`` compiles): the losses of
         the rows whose inputs ``(idx, val)`` were gathered from the key banks. A part the
         batch does not have comes as None and gives 0."""
@@ -104,7 +104,7 @@ class MaxQLoss(LossModule):
         loss_C = loss_Ct = loss_V = self._zero
         q_row = l_row = None
         if qn is not None:
-            out = v.net.q.forward_sparse(q_idx, q_val, qn)
+            out = v.net.q.forward_sparse(q_flat, q_val, qn)
             lc = self._elementwise(out[:, 0], y)
             loss_C = lc.mean() if weight is None else (lc * weight).sum()
             q_row = lc.detach()
@@ -115,7 +115,7 @@ class MaxQLoss(LossModule):
                 loss_Ct = lct.mean() if weight is None else (lct * weight).sum()
                 q_row = q_row + lct.detach()
         if lp is not None:
-            ll = self._elementwise(v.net.leaf.forward_sparse(l_idx, l_val, lp)[:, 0], reward)
+            ll = self._elementwise(v.net.leaf.forward_sparse(l_flat, l_val, lp)[:, 0], reward)
             loss_V = ll.mean()
             l_row = ll.detach()
         return loss_C, loss_Ct, loss_V, q_row, l_row

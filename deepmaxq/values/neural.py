@@ -184,19 +184,19 @@ class StackedMLP(nn.Module):
         self.biases = nn.ParameterList([nn.Parameter(B) for B in Bs]) if bias else None
         self.weights[0].register_post_accumulate_grad_hook(_PadGrad(self.in_dim))
 
-    def forward_sparse(self, idx: torch.Tensor, val: torch.Tensor | None, m: torch.Tensor) -> torch.Tensor:
-        """Member ``m[b]`` on the input with value ``val[b, j]`` at column ``idx[b, j]``
-        (``idx, val: (B, nnz)``, unused slots at the pad column ``in_dim``; ``val`` None: every
-        value 1, a one-hot input): ``(B, out)``.
+    def forward_sparse(self, flat: torch.Tensor, val: torch.Tensor | None, m: torch.Tensor) -> torch.Tensor:
+        """Member ``m[b]`` on the input with value ``val[b, j]`` at column ``c`` where
+        ``flat[b, j] = m[b] (in_dim + 1) + c`` (a row of ``W_0`` viewed as ``(M (in_dim + 1),
+        out_0)``; ``flat, val: (B, nnz)``, unused slots at the pad column ``in_dim``; ``val``
+        None: every value 1, a one-hot input): ``(B, out)``.
 
         Layer 0 gathers the weight rows of the active inputs and sums them, weighted by their
         values (the one-hot matmul without the zeros); each later layer multiplies each row by
         its member's gathered weights (elementwise and a sum for a narrow output layer, a
         batched matmul otherwise). Static shapes throughout: no grouping by member."""
         W0 = self.weights[0]
-        B, K = idx.shape
-        flat = ((m * W0.shape[1]).unsqueeze(1) + idx).view(-1)
-        rows = W0.view(-1, W0.shape[2]).index_select(0, flat).view(B, K, W0.shape[2])
+        B, K = flat.shape
+        rows = W0.view(-1, W0.shape[2]).index_select(0, flat.view(-1)).view(B, K, W0.shape[2])
         h = (rows if val is None else rows * val.unsqueeze(2)).sum(1)
         if self.biases is not None:
             h = h + self.biases[0].index_select(0, m)
@@ -289,8 +289,9 @@ class LoopMLP(nn.Module):
             out = out.index_put((idx,), self._pad(self._member(u, x[idx])))
         return out
 
-    def forward_sparse(self, idx: torch.Tensor, val: torch.Tensor, m: torch.Tensor) -> torch.Tensor:
+    def forward_sparse(self, flat: torch.Tensor, val: torch.Tensor | None, m: torch.Tensor) -> torch.Tensor:
         """As :meth:`StackedMLP.forward_sparse`, over the dense inputs."""
+        idx = flat - m.unsqueeze(1) * (self.in_dim + 1)
         if val is None:
             val = torch.ones(idx.shape, dtype=self.members[0][0].weight.dtype, device=idx.device)
         x = val.new_zeros((idx.shape[0], self.in_dim + 1)).scatter_add_(1, idx, val)[:, : self.in_dim]
@@ -324,8 +325,10 @@ class KeyBank:
     holding its encoding (``encoders[member](key)``) as ``nnz`` (input index, value) pairs,
     unused pairs ``(width, 0.0)`` (the networks' pad column); row 0 is the empty "absent"
     row. ``keys[row]`` decodes a row. ``idx`` / ``val``: the rows as tensors on ``device``
-    (:class:`HostTable`). ``binary``: every value so far is 1 (one-hot encoders), so
-    :meth:`gather` gives no values to multiply by."""
+    (:class:`HostTable`); ``flat``: the indices as rows of the ensemble's ``W_0`` viewed as
+    ``(members (width + 1), out)`` (``member (width + 1) + idx``, what the networks read).
+    ``binary``: every value so far is 1 (one-hot encoders), so :meth:`gather` gives no
+    values to multiply by."""
 
     def __init__(self, encoders: Sequence, dtype, device="cpu"):
         self.encoders = list(encoders)
@@ -340,8 +343,9 @@ class KeyBank:
         self.keys: list[tuple[int, Hashable]] = [(-1, None)]
         self._idx = HostTable((self.nnz,), np.int64, self.device)
         self._val = HostTable((self.nnz,), _NP_DTYPES[self.dtype], self.device)
-        self._idx.add(), self._val.add()  # row 0: absent
-        self._idx.np[0] = self.width
+        self._flat = HostTable((self.nnz,), np.int64, self.device)
+        self._idx.add(), self._val.add(), self._flat.add()  # row 0: absent
+        self._idx.np[0] = self._flat.np[0] = self.width
         self.binary = True
 
     def encode(self, member: int, key: Hashable) -> torch.Tensor:
@@ -369,8 +373,9 @@ class KeyBank:
         if r is None:
             idx, val = self.sparse(member, key)
             r = self._idx.add()
-            self._val.add()
+            self._val.add(), self._flat.add()
             self._idx.np[r], self._val.np[r] = idx, val
+            self._flat.np[r] = member * (self.width + 1) + idx
             if self.binary and not np.all((val == 0) | (val == 1)):
                 self.binary = False
             self.rows[(member, key)] = r
@@ -395,12 +400,17 @@ class KeyBank:
         return self._idx.np
 
     @property
+    def np_flat(self) -> np.ndarray:
+        return self._flat.np
+
+    @property
     def np_val(self) -> np.ndarray:
         return self._val.np
 
     def gather(self, rows: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
-        """``(idx, val)`` of ``rows``: ``(B, nnz)`` each (``val`` None where ``binary``)."""
-        return self.idx.index_select(0, rows), None if self.binary else self.val.index_select(0, rows)
+        """``(flat, val)`` of ``rows`` (the networks' ``forward_sparse`` input): ``(B, nnz)``
+        each (``val`` None where ``binary``)."""
+        return self._flat.tensor().index_select(0, rows), None if self.binary else self.val.index_select(0, rows)
 
     @property
     def x(self) -> torch.Tensor:
@@ -409,16 +419,16 @@ class KeyBank:
         idx, val = self.idx[:n], self.val[:n]
         return val.new_zeros((n, self.width + 1)).scatter_add_(1, idx, val)[:, : self.width]
 
-    def lookup(self, member: int, key: Hashable) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(idx, val)``, each ``(1, nnz)``, for a read: the interned row if seen, else encoded
-        afresh (a read must not grow the bank)."""
+    def lookup(self, member: int, key: Hashable) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """``(flat, val)``, each ``(1, nnz)``, for a read: the interned row if seen, else
+        encoded afresh (a read must not grow the bank)."""
         r = self.rows.get((member, key))
         if r is not None:
             idx, val = self._idx.np[r], self._val.np[r]
         else:
             idx, val = self.sparse(member, key)
         one_hot = self.binary and np.all((val == 0) | (val == 1))
-        return (torch.from_numpy(idx[None].copy()).to(self.device),
+        return (torch.from_numpy(member * (self.width + 1) + idx[None]).to(self.device),
                 None if one_hot else torch.from_numpy(val[None].copy()).to(self.device))
 
     def state_dict(self) -> list:
@@ -671,8 +681,7 @@ class NeuralValues:
     def _np_mlp(self, layers, bank: KeyBank, members: np.ndarray, rows: np.ndarray) -> np.ndarray:
         """Members ``members`` on key rows ``rows`` (numpy, as ``StackedMLP.forward_sparse``)."""
         W0, b0 = layers[0]
-        flat = (members * W0.shape[1])[:, None] + bank.np_idx[rows]
-        g = W0.reshape(-1, W0.shape[2])[flat]
+        g = W0.reshape(-1, W0.shape[2])[bank.np_flat[rows]]
         h = g.sum(1) if bank.binary else np.einsum("nkh,nk->nh", g, bank.np_val[rows])
         if b0 is not None:
             h += b0[members]

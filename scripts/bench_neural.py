@@ -1,9 +1,9 @@
-"""Neural MAXQ-Q against DQN loops on Taxi, side by side in one process; trash and AGV against an old checkout.
+"""Neural MAXQ-Q against DQN loops on Taxi, side by side in one process; Taxi, trash and AGV against an old checkout.
 
     python scripts/bench_neural.py                          # Taxi: neural MAXQ vs plain DQN vs TorchRL DQN
     python scripts/bench_neural.py --quick                  # a smoke run (tests/test_neural_bench.py)
     git -C /work/main archive dff62cf | tar -x -C /tmp/old  # an old checkout to compare with
-    python scripts/bench_neural.py --against /tmp/old       # + trash and AGV: this checkout vs that one
+    python scripts/bench_neural.py --against /tmp/old       # + Taxi, trash, AGV: this checkout vs that one
 
 **Taxi** (``Taxi-v4``, one gradient step per env step, one torch thread). Three loops of the
 same width and batch run in this one process, in interleaved windows (each loop runs
@@ -25,11 +25,12 @@ Each loop first runs ``--warmup`` env steps (past every ``learning_starts``). Th
 line times deepmaxq's TorchRL buffer (one ``extend`` of the step's rows, one stratified
 ``sample`` of the step's batch) against the same reads and writes on plain tensors.
 
-**Trash and AGV** (``--against OLD``): ``configs/trash_coop_neural.yaml`` and
-``configs/agv_coop_neural.yaml`` trained through the experiments layer's driver, in two
+**Against an old checkout** (``--against OLD``): ``configs/taxi_maxq_neural.yaml``,
+``configs/trash_coop_neural.yaml`` and ``configs/agv_coop_neural.yaml`` trained through the
+experiments layer's driver, in two
 worker processes (this checkout, and ``OLD``: an old checkout's tree, imported instead of
 this one), stepped in interleaved windows, each timing its own CPU time: CPU seconds per
-1,000 primitive steps (trash) and per 1,000 simulated seconds (AGV), medians, and the
+1,000 primitive steps (Taxi, trash) and per 1,000 simulated seconds (AGV), medians, and the
 speed-up (old / new).
 """
 
@@ -67,7 +68,7 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="the plain and TorchRL DQNs' hidden activation (CleanRL: relu)")
     p.add_argument("--neural", nargs="*", default=[], metavar="KEY=VALUE", help="NeuralConfig overrides for MAXQ")
     p.add_argument("--no-torchrl", action="store_true", help="leave out TorchRL's DQN loop")
-    p.add_argument("--against", metavar="OLD_CHECKOUT_DIR", help="also time trash and AGV: this checkout vs that one")
+    p.add_argument("--against", metavar="OLD_CHECKOUT_DIR", help="also time Taxi, trash and AGV: this checkout vs that one")
     p.add_argument("--team-rounds", type=int, default=5, help="interleaved windows per checkout (trash, AGV)")
     p.add_argument("--only-teams", action="store_true", help="skip Taxi (with --against)")
     args = p.parse_args(argv)
@@ -296,7 +297,7 @@ def taxi(args) -> None:
           f"{len(maxq.agent.backend.views)} interned views")
 
 
-# ============================================================================ trash and AGV, old vs new
+# ============================================================================ Taxi, trash and AGV, old vs new
 
 _WORKER = r"""
 import json, sys, time
@@ -360,7 +361,8 @@ def teams(args) -> None:
     old = Path(args.against).resolve()
     if not (old / "deepmaxq").is_dir() or not (old / "envs").is_dir():
         sys.exit(f"--against {old}: not a deepmaxq checkout (needs deepmaxq/ and envs/)")
-    cases = [("trash", "trash_coop_neural.yaml", 1000.0, "CPU s / 1,000 steps", 6000, 1500),
+    cases = [("Taxi", "taxi_maxq_neural.yaml", 1000.0, "CPU s / 1,000 steps", 2000, 1000),
+             ("trash", "trash_coop_neural.yaml", 1000.0, "CPU s / 1,000 steps", 6000, 1500),
              ("AGV", "agv_coop_neural.yaml", 1000.0, "CPU s / 1,000 sim s", 6000, 1500)]
     if args.quick:
         cases = [(n, c, per, u, 1000, 200) for n, c, per, u, _, _ in cases]

@@ -354,3 +354,14 @@ def test_lean_adam_is_fused_adam():
         for p, q in zip(a, b):
             assert torch.equal(p, q), k
     assert lean._fast is not None
+
+
+@pytest.mark.slow
+def test_bench_neural_against_a_checkout_runs(capsys):
+    """--against: worker processes train each config from a checkout (here this one twice)."""
+    from pathlib import Path
+
+    load_script("bench_neural").main(["--quick", "--only-teams", "--against", str(Path(__file__).resolve().parent.parent)])
+    out = capsys.readouterr().out
+    for config in ("taxi_maxq_neural.yaml", "trash_coop_neural.yaml", "agv_coop_neural.yaml"):
+        assert config in out

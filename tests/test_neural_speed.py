@@ -166,6 +166,52 @@ def test_view_compaction_keeps_rows_and_targets(monkeypatch):
     torch.testing.assert_close(b.loss.value_estimate(q.clone())["target_C"], y_before, rtol=0, atol=0)
 
 
+def test_resume_is_exact_across_view_compactions(monkeypatch):
+    """A checkpoint between compactions of the view table (forced often here) resumes to the
+    very run never stopped: same actions, parameters, replay rows and view table."""
+    import io
+
+    monkeypatch.setattr(neural_maxq, "VIEWS_COMPACT_AT", 20)
+    monkeypatch.setattr(neural_maxq, "VIEWS_GROWTH", 1.02)
+    compactions = []
+    real = neural_maxq.NeuralBackend._compact_views
+    monkeypatch.setattr(neural_maxq.NeuralBackend, "_compact_views", lambda self: (compactions.append(self), real(self)))
+    a = taxi(seed=3, buffer_size=300)  # small rings: views fall out of the buffer and get dropped
+    train_on_gym(a, 900, seed=3)
+    before = len(compactions)
+    buf = io.BytesIO()
+    torch.save(a.state_dict(), buf)
+    buf.seek(0)
+    b = taxi(seed=77, buffer_size=300)
+    b.load_state_dict(torch.load(buf, weights_only=True))
+    b.set_episode_state(a.episode_state())
+    env_a, env_b = (__import__("gymnasium").make("Taxi-v4") for _ in range(2))
+    steps = []
+    for agent, env in ((a, env_a), (b, env_b)):
+        s, _ = env.reset(seed=5)
+        agent.reset()
+        acts = []
+        for _ in range(700):
+            act = agent.act(s)
+            acts.append(act)
+            s, r, term, trunc, _ = env.step(act)
+            agent.observe(r, s, term, trunc)
+            if term or trunc:
+                s, _ = env.reset()
+                agent.reset()
+        steps.append(acts)
+    assert steps[0] == steps[1]
+    after_a = sum(x is a.backend for x in compactions[before:])
+    assert before > 0 and after_a > 0 and sum(x is b.backend for x in compactions) == after_a
+    for pa, pb in zip(a.values.net.parameters(), b.values.net.parameters()):
+        assert torch.equal(pa, pb)
+    sa, sb = a.state_dict(), b.state_dict()
+    assert torch.equal(sa["views"], sb["views"])
+    for k, col in a.backend._cols.items():
+        assert torch.equal(col, b.backend._cols[k]), k
+    assert sa["replay"]["_writer"] == sb["replay"]["_writer"]
+
+
 # ============================================================================ replay
 
 

@@ -73,6 +73,7 @@ _Q_KEYS = ("start", "discount", "terminal", "pseudo_reward", "next_view_id")
 _LEAF_KEYS = ("start", "reward")
 MEMO_LIMIT = 1 << 15  # entries of each per-state memo before it starts afresh
 VIEWS_COMPACT_AT = 1 << 13  # views interned before the first compaction of the view table
+VIEWS_GROWTH = 2.0  # the next compaction when the table is this many times what the last one kept
 
 
 class BoundedDict(dict):
@@ -325,7 +326,7 @@ class NeuralBackend(ValueBackend):
             self._bind_storage()
         self._pending: list[tuple] = []  # rows not yet in the buffer (flush_replay)
         self._weights: dict[int, torch.Tensor] = {}
-        self._compact_at = VIEWS_COMPACT_AT
+        self._compact_at = VIEWS_COMPACT_AT  # view-table size that triggers the next compaction
         # counters
         self.steps = 0  # primitive steps observed while training (with replay)
         self.grad_steps = 0  # training steps (replay) -- one optimiser update each when batched
@@ -604,7 +605,7 @@ class NeuralBackend(ValueBackend):
         ids.copy_(torch.from_numpy(remap).to(ids.device)[ids])
         self.targets.compacted(np.flatnonzero(remap >= 0))
         self._view_ids.clear()
-        self._compact_at = max(VIEWS_COMPACT_AT, 2 * len(self.views))
+        self._compact_at = max(VIEWS_COMPACT_AT, int(VIEWS_GROWTH * len(self.views)) + 1)
 
     # ================================================================= learning
     def _learn(self, td: TensorDict, holds: tuple) -> None:
@@ -748,6 +749,7 @@ class NeuralBackend(ValueBackend):
                 "updates": self.updates,
                 "samples_used": self.samples_used,
                 "train_time": self.train_time,
+                "compact_at": self._compact_at,
             },
         }
 
@@ -770,7 +772,7 @@ class NeuralBackend(ValueBackend):
         c = state["counters"]
         self.steps, self.grad_steps = int(c["steps"]), int(c["grad_steps"])
         self.updates, self.samples_used, self.train_time = int(c["updates"]), int(c["samples_used"]), float(c["train_time"])
-        self._compact_at = max(VIEWS_COMPACT_AT, 2 * len(self.views))
+        self._compact_at = int(c["compact_at"])
         self.version += 1
         self._views.clear()
         self._view_ids.clear()

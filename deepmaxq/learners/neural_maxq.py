@@ -71,7 +71,7 @@ logging.getLogger("torchrl").setLevel(logging.WARNING)
 _DTYPES = {"float32": torch.float32, "float64": torch.float64}  # NeuralConfig.dtype -> torch
 _Q_KEYS = ("start", "discount", "terminal", "pseudo_reward", "next_view_id")
 _LEAF_KEYS = ("start", "reward")
-MEMO_LIMIT = 1 << 15  # entries of each per-state memo before it starts afresh
+MEMO_LIMIT = 1 << 14  # entries of each per-state memo before it starts afresh
 VIEWS_COMPACT_AT = 1 << 13  # views interned before the first compaction of the view table
 VIEWS_GROWTH = 2.0  # the next compaction when the table is this many times what the last one kept
 

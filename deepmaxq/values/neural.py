@@ -52,6 +52,7 @@ from torch import nn
 
 from deepmaxq.hierarchy import Hierarchy
 from deepmaxq.values.features import FeatureMap, Joint, KeyIndex, OneHot, Values
+from deepmaxq.values.keys import pack, unpack
 
 _ACTIVATIONS = {"relu": torch.relu, "tanh": torch.tanh}
 _NP_ACTIVATIONS = {"relu": lambda h: np.maximum(h, 0, out=h), "tanh": lambda h: np.tanh(h, out=h)}
@@ -431,14 +432,17 @@ class KeyBank:
         return (torch.from_numpy(member * (self.width + 1) + idx[None]).to(self.device),
                 None if one_hot else torch.from_numpy(val[None].copy()).to(self.device))
 
-    def state_dict(self) -> list:
-        return [[m, repr(k)] for m, k in self.keys[1:]]
+    def state_dict(self) -> dict:
+        """The interned (member, key) pairs in row order, through the key codec."""
+        return pack(dict.fromkeys(self.keys[1:], 0.0))
 
-    def load_state_dict(self, keys: list) -> None:
-        """Re-encode the keys in the same order, so every row number is as it was."""
+    def load_state_dict(self, keys: dict | list) -> None:
+        """Re-encode the keys in the same order, so every row number is as it was (a list:
+        the ``[member, repr(key)]`` rows of checkpoints written before the codec)."""
         self.reset()
-        for m, k in keys:
-            self.row(int(m), ast.literal_eval(k))
+        pairs = [(int(m), ast.literal_eval(k)) for m, k in keys] if isinstance(keys, list) else list(unpack(keys))
+        for m, k in pairs:
+            self.row(m, k)
 
 
 class ViewTable:
@@ -784,7 +788,7 @@ class NeuralValues:
 
     # ------------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict:
-        """Networks, target networks and the interned keys (as ``repr``), all tensors or
+        """Networks, target networks and the interned keys (through the key codec), all tensors or
         plain lists: loads with ``torch.load(weights_only=True)``. Feature rows are
         re-encoded from the keys on load, in the same order."""
         return {

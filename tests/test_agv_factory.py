@@ -39,6 +39,7 @@ from deepmaxq.envs.agv.sim import (
     obs_nvec,
 )
 from deepmaxq.errors import EnvError
+from test_agv_sim import assert_mask_exact
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -365,15 +366,7 @@ def test_random_runs_on_generated_factories_conserve_and_masks_are_exact(k):
         assert d.mask.shape == (n_actions(k),) and sim.time >= t
         t = sim.time
         if step % 150 == 0:  # the mask is exactly what step accepts
-            state = sim.get_state()
-            for a in range(n_actions(k)):
-                probe.set_state(state)
-                try:
-                    probe.step({d.agent: a})
-                    ok = True
-                except EnvError:
-                    ok = False
-                assert ok == bool(d.mask[a]), (a, d.obs)
+            assert_mask_exact(sim, probe, d, n_actions(k))
         ds = sim.step({d.agent: act(d)})
         if step % 50 == 0:
             recount(sim)

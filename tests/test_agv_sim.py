@@ -214,6 +214,20 @@ def test_same_seed_same_trajectory_other_seed_other():
     assert [sim.observe(0)] == first
 
 
+def assert_mask_exact(sim: AGVSim, probe: AGVSim, d, n_actions: int) -> None:
+    """Decision ``d``'s mask is exactly what ``step`` accepts: each action tried on ``probe``
+    from ``sim``'s state."""
+    state = sim.get_state()
+    for a in range(n_actions):
+        probe.set_state(state)
+        try:
+            probe.step({d.agent: a})
+            ok = True
+        except EnvError:
+            ok = False
+        assert ok == bool(d.mask[a]), (a, d.obs, d.mask)
+
+
 def test_masks_are_exactly_the_legal_actions():
     """For many states: action k is accepted iff mask[k] == 1 (tried on a copy via set_state)."""
     cfg = AGVConfig(buffer_capacity=1)
@@ -225,15 +239,7 @@ def test_masks_are_exactly_the_legal_actions():
     for k in range(3000):
         d = ds[0]
         if k % 10 == 0:
-            state = sim.get_state()
-            for a in range(N_ACTIONS):
-                probe.set_state(state)
-                try:
-                    probe.step({d.agent: a})
-                    ok = True
-                except EnvError:
-                    ok = False
-                assert ok == bool(d.mask[a]), (a, d.obs, d.mask)
+            assert_mask_exact(sim, probe, d, N_ACTIONS)
             checked += 1
         ds = sim.step({d.agent: act(d)})
     assert checked == 300

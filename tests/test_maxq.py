@@ -27,7 +27,7 @@ from taxi_util import (
 
 from deepmaxq.envs.taxi.hierarchy import N_STATES, taxi_hierarchy
 from deepmaxq.exact.solver import solve
-from deepmaxq.hierarchy import Hierarchy, Primitive, Task
+from deepmaxq.hierarchy import Child, Hierarchy, Primitive, Task
 from deepmaxq.learners.maxq import EpsilonSchedule, MaxQQ
 from state_util import state_diff
 
@@ -473,6 +473,60 @@ def test_episode_termination_ends_every_task_with_target_zero():
     for task, child in (("Root", "A"), ("A", "B"), ("B", "R")):
         assert table(agent, task, child) == {4: -3.5}
     assert agent.stack == [] and agent.traj_s == []
+
+
+@pytest.mark.parametrize("episode_end", ["interrupt", "all"])
+def test_the_roots_own_end_interrupts_unfinished_subtasks(episode_end):
+    """Root's T holds where the episode ends, A's and B's do not (in a team: the other agent
+    finished the job). ``interrupt``: A and B take no sample from that step, as at a time
+    limit; ``all``: they end too, target 0. Root ends either way."""
+    h = Hierarchy(
+        "Root",
+        [
+            Task("Root", ["A"], terminal=lambda s: s == LINE - 1),
+            Task("A", ["B"], terminal=lambda s: False),
+            Task("B", ["R"], terminal=lambda s: False),
+            Primitive("R", 1, abstraction=lambda s: ()),
+        ],
+    )
+    agent = MaxQQ(h, alpha=0.5, gamma=0.5, init=-7.0, episode_end=episode_end,
+                  epsilon=EpsilonSchedule(0.0, 0.0, 1), rng=np.random.default_rng(0))
+    agent.act(4)
+    agent.observe(-1.0, 5, True)
+    assert table(agent, "Root", "A") == {4: -3.5}
+    below = {} if episode_end == "interrupt" else {4: -3.5}
+    assert table(agent, "A", "B") == below and table(agent, "B", "R") == below
+    assert agent.stack == []
+
+
+def go_hierarchy() -> Hierarchy:
+    """Root -> Go(2) | Go(4) on the line; Go(t) moves R / L and ends on x == t."""
+    return Hierarchy(
+        "Root",
+        [
+            Task("Root", [Child("Go", param=2), Child("Go", param=4)], terminal=lambda s: s == LINE - 1),
+            Task("Go", ["R", "L"], terminal=lambda s, t: s == t, params=(2, 4)),
+            Primitive("L", 0, abstraction=lambda s: ()),
+            Primitive("R", 1, abstraction=lambda s: ()),
+        ],
+    )
+
+
+@pytest.mark.parametrize("all_goals", [True, False])
+def test_all_goals_updating_gives_a_step_to_every_parameter_value(all_goals):
+    agent = MaxQQ(go_hierarchy(), alpha=1.0, gamma=0.5, init=-7.0, all_goals=all_goals,
+                  epsilon=EpsilonSchedule(0.0, 0.0, 1), rng=np.random.default_rng(0))
+    assert agent.act(1) == 1  # Root -> Go(2) (first of equal values) -> R
+    agent.observe(-1.0, 2, False)
+    assert table(agent, "Go(2)", "R") == {1: 0.0}  # Go(2) ended in 2: target 0
+    # Go(4) could run R in 1 and goes on in 2: gamma [V(R) + C(Go(4), 2, R)] = 0.5 (-1 - 7).
+    assert table(agent, "Go(4)", "R") == ({1: -4.0} if all_goals else {})
+    # In 4 Go(4) cannot run: Go(2)'s step from 4 is no sample for it.
+    agent.reset()
+    assert agent.act(4) == 1
+    agent.observe(-1.0, 3, False)
+    assert table(agent, "Go(2)", "R") == {1: 0.0, 4: 0.5 * (-1.0 - 7.0)}
+    assert table(agent, "Go(4)", "R") == ({1: -4.0} if all_goals else {})
 
 
 # ============================================================================ regressions: bugs found here

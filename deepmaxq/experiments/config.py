@@ -79,9 +79,16 @@ class MaxQConfig(_LearnerConfig):
         ``init``). Tabular only.
     root_average: None, or the rate of the per-entry exponential average of the root's
         completion values that the greedy policy reads (evaluation only; tabular only).
+    episode_end: ``interrupt``: where the episode ends with the root's own termination, a
+        subtask whose own termination does not hold takes no sample; ``all``: it ends too
+        (see ``MaxQQ``).
+    all_goals: each primitive step of a parameterised task also updates its other parameter
+        values (all-goals updating, see ``MaxQQ``).
     """
 
     name: Literal["maxq"]
+    episode_end: Literal["interrupt", "all"] = "interrupt"
+    all_goals: bool = True
     leaf_alpha: Literal["mean"] | None = None
     init_tilde: float | None = None
     root_average: float | None = Field(None, gt=0.0, le=1.0)

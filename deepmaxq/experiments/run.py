@@ -74,6 +74,8 @@ def build_agent(cfg: RunConfig, rng: np.random.Generator):
             leaf_alpha=lc.leaf_alpha,
             init_tilde=lc.init_tilde,
             root_average=lc.root_average,
+            episode_end=lc.episode_end,
+            all_goals=lc.all_goals,
             rng=rng,
             **extra,
             **common,
@@ -81,10 +83,12 @@ def build_agent(cfg: RunConfig, rng: np.random.Generator):
     if cfg.mode == "neural":
         from deepmaxq.learners.neural_maxq import build_neural_maxq
 
-        agent = build_neural_maxq(hierarchy, encoder=features, neural=cfg.neural, seed=cfg.seed, rng=rng, **common)
+        agent = build_neural_maxq(hierarchy, encoder=features, neural=cfg.neural, seed=cfg.seed, rng=rng,
+                                  episode_end=lc.episode_end, all_goals=lc.all_goals, **common)
     else:
         agent = MaxQQ(hierarchy, rng=rng, leaf_alpha=lc.leaf_alpha, init_tilde=lc.init_tilde,
-                      root_average=lc.root_average, **common)
+                      root_average=lc.root_average, episode_end=lc.episode_end, all_goals=lc.all_goals,
+                      **common)
     return Team([agent]) if team else agent
 
 

@@ -12,6 +12,12 @@ asynchronous multi-agent simulator needs. The equations, in the paper's notation
   ``C~(i,s_k,a) <- (1-alpha) C~ + alpha g_k [R~_i(s') + C~(i,s',a*) + V(a*,s')]``
   ``C (i,s_k,a) <- (1-alpha) C  + alpha g_k [C(i,s',a*) + V(a*,s')]``
   and, when s' is terminal for i: the bracket is ``R~_i(s')`` for C~ and ``0`` for C.
+  Where an episode ends with the root's own T_root holding in s', a subtask whose own T_i
+  does not hold was interrupted by the root's end and takes no sample, as at a time limit
+  (``episode_end="interrupt"``; ``"all"``: it ends too, bracket 0).
+* all-goals updating (Kaelbling 1993; Dietterich 2000, Sec. 6): a primitive a run by
+  ``M(p)`` from s to s' is a sample for every other ``M(p')`` that could run in s and run a
+  there: its Q node takes the update above with ``p'``'s termination and pseudo-reward.
 * ``V(i,s) = V(j,s) + C(i,s,j)`` with ``j = argmax_j [V(j,s) + C~(i,s,j)]`` for composite i.
 
 Multi-agent learners reuse this machine: at the *joint levels* (stack depth < joint_levels)
@@ -48,6 +54,10 @@ from deepmaxq.learners.backend import StateKeys, ValueBackend
 from deepmaxq.learners.base import Learner, hashable
 from deepmaxq.values.keys import pack_counts, unpack
 from deepmaxq.values.tabular import TabularValues
+
+
+#: ``MaxQQ(episode_end=...)``: at the root's own end, are unfinished subtasks interrupted, or ended.
+EPISODE_ENDS = ("interrupt", "all")
 
 
 @dataclass
@@ -210,6 +220,18 @@ class MaxQQ(Learner):
     joint_key: ``joint_key(child_name, others) -> hashable`` — what of the others' subtasks
         ``others`` (``context(depth)``) the Q node of child ``child_name`` keys its joint
         values by; None: all of it (the paper's C^j(i, s, a^j, a^-j)).
+    episode_end: what an episode that ends with the root's own termination holding does to
+        the active subtasks whose own termination does not hold. ``"interrupt"`` (default):
+        they were interrupted by the root's end and take no sample from that step, as at a
+        time limit: a sample "nothing left to pay" would key an end that happened elsewhere
+        (the other agent finishing the team's job while I navigate) into C(Nav, cell, move),
+        a value that sees only my cell. ``"all"``: every active task ends with the episode
+        (target 0), Dietterich's reading. Where the root's own termination does not hold at
+        the episode's end (an end the hierarchy does not model), both end every task.
+    all_goals: all-goals updating (module docstring): each primitive step of a parameterised
+        task also updates that task's other parameter values (Navigate(t) for every t), so
+        a route learned towards one target is learned towards all; a routing problem with k
+        targets then learns from k samples per step instead of one.
     cache_keys: memoise abstractions per observation (right for small discrete spaces).
     values: the :class:`TabularValues` to learn into (e.g. shared by a team); default new ones.
     backend: another value backend (e.g. :class:`~deepmaxq.learners.neural_maxq.NeuralBackend`);
@@ -233,6 +255,8 @@ class MaxQQ(Learner):
         joint_levels: int = 0,
         context: Callable[[int], Hashable] | None = None,
         joint_key: Callable[[str, Hashable], Hashable] | None = None,
+        episode_end: str = "interrupt",
+        all_goals: bool = True,
         cache_keys: bool = True,
         values: TabularValues | None = None,
         backend: ValueBackend | None = None,
@@ -248,6 +272,15 @@ class MaxQQ(Learner):
         elif (alpha, init, init_tilde, root_average, leaf_alpha, values) != (0.25, 0.0, None, None, None, None):
             raise ValueError("alpha, init, init_tilde, root_average, leaf_alpha and values are the tabular "
                              "backend's options: with backend=..., give the backend its own")
+        if episode_end not in EPISODE_ENDS:
+            raise ValueError(f"episode_end must be one of {EPISODE_ENDS}, got {episode_end!r}")
+        self.episode_end = episode_end
+        # per composite node: the other parameter values of its task (all-goals updating)
+        self.siblings = [
+            [m.id for m in self.nodes if not m.primitive and m.task == n.task and m.id != n.id]
+            if all_goals and not n.primitive and n.param is not None else []
+            for n in self.nodes
+        ]
         self.gamma = float(gamma)
         self.epsilon = epsilon or EpsilonSchedule()
         self.rng = rng if rng is not None else np.random.default_rng(0)
@@ -485,13 +518,17 @@ class MaxQQ(Learner):
         stack = self.stack
         nodes = self.nodes
         # The highest task whose termination holds ends, and every task below it.
-        ended = [terminated or nodes[f.node].ends(obs, events) for f in stack]
+        own = [nodes[f.node].ends(obs, events) for f in stack]
+        ended = [terminated or e for e in own]
         ends = ended.index(True) if True in ended else len(stack)
         ctx_end = self._context() if self.joint_levels else ()
+        interrupted = terminated and own[0] and self.episode_end == "interrupt"
+        if self.training and stack and self.siblings[stack[-1].node]:
+            self._all_goals(len(stack) - 1, prim, s, ctx, obs, ctx_end, events, terminated, interrupted)
         # Frames from the innermost up to ends-1 see their child end now.
         for d in range(len(stack) - 1, max(ends - 1, 0) - 1, -1):
             frame = stack[d]
-            if self.training:
+            if self.training and (own[d] or not interrupted):
                 self._update(frame, d, obs, ended[d], ctx_end, events, terminated)
             if d >= ends:
                 if self.trace is not None:
@@ -514,6 +551,27 @@ class MaxQQ(Learner):
         handed to the backend (the end-of-subtask rules live here once)."""
         pseudo = self._terminal_pseudo(frame.node, s1, events, terminated) if done else None
         self.backend.smdp_sample(frame.node, frame.slot, depth, self._visited(frame, depth), s1, ctx_end, pseudo)
+
+    def _all_goals(self, depth: int, prim: int, s, ctx, s1, ctx_end, events: frozenset, terminated: bool,
+                   interrupted: bool) -> None:
+        """The primitive ``prim`` run from s to s1 by the innermost task, as a sample for each
+        of that task's other parameter values that could run in s and run ``prim`` there
+        (the episode's end as in :meth:`observe`)."""
+        slot_index = self.stack[depth].slot
+        joint = depth < self.joint_levels
+        for sib in self.siblings[self.stack[depth].node]:
+            node = self.nodes[sib]
+            slot = node.slots[slot_index]
+            if node.terminal(s) or slot.node(s) != prim:
+                continue
+            own = node.ends(s1, events)
+            if interrupted and not own:
+                continue
+            done = own or terminated
+            pseudo = self._terminal_pseudo(sib, s1, events, terminated) if done else None
+            key = slot.key(s)
+            visited = [(self.keys.qkey(key, depth, ctx, prim) if joint else key, self.traj_g[-1])]
+            self.backend.smdp_sample(sib, slot_index, depth, visited, s1, ctx_end, pseudo)
 
     def _terminal_pseudo(self, nid: int, s1, events: frozenset, terminated: bool) -> float:
         """R~_i(s') where task i ended in s'. The episode's end is an absorbing state: no

@@ -188,6 +188,8 @@ def maxq_team(
     init: float = 0.0,
     init_tilde: float | None = None,
     root_average: float | None = None,
+    episode_end: str = "interrupt",
+    all_goals: bool = True,
     cache_keys: bool = True,
     joint_context: str = "multiset",
     leaf_alpha: str | None = None,
@@ -234,7 +236,8 @@ def maxq_team(
     rngs = (rng if rng is not None else np.random.default_rng(0)).spawn(n_agents)
     shared = TabularValues(hierarchy, init, init_tilde, root_average) if share_tables else None
     agents: list[MaxQQ] = []
-    common = dict(alpha=alpha, gamma=gamma, epsilon=epsilon, joint_levels=levels, cache_keys=cache_keys)
+    common = dict(alpha=alpha, gamma=gamma, epsilon=epsilon, joint_levels=levels, episode_end=episode_end,
+                  all_goals=all_goals, cache_keys=cache_keys)
 
     def context_of(j: int):
         """What agent j knows of the others: the subtask each last started at each joint level."""

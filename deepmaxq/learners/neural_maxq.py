@@ -828,11 +828,14 @@ class NeuralMaxQ(MaxQQ):
         seed: int = 0,
         joint_levels: int = 0,
         context: Callable[[int], Hashable] | None = None,
+        episode_end: str = "interrupt",
+        all_goals: bool = True,
         cache_keys: bool = True,
     ):
         backend = NeuralBackend(hierarchy, features, config, alpha=alpha, seed=seed)
         super().__init__(hierarchy, gamma=gamma, epsilon=epsilon, rng=rng, joint_levels=joint_levels,
-                         context=context, cache_keys=cache_keys, backend=backend)
+                         context=context, episode_end=episode_end, all_goals=all_goals, cache_keys=cache_keys,
+                         backend=backend)
 
     @property
     def cfg(self) -> NeuralConfig:
@@ -906,6 +909,8 @@ def build_neural_maxq(
     context: Callable[[int], Hashable] | None = None,
     context_encoder: Encoder | None = None,
     init: float | None = None,
+    episode_end: str = "interrupt",
+    all_goals: bool = True,
     cache_keys: bool = True,
 ) -> NeuralMaxQ:
     """The neural MAXQ-Q learner for ``hierarchy``.
@@ -933,5 +938,7 @@ def build_neural_maxq(
         seed=seed,
         joint_levels=joint_levels,
         context=context,
+        episode_end=episode_end,
+        all_goals=all_goals,
         cache_keys=cache_keys,
     )

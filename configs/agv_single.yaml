@@ -5,6 +5,7 @@ env:
   kwargs: {regime: fast, n_agvs: 1, buffer_capacity: 3}
 learner:
   name: maxq
+  all_goals: false  # the AGV figures (README, docs/results.md) predate all-goals updating
   alpha: 0.5
   leaf_alpha: mean
   gamma: 1.0

@@ -83,15 +83,15 @@ class MaxQConfig(_LearnerConfig):
         subtask whose own termination does not hold takes no sample; ``all``: it ends too
         (see ``MaxQQ``).
     all_goals: each primitive step of a parameterised task also updates its other parameter
-        values (all-goals updating, see ``MaxQQ``).
+        values (all-goals updating, see ``MaxQQ``); default: on in tabular mode, off in neural.
     """
 
     name: Literal["maxq"]
-    episode_end: Literal["interrupt", "all"] = "interrupt"
-    all_goals: bool = True
     leaf_alpha: Literal["mean"] | None = None
     init_tilde: float | None = None
     root_average: float | None = Field(None, gt=0.0, le=1.0)
+    episode_end: Literal["interrupt", "all"] = "interrupt"
+    all_goals: bool | None = None
 
 
 class SelfishConfig(MaxQConfig):

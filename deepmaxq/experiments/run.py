@@ -84,11 +84,11 @@ def build_agent(cfg: RunConfig, rng: np.random.Generator):
         from deepmaxq.learners.neural_maxq import build_neural_maxq
 
         agent = build_neural_maxq(hierarchy, encoder=features, neural=cfg.neural, seed=cfg.seed, rng=rng,
-                                  episode_end=lc.episode_end, all_goals=lc.all_goals, **common)
+                                  episode_end=lc.episode_end, all_goals=bool(lc.all_goals), **common)
     else:
         agent = MaxQQ(hierarchy, rng=rng, leaf_alpha=lc.leaf_alpha, init_tilde=lc.init_tilde,
-                      root_average=lc.root_average, episode_end=lc.episode_end, all_goals=lc.all_goals,
-                      **common)
+                      root_average=lc.root_average, episode_end=lc.episode_end,
+                      all_goals=lc.all_goals is not False, **common)
     return Team([agent]) if team else agent
 
 

@@ -189,7 +189,7 @@ def maxq_team(
     init_tilde: float | None = None,
     root_average: float | None = None,
     episode_end: str = "interrupt",
-    all_goals: bool = True,
+    all_goals: bool | None = None,
     cache_keys: bool = True,
     joint_context: str = "multiset",
     leaf_alpha: str | None = None,
@@ -216,7 +216,8 @@ def maxq_team(
     ``neural`` config (a ``NeuralConfig`` or its dict); member j's torch generator is seeded
     from ``(seed, j)``. ``leaf_alpha`` is tabular only (a network regresses V(a, s) on the
     rewards, which is a mean already); ``share_tables``, ``init_tilde``, ``root_average`` and
-    ``joint_context="same"`` are tabular only.
+    ``joint_context="same"`` are tabular only. ``all_goals``: None for the mode's default
+    (on for tabular members, off for neural ones).
     """
     if joint_context not in JOINT_CONTEXTS:
         raise ValueError(f"joint_context must be one of {JOINT_CONTEXTS}, got {joint_context!r}")
@@ -237,7 +238,7 @@ def maxq_team(
     shared = TabularValues(hierarchy, init, init_tilde, root_average) if share_tables else None
     agents: list[MaxQQ] = []
     common = dict(alpha=alpha, gamma=gamma, epsilon=epsilon, joint_levels=levels, episode_end=episode_end,
-                  all_goals=all_goals, cache_keys=cache_keys)
+                  cache_keys=cache_keys, **({} if all_goals is None else {"all_goals": all_goals}))
 
     def context_of(j: int):
         """What agent j knows of the others: the subtask each last started at each joint level."""

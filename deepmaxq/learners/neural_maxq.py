@@ -811,6 +811,10 @@ class NeuralMaxQ(MaxQQ):
     config: :class:`NeuralConfig`.
     seed: seeds the learner's ``torch.Generator`` (initial weights and replay sampling).
 
+    ``all_goals`` (see :class:`MaxQQ`) is off by default here: replay already reuses every
+    sample and the networks share what they learn across cells, while all-goals rows would
+    multiply the replay writes per step by the number of parameter values.
+
     ``alpha`` is used only where ``config.lr`` is None. ``rng`` drives exploration, as in
     the tabular learner; with the same rng and equal values the two make the same choices.
     """
@@ -829,7 +833,7 @@ class NeuralMaxQ(MaxQQ):
         joint_levels: int = 0,
         context: Callable[[int], Hashable] | None = None,
         episode_end: str = "interrupt",
-        all_goals: bool = True,
+        all_goals: bool = False,
         cache_keys: bool = True,
     ):
         backend = NeuralBackend(hierarchy, features, config, alpha=alpha, seed=seed)
@@ -910,7 +914,7 @@ def build_neural_maxq(
     context_encoder: Encoder | None = None,
     init: float | None = None,
     episode_end: str = "interrupt",
-    all_goals: bool = True,
+    all_goals: bool = False,
     cache_keys: bool = True,
 ) -> NeuralMaxQ:
     """The neural MAXQ-Q learner for ``hierarchy``.

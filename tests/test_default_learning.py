@@ -1,0 +1,32 @@
+"""The learners' defaults on a two-agent task written for the tests (``couriers.py``): nothing
+but the hierarchy and the number of agents is given, and the greedy team is scored against
+the task's exact optimum (value iteration over the joint state)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from couriers import couriers_hierarchy, greedy_steps, optimal_steps, train
+from deepmaxq.learners.multi import maxq_team
+
+STEPS = 100_000
+SEEDS = range(5)
+
+
+def test_the_exact_optimum_is_what_value_iteration_says():
+    assert optimal_steps() == pytest.approx(8.0)
+
+
+# coop keys Root by the other's subtask too: more values to learn, and at this budget it is
+# 11-15 % above the optimum (docs/results.md); selfish couriers see each other's cell and
+# learn the division of labour within 10 %.
+@pytest.mark.parametrize("kind, within", [("selfish", 0.10), pytest.param("coop", 0.15, marks=pytest.mark.slow)])
+def test_default_team_learns_the_couriers_task_near_its_optimum(kind, within):
+    best = optimal_steps()
+    for seed in SEEDS:
+        team = maxq_team(couriers_hierarchy(), 2, kind=kind, rng=np.random.default_rng(seed))
+        train(team, STEPS, seed)
+        steps, finished = greedy_steps(team)
+        assert finished == 1.0, (kind, seed, finished)
+        assert steps <= (1 + within) * best, (kind, seed, steps, best)

@@ -1,7 +1,8 @@
 # What each shipped learner config achieves, on seeds no setting was chosen on (10 and up).
 # scripts/check_configs.py trains each config on `seeds` seeds from 10 and checks every bound
 # of its final greedy evaluation: `min` / `max` on a metric, or `at_least` the same metric of a
-# rule config on the same seed (paired). `why`: the bound's source, in a line.
+# rule config on the same seed (paired); `settle/<metric>` is the worst evaluation after half
+# the budget over the final one. `why`: the bound's source, in a line.
 taxi_maxq.yaml:
   seeds: 10
   expect: {mean_return: {min: 7.93}}
@@ -16,8 +17,8 @@ taxi_maxq_neural.yaml:
   why: "the neural learner reaches the tabular optimum"
 trash_coop.yaml:
   seeds: 10
-  expect: {finished: {min: 1.0}, steps_to_goal: {max: 55}}
-  why: "every start finishes; 55 steps is 1.1x the best two-robot figure measured (50.5)"
+  expect: {finished: {min: 1.0}, steps_to_goal: {max: 55}, settle/steps_to_goal: {max: 1.2}}
+  why: "every start finishes; 55 steps is 1.1x the best two-robot figure measured (50.5); no evaluation after half the budget is 20 % above the final one"
 trash_selfish.yaml:
   seeds: 10
   expect: {finished: {min: 1.0}}

@@ -6,13 +6,15 @@
 
 Trains each config of ``configs/expectations.yaml`` on its seeds from ``--first-seed`` (10:
 no setting was chosen on seeds 10 and up) through :func:`deepmaxq.sweep` (finished runs under
-``--runs`` are reused), checks every bound of its final greedy evaluation, and prints a table:
+``--runs`` are reused), checks every bound of its final greedy evaluation (and of ``settle/<metric>``: how far the
+learning curve rose above its end after half the budget), and prints a table:
 config, seeds passed, each metric's mean ± std and worst seed. Exit code 1 if any fails.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import statistics
 import sys
 from pathlib import Path
@@ -37,13 +39,22 @@ def load_table(path: Path) -> dict:
 
 
 def train(name: str, seeds: list[int], extra: list[str], runs: Path, workers: int) -> dict[int, dict]:
-    """Final greedy evaluation per seed of config ``name`` (runs reused where finished)."""
+    """Final greedy evaluation per seed of config ``name`` (runs reused where finished), with
+    ``settle/<metric>``: the worst evaluation after the budget's first half over the final one
+    (lower-is-better metrics; 1.0 = the curve never rose above its end there)."""
     overrides = [*extra, "logger.tensorboard=false"]
-    res = sweep([(ROOT / "configs" / name, overrides)], seeds, out=runs / Path(name).stem, workers=workers,
-                progress=False)
+    out = runs / Path(name).stem
+    res = sweep([(ROOT / "configs" / name, overrides)], seeds, out=out, workers=workers, progress=False)
     by_seed = {}
-    for summary in res.summaries.values():
-        by_seed[summary["seed"]] = summary["eval"]
+    for run, summary in res.summaries.items():
+        final = dict(summary["eval"])
+        rows = [json.loads(line) for line in (out / run / "metrics.jsonl").read_text().splitlines()]
+        half = summary["steps"] / 2
+        for metric, value in summary["eval"].items():
+            later = [r[metric] for r in rows if r["steps"] > half and isinstance(r.get(metric), (int, float))]
+            if later and isinstance(value, (int, float)) and value > 0:
+                final[f"settle/{metric}"] = max(later) / value
+        by_seed[summary["seed"]] = final
     return by_seed
 
 

@@ -150,3 +150,15 @@ def train(team, steps: int, seed: int, cap: int = 200) -> None:
             t += 1
             if terminated:
                 break
+
+
+if __name__ == "__main__":  # python tests/couriers.py: the defaults' figures of docs/results.md
+    from deepmaxq.learners.multi import maxq_team
+
+    print(f"exact optimum: {optimal_steps():.2f} steps")
+    for kind in ("selfish", "coop"):
+        for seed in range(5):
+            team = maxq_team(couriers_hierarchy(), 2, kind=kind, rng=np.random.default_rng(seed))
+            train(team, 100_000, seed)
+            steps, finished = greedy_steps(team)
+            print(f"{kind} seed {seed}: {steps:.2f} steps, {finished:.3f} of starts delivered", flush=True)

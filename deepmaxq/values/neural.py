@@ -54,7 +54,33 @@ from deepmaxq.hierarchy import Hierarchy
 from deepmaxq.values.features import FeatureMap, Joint, KeyIndex, OneHot, Values
 from deepmaxq.values.keys import pack, unpack
 
-_ACTIVATIONS = {"relu": torch.relu, "tanh": torch.tanh}
+
+class _HostTanh(torch.autograd.Function):
+    """``tanh`` whose forward is numpy's kernel (several times faster than ``torch.tanh``'s on
+    the CPU build measured in docs/results.md; within an ulp of it, and what acting already
+    uses) and whose backward is autograd's own ``tanh_backward``."""
+
+    @staticmethod
+    def forward(ctx, x):
+        y = torch.from_numpy(np.tanh(x.detach().numpy()))
+        ctx.save_for_backward(y)
+        return y
+
+    @staticmethod
+    def backward(ctx, g):
+        (y,) = ctx.saved_tensors
+        return torch.ops.aten.tanh_backward(g, y)
+
+
+def _tanh(x: torch.Tensor) -> torch.Tensor:
+    """tanh: numpy's on CPU tensors in eager mode (:class:`_HostTanh`), torch's elsewhere and
+    under ``torch.compile``."""
+    if x.device.type == "cpu" and not torch.compiler.is_compiling():
+        return _HostTanh.apply(x)
+    return torch.tanh(x)
+
+
+_ACTIVATIONS = {"relu": torch.relu, "tanh": _tanh}
 _NP_ACTIVATIONS = {"relu": lambda h: np.maximum(h, 0, out=h), "tanh": lambda h: np.tanh(h, out=h)}
 _NP_DTYPES = {torch.float32: np.float32, torch.float64: np.float64}
 

@@ -114,15 +114,16 @@ def test_each_task_loss_is_the_mean_over_its_rows_given_the_weights():
 @pytest.mark.parametrize("replay", [False, True])
 def test_every_update_goes_through_the_loss(monkeypatch, replay):
     """Online (a batch of one per leaf sample and per visited state, in order) and replay
-    (one batch per training step) both learn through MaxQLoss.forward, one optimiser step each."""
+    (one batch per training step) both learn through MaxQLoss.losses (what forward computes
+    too), one optimiser step each."""
     calls = []
-    real = MaxQLoss.forward
+    real = MaxQLoss.losses
 
-    def forward(self, td):
-        calls.append({k: td[k].shape[0] for k in ("q", "leaf") if k in td.keys()})
-        return real(self, td)
+    def losses(self, q_start=None, y=None, yt=None, weight=None, leaf_start=None, reward=None):
+        calls.append({k: len(x) for k, x in (("q", q_start), ("leaf", leaf_start)) if x is not None})
+        return real(self, q_start, y, yt, weight, leaf_start, reward)
 
-    monkeypatch.setattr(MaxQLoss, "forward", forward)
+    monkeypatch.setattr(MaxQLoss, "losses", losses)
     h = corridor_hierarchy(pseudo=-10.0)
     cfg = TABULAR_EQUIVALENT if not replay else NeuralConfig(hidden=(4,), batch_size=8, learning_starts=20)
     agent = NeuralMaxQ(h, features=exact_one_hot(h, range(CORRIDOR_STATES)), config=cfg, alpha=0.5, gamma=0.95,

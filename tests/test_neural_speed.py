@@ -233,13 +233,13 @@ def test_segment_writer_rings_and_stratified_draws():
 def test_replay_batch_is_batch_size_rows_of_each_task_and_the_primitives(monkeypatch):
     calls = []
     agent = taxi()
-    real = agent.backend.loss.forward
+    real = agent.backend.loss.losses
 
-    def forward(td):
-        calls.append({k: td[k]["start"][:, 0].tolist() for k in td.keys()})
-        return real(td)
+    def losses(q_start=None, y=None, yt=None, weight=None, leaf_start=None, reward=None):
+        calls.append({k: x[:, 0].tolist() for k, x in (("q", q_start), ("leaf", leaf_start)) if x is not None})
+        return real(q_start, y, yt, weight, leaf_start, reward)
 
-    monkeypatch.setattr(agent.backend.loss, "forward", forward)
+    monkeypatch.setattr(agent.backend.loss, "losses", losses)
     train_on_gym(agent, 300, seed=0)
     v, bs = agent.values, agent.cfg.batch_size
     last = calls[-1]
@@ -400,6 +400,21 @@ def test_lean_adam_is_fused_adam():
         for p, q in zip(a, b):
             assert torch.equal(p, q), k
     assert lean._fast is not None
+    with pytest.raises(NotImplementedError, match="hooks"):
+        lean.register_step_pre_hook(lambda *a: None)
+
+
+def test_host_tanh_is_torch_tanh_to_an_ulp_with_its_gradient():
+    """The eager CPU tanh (numpy's kernel) agrees with torch.tanh to float32 rounding, and its
+    gradient is g (1 - tanh^2) at its own output."""
+    from deepmaxq.values.neural import _tanh
+
+    x = (torch.randn(300, 64, generator=torch.Generator().manual_seed(0)) * 2).requires_grad_()
+    y = _tanh(x)
+    torch.testing.assert_close(y, torch.tanh(x), rtol=0, atol=2e-7)
+    g = torch.randn(300, 64)
+    (gx,) = torch.autograd.grad(y, x, g)
+    torch.testing.assert_close(gx, g * (1 - y.detach() ** 2), rtol=1e-6, atol=1e-7)
 
 
 @pytest.mark.slow

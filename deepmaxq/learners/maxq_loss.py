@@ -77,23 +77,32 @@ class MaxQLoss(LossModule):
         return F.huber_loss(pred, y, reduction="none", delta=self.delta)
 
     @torch.no_grad()
-    def value_estimate(self, q: TensorDictBase) -> TensorDictBase:
-        """Write the targets ``target_C`` (y) and ``target_Ct`` (y~) of the rows of ``q``
-        (module docstring) under the target networks; returns ``q``."""
+    def targets_of(self, start: torch.Tensor, discount: torch.Tensor, terminal: torch.Tensor,
+                   pseudo_reward: torch.Tensor, *, next_view: torch.Tensor | None = None,
+                   next_view_id: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(y, y~)`` of rows ``start`` (Q node, key row) ending in ``next_view`` (their views)
+        or ``next_view_id`` (ids into the target cache's view table), under the target networks
+        (module docstring): the tensor-level :meth:`value_estimate`."""
         v = self.values
-        node = v.q_node.index_select(0, q["start"][:, 0])
+        node = v.q_node.index_select(0, start[:, 0])
         # V1 = V(i, s') = V(a*, s') + C(i, s', a*);  Vt1 = max_a' [V(a', s') + C~(i, s', a')]
-        if "next_view" in q.keys():
-            ev = v.evaluate(q["next_view"], v.target)
+        if next_view is not None:
+            ev = v.evaluate(next_view, v.target)
             V1 = ev["V"].gather(1, node.unsqueeze(1)).squeeze(1)
             Vt1 = ev["Vt"].gather(1, node.unsqueeze(1)).squeeze(1)
         else:
-            V1, Vt1 = self.targets.lookup(q["next_view_id"], node, tilde=bool(v.pseudo))
-        g, term = q["discount"], q["terminal"]
-        y = g * V1.masked_fill(term, 0.0)
-        q.set("target_C", y)
+            V1, Vt1 = self.targets.lookup(next_view_id, node, tilde=bool(v.pseudo))
+        y = discount * V1.masked_fill(terminal, 0.0)
         # without a pseudo-reward anywhere C~ is C, Vt1 is V1 and R~ is 0: y~ is y
-        q.set("target_Ct", g * torch.where(term, q["pseudo_reward"], Vt1) if v.pseudo else y)
+        return y, discount * torch.where(terminal, pseudo_reward, Vt1) if v.pseudo else y
+
+    def value_estimate(self, q: TensorDictBase) -> TensorDictBase:
+        """Write the targets ``target_C`` (y) and ``target_Ct`` (y~) of the rows of ``q``
+        (module docstring) under the target networks; returns ``q``."""
+        view = {"next_view": q["next_view"]} if "next_view" in q.keys() else {"next_view_id": q["next_view_id"]}
+        y, yt = self.targets_of(q["start"], q["discount"], q["terminal"], q["pseudo_reward"], **view)
+        q.set("target_C", y)
+        q.set("target_Ct", yt)
         return q
 
     def _core(self, q_flat, q_val, qn, y, yt, weight, l_flat, l_val, lp, reward):
@@ -124,23 +133,34 @@ class MaxQLoss(LossModule):
         """Run the differentiable part through ``torch.compile`` (``kwargs`` are its options)."""
         self._core_fn = torch.compile(self._core, **({"dynamic": False} | kwargs))
 
+    def losses(self, q_start=None, y=None, yt=None, weight=None, leaf_start=None, reward=None) -> tuple:
+        """The tensor-level :meth:`forward`: ``(loss_C, loss_Ct, loss_V, q_row_loss,
+        leaf_row_loss)`` of the Q rows ``q_start`` (Q node, key row) with targets ``y``, ``y~``
+        and row weights ``weight`` (None: the mean), and of the primitive rows ``leaf_start``
+        (primitive index, key row) with rewards ``reward`` (either part None: absent; its loss
+        0, its row losses None). The neural backend calls this directly: no TensorDicts
+        built and read per step (their cost on Taxi: docs/results.md, Speed)."""
+        v = self.values
+        args = [None] * 10
+        if q_start is not None:
+            args[:6] = (*v.q_bank.gather(q_start[:, 1]), q_start[:, 0], y, yt, weight)
+        if leaf_start is not None:
+            args[6:] = (*v.leaf_bank.gather(leaf_start[:, 1]), leaf_start[:, 0], reward)
+        return getattr(self, "_core_fn", self._core)(*args)
+
     def forward(self, td: TensorDictBase) -> TensorDict:
         """The losses of a batch (see the class docstring)."""
-        v = self.values
         keys = td.keys()
-        args = [None] * 10
+        args = {}
         if "q" in keys:
             q = td.get("q")
             if "target_C" not in q.keys():
                 self.value_estimate(q)
-            start = q["start"]
-            qn = start[:, 0]
-            args[:6] = (*v.q_bank.gather(start[:, 1]), qn, q["target_C"], q["target_Ct"], q.get("weight", None))
+            args.update(q_start=q["start"], y=q["target_C"], yt=q["target_Ct"], weight=q.get("weight", None))
         if "leaf" in keys:
             leaf = td.get("leaf")
-            start = leaf["start"]
-            args[6:] = (*v.leaf_bank.gather(start[:, 1]), start[:, 0], leaf["reward"])
-        loss_C, loss_Ct, loss_V, q_row, l_row = getattr(self, "_core_fn", self._core)(*args)
+            args.update(leaf_start=leaf["start"], reward=leaf["reward"])
+        loss_C, loss_Ct, loss_V, q_row, l_row = self.losses(**args)
         out = {"loss_C": loss_C, "loss_Ct": loss_Ct, "loss_V": loss_V}
         if q_row is not None:
             out["q_row_loss"] = q_row

@@ -69,8 +69,6 @@ from deepmaxq.values.neural import NeuralValues, StackedMLP, TargetCache, ViewTa
 logging.getLogger("torchrl").setLevel(logging.WARNING)
 
 _DTYPES = {"float32": torch.float32, "float64": torch.float64}  # NeuralConfig.dtype -> torch
-_Q_KEYS = ("start", "discount", "terminal", "pseudo_reward", "next_view_id")
-_LEAF_KEYS = ("start", "reward")
 MEMO_LIMIT = 1 << 14  # entries of each per-state memo before it starts afresh
 VIEWS_COMPACT_AT = 1 << 13  # views interned before the first compaction of the view table
 VIEWS_GROWTH = 2.0  # the next compaction when the table is this many times what the last one kept
@@ -197,11 +195,23 @@ class LeanAdam(torch.optim.Adam):
     """``torch.optim.Adam(fused=True)`` whose :meth:`step`, once every parameter has its
     state and a gradient, calls the fused kernel itself: the same update (the same kernel on
     the same tensors), without the general optimiser's per-step Python, which is most of
-    the time of a step on networks this small. Anything else goes through ``Adam.step``."""
+    the time of a step on networks this small. Anything else goes through ``Adam.step``.
+
+    ``step`` is also left out of ``Optimizer``'s per-call wrapper (a profiler record and the
+    step hooks, a measurable share of a Taxi step: docs/results.md), so step hooks are refused."""
 
     def __init__(self, params, **kwargs):
         super().__init__(params, **{**kwargs, "fused": True})
         self._fast = None  # (params, exp_avgs, exp_avg_sqs, steps) once the state exists
+
+    def _patch_step_function(self) -> None:
+        """Leave :meth:`step` unwrapped (see the class docstring)."""
+        self._zero_grad_profile_name = f"Optimizer.zero_grad#{type(self).__name__}.zero_grad"
+
+    def register_step_pre_hook(self, hook):
+        raise NotImplementedError("LeanAdam runs no step hooks (its step is not Optimizer's wrapped one)")
+
+    register_step_post_hook = register_step_pre_hook
 
     def _prepare(self):
         group = self.param_groups[0]
@@ -334,9 +344,10 @@ class NeuralBackend(ValueBackend):
         self.samples_used = 0  # transitions consumed by updates
         self.train_time = 0.0  # wall-clock seconds of training steps and online updates
         self.version = 0  # bumped on every parameter change (invalidates the value caches)
-        # for metrics(): the last (batch, MaxQLoss output) holding samples of each task (by node
-        # id) and of the primitives (-1: the last replayed batch; online: by primitive)
-        self._recent: dict[int, tuple[TensorDict, TensorDict]] = {}
+        # for metrics(): the last batch holding samples of each task (by node id) and of the
+        # primitives (-1: the last replayed batch; online: by primitive), as (Q rows' start,
+        # their losses, primitive rows' start, their losses)
+        self._recent: dict[int, tuple] = {}
         self._views = BoundedDict()  # (s, ctx) -> (view, covered nodes): acting
         self._view_ids = BoundedDict()  # (s', ctx, task, depth) -> view id: replay rows
         self._ev_cache: dict = {}
@@ -496,8 +507,9 @@ class NeuralBackend(ValueBackend):
         if self.cfg.replay:
             self._pending.append((self.leaf_segment, p, v.leaf_bank.row(p, key), 0.0, False, 0.0, 0, float(reward)))
             return
-        item = (p, v.leaf_bank.row(p, key), float(reward))
-        self._learn(TensorDict(leaf=self._leaf_td([item]), batch_size=[]), (prim,))
+        dev = self.device
+        start = torch.tensor([[p, v.leaf_bank.row(p, key)]], dtype=torch.long, device=dev)
+        self._update(None, (start, torch.tensor([float(reward)], dtype=self.dtype, device=dev)), (prim,))
 
     def smdp_sample(self, nid: int, slot: int, depth: int, visited, s1, ctx_end, pseudo: float | None) -> None:
         """One replay row per visited state (its own discount; with ``all_states=False`` the
@@ -526,44 +538,18 @@ class NeuralBackend(ValueBackend):
             if not view1[self._qslots[nid]].any():
                 return
             pseudo = 0.0
-        rows, gs = [], []
-        for key, g in visited:
-            rows.append(v.q_bank.row(q, key))
-            gs.append(g)
+        visited = list(visited)
+        n, dev = len(visited), self.device
+        start = torch.tensor([[q, v.q_bank.row(q, key)] for key, _ in visited], dtype=torch.long, device=dev)
         # online: the rows of this execution one at a time, their common targets computed once
         # before any of them is applied (as in the tabular update)
         with self._threads():
-            td = self.loss.value_estimate(self._q_td([(q, rows, gs, done, float(pseudo), view1)]))
-        for b in range(td.shape[0]):
-            self._learn(TensorDict(q=td[b : b + 1], batch_size=[]), (nid,))
-
-    def _leaf_td(self, items: list) -> TensorDict:
-        dev = self.device
-        return TensorDict(
-            {
-                "start": torch.tensor([[p, r] for p, r, _ in items], dtype=torch.long, device=dev),
-                "reward": torch.tensor([x for _, _, x in items], dtype=self.dtype, device=dev),
-            },
-            batch_size=[len(items)],
-        )
-
-    def _q_td(self, items: list) -> TensorDict:
-        """Online rows from completed child executions ``(q, rows, discounts, terminal, R~,
-        view of s')``, one row per visited state."""
-        n = [len(it[1]) for it in items]
-        dev = self.device
-        return TensorDict(
-            {
-                "start": torch.tensor([[q, r] for q, rows, *_ in items for r in rows], dtype=torch.long, device=dev),
-                "discount": torch.tensor([g for it in items for g in it[2]], dtype=self.dtype, device=dev),
-                "terminal": torch.tensor([it[3] for it, k in zip(items, n) for _ in range(k)], dtype=torch.bool,
-                                         device=dev),
-                "pseudo_reward": torch.tensor([it[4] for it, k in zip(items, n) for _ in range(k)], dtype=self.dtype,
-                                              device=dev),
-                "next_view": torch.from_numpy(np.repeat(np.stack([it[5] for it in items]), n, axis=0)).to(dev),
-            },
-            batch_size=[sum(n)],
-        )
+            y, yt = self.loss.targets_of(
+                start, torch.tensor([g for _, g in visited], dtype=self.dtype, device=dev),
+                torch.full((n,), done, device=dev), torch.full((n,), float(pseudo), dtype=self.dtype, device=dev),
+                next_view=torch.from_numpy(view1).to(dev).expand(n, -1))
+        for b in range(n):
+            self._update((start[b : b + 1], y[b : b + 1], yt[b : b + 1], None), None, (nid,))
 
     def flush_replay(self) -> None:
         """Write the samples gathered since the last gradient step into the replay storage:
@@ -608,24 +594,27 @@ class NeuralBackend(ValueBackend):
         self._compact_at = max(VIEWS_COMPACT_AT, int(VIEWS_GROWTH * len(self.views)) + 1)
 
     # ================================================================= learning
-    def _learn(self, td: TensorDict, holds: tuple) -> None:
-        """The one update: MaxQLoss on ``td``, one optimiser step on ``loss_C + loss_Ct + loss_V``.
-        ``holds``: the tasks (node ids) and primitives (node ids; -1: any) ``td`` has samples of."""
+    def _update(self, q: tuple | None, leaf: tuple | None, holds: tuple) -> None:
+        """The one update: :meth:`MaxQLoss.losses` of the Q rows ``q = (start, y, y~, weight)``
+        and the primitive rows ``leaf = (start, reward)`` (either None), one optimiser step on
+        ``loss_C + loss_Ct + loss_V``. ``holds``: the tasks (node ids) and primitives (node ids;
+        -1: any) the rows are samples of."""
         t0 = time.perf_counter()
         with self._threads():
-            out = self.loss(td)
+            loss_C, loss_Ct, loss_V, q_row, l_row = self.loss.losses(*(q or (None,) * 4), *(leaf or (None,) * 2))
             for p in self._params:
                 p.grad = None
-            (out["loss_C"] + out["loss_Ct"] + out["loss_V"]).backward()
+            (loss_C + loss_Ct + loss_V).backward()
             if self.cfg.max_grad_norm is not None:
                 self.values.net.q.clip_grad_norm_(self.cfg.max_grad_norm)
                 self.values.net.leaf.clip_grad_norm_(self.cfg.max_grad_norm)
             self.optimizer.step()
         self.version += 1
         self.updates += 1
-        self.samples_used += sum(td[k].shape[0] for k in td.keys())
+        self.samples_used += (0 if q is None else len(q[0])) + (0 if leaf is None else len(leaf[0]))
+        recent = (None if q is None else q[0], q_row, None if leaf is None else leaf[0], l_row)
         for key in holds:
-            self._recent[key] = (td, out)
+            self._recent[key] = recent
         if not self.cfg.replay:
             self.train_time += time.perf_counter() - t0
 
@@ -662,32 +651,27 @@ class NeuralBackend(ValueBackend):
             bs = self.cfg.batch_size
             index, _ = self.replay.sampler.sample(self.replay.storage, bs * len(ready))
             leaf = ready[-1] == self.leaf_segment
-            tasks = ready[:-1] if leaf else ready
-            nq = bs * len(tasks)
+            nids = [self._segment_task[k] for k in (ready[:-1] if leaf else ready)]
+            nq = bs * len(nids)
             cols = self._cols
             start = cols["start"].index_select(0, index)
-            q = lf = None
-            if tasks:
-                iq = index[:nq]
-                q = TensorDict({"start": start[:nq], **{k: cols[k].index_select(0, iq) for k in _Q_KEYS[1:]}},
-                               batch_size=[nq])
-            if leaf:
-                lf = TensorDict({"start": start[nq:], "reward": cols["reward"].index_select(0, index[nq:])},
-                                batch_size=[bs])
-            nids = [self._segment_task[k] for k in tasks]
+
+            def q_rows(a: int, b: int) -> tuple:  # rows [a, b) of the draw with their targets, now
+                i = index[a:b]
+                y, yt = self.loss.targets_of(start[a:b], *(cols[k].index_select(0, i) for k in
+                                                           ("discount", "terminal", "pseudo_reward")),
+                                             next_view_id=cols["next_view_id"].index_select(0, i))
+                return start[a:b], y, yt
+
+            lf = (start[nq:], cols["reward"].index_select(0, index[nq:])) if leaf else None
             if self.cfg.batched:
-                parts = {}
-                if q is not None:
-                    q.set("weight", self._weight(nq))
-                    parts["q"] = q
-                if lf is not None:
-                    parts["leaf"] = lf
-                self._learn(TensorDict(parts, batch_size=[]), (*nids, *((-1,) if leaf else ())))
+                q = (*q_rows(0, nq), self._weight(nq)) if nids else None
+                self._update(q, lf, (*nids, *((-1,) if leaf else ())))
             else:
                 for j, nid in enumerate(nids):
-                    self._learn(TensorDict(q=q[j * bs : (j + 1) * bs], batch_size=[]), (nid,))
+                    self._update((*q_rows(j * bs, (j + 1) * bs), None), None, (nid,))
                 if lf is not None:
-                    self._learn(TensorDict(leaf=lf, batch_size=[]), (-1,))
+                    self._update(None, lf, (-1,))
             self.grad_steps += 1
             if self.cfg.target_every and self.grad_steps % self.cfg.target_every == 0:
                 self.values.update_target(self.cfg.tau)
@@ -706,12 +690,12 @@ class NeuralBackend(ValueBackend):
         if self.cfg.replay:
             self.flush_replay()  # replay sizes count every sample seen
         v = self.values
-        for td, loss in {id(r[1]): r for r in self._recent.values()}.values():  # each batch once
+        for q_start, q_row, leaf_start, l_row in {id(r): r for r in self._recent.values()}.values():  # each batch once
             parts = []  # (node of each row, row losses): each node's loss is the mean over its rows
-            if "q_row_loss" in loss.keys():
-                parts.append((v.q_node[td["q", "start"][:, 0]], loss["q_row_loss"]))
-            if "leaf_row_loss" in loss.keys():
-                parts.append((v.prim_ids[td["leaf", "start"][:, 0]], loss["leaf_row_loss"]))
+            if q_row is not None:
+                parts.append((v.q_node[q_start[:, 0]], q_row))
+            if l_row is not None:
+                parts.append((v.prim_ids[leaf_start[:, 0]], l_row))
             for node, rows in parts:
                 sums = rows.new_zeros(v.N).index_add_(0, node, rows).cpu()
                 count = torch.bincount(node, minlength=v.N).cpu()

@@ -226,6 +226,9 @@ def test_segment_writer_rings_and_stratified_draws():
     idx, _ = sampler.sample(None, 3 * 1000)
     parts = idx.view(3, 1000)
     assert set(parts[0].tolist()) == {0, 1} and set(parts[1].tolist()) == {4, 5, 6} and set(parts[2].tolist()) == {7}
+    u = torch.rand((3, 1000), generator=torch.Generator().manual_seed(0), dtype=torch.float64)  # the same draw
+    count, offset = torch.tensor([[2], [3], [1]]), torch.tensor([[0], [4], [7]])
+    assert torch.equal(idx, (u * count).long().clamp_max_(count - 1).add_(offset).view(-1))  # the device formula
     with pytest.raises(RuntimeError, match="split"):
         sampler.sample(None, 1000)
 

@@ -167,13 +167,17 @@ class StratifiedSampler(Sampler):
         ready = self.ready()
         if not ready or batch_size % len(ready):
             raise RuntimeError(f"StratifiedSampler: {batch_size} rows do not split over {len(ready)} segments")
-        per = batch_size // len(ready)
+        per, w = batch_size // len(ready), self.writer
         dev = self.generator.device
-        count = torch.tensor([self.writer.count[k] for k in ready], device=dev).unsqueeze(1)
-        offset = torch.tensor([self.writer.offsets[k] for k in ready], device=dev).unsqueeze(1)
         u = torch.rand((len(ready), per), generator=self.generator, dtype=torch.float64, device=dev)
-        index = (u * count).long().clamp_max_(count - 1).add_(offset).view(-1)
-        return index, {}
+        if dev.type == "cpu":  # the same float64 arithmetic in numpy: four array ops instead of ten torch ones
+            count = np.array([w.count[k] for k in ready])[:, None]
+            index = np.minimum((u.numpy() * count).astype(np.int64), count - 1)
+            index += np.array([w.offsets[k] for k in ready])[:, None]
+            return torch.from_numpy(index.reshape(-1)), {}
+        count = torch.tensor([w.count[k] for k in ready], device=dev).unsqueeze(1)
+        offset = torch.tensor([w.offsets[k] for k in ready], device=dev).unsqueeze(1)
+        return (u * count).long().clamp_max_(count - 1).add_(offset).view(-1), {}
 
     def _empty(self):
         pass

@@ -8,6 +8,7 @@ import json
 
 import numpy as np
 import pytest
+import torch
 
 from deepmaxq.envs.agv.config import AGVConfig
 from deepmaxq.envs.agv.features import agv_features
@@ -116,11 +117,59 @@ def test_coop_neural_team_equals_tabular_team_on_the_real_trash_map():
     assert joint >= 8  # joint Root keys ((key, (other's subtask,))) learned and compared
 
 
-@pytest.mark.parametrize("option, match", [(dict(share_tables=True), "share_tables"), (dict(root_average=0.01), "root_average")])
+@pytest.mark.parametrize("option, match", [(dict(root_average=0.01), "root_average"),
+                                           (dict(joint_context="same"), "joint_context")])
 def test_neural_team_refuses_tabular_only_options(option, match):
     h = trash_hierarchy()
     with pytest.raises(ConfigError, match=match):
         maxq_team(h, 2, mode="neural", features=trash_features(h, TrashWorld(n_robots=2)), **option)
+
+
+def run_team(world, team, n: int) -> int:
+    """Train ``team`` on ``world`` for ``n`` primitive steps (a new episode as one ends); returns n."""
+    obs, _ = world.reset(seed=0)
+    team.reset()
+    for k in range(n):
+        obs, r, term, trunc, info = world.step(team.act(obs))
+        team.observe(r, obs, term, trunc, events=info["events"])
+        if term or trunc:
+            obs, _ = world.reset(seed=k + 1)
+            team.reset()
+    return n
+
+
+def test_shared_neural_team_trains_one_set_of_networks_stored_once():
+    """share_tables in neural mode: both agents hold the same parameter tensors, optimiser and
+    replay buffer; both write that buffer and one gradient step moves what both read; the
+    team's state dict keeps the backend once beside each agent's own decisions and generator,
+    and loads back into a fresh team to the same parameters, replay and exploration."""
+    world = TrashWorld(n_robots=2, seed=0, max_steps=60)
+    h = trash_hierarchy(world)
+    cfg = dict(hidden=(8,), batch_size=8, learning_starts=50, buffer_size=1000)
+
+    def team(seed=0):
+        return maxq_team(h, 2, kind="coop", share_tables=True, rng=np.random.default_rng(seed), mode="neural",
+                         features=trash_features(h, world, joint_levels=1, n_agents=2), neural=cfg,
+                         epsilon=EpsilonSchedule(1.0, 0.1, 100))
+
+    t = team()
+    a, b = t.agents
+    assert a.backend is b.backend and a.values.net.q.weights[0] is b.values.net.q.weights[0]
+    assert a.backend.optimizer is b.backend.optimizer and a.replay is b.replay
+    steps = run_team(world, t, 300)
+    assert len(a.leaf_buffer) == 2 * steps  # both agents' primitive samples in the one buffer
+    assert a.grad_steps == 2 * steps - cfg["learning_starts"] + 1  # a step per agent observation, one backend
+    sd = t.state_dict()
+    assert set(sd) == {"backend", "machines"} and len(sd["machines"]) == 2
+    assert all(set(m) == {"decisions", "rng"} for m in sd["machines"])
+    assert sd["machines"][0]["decisions"] != sd["machines"][1]["decisions"]
+    fresh = team(seed=7)
+    fresh.load_state_dict(sd)
+    for p, q in zip(fresh.agents[0].values.net.parameters(), a.values.net.parameters()):
+        assert torch.equal(p, q)
+    assert fresh.agents[1].backend is fresh.agents[0].backend and len(fresh.agents[1].leaf_buffer) == 2 * steps
+    assert [f.rng.random() for f in fresh.agents] == [x.rng.random() for x in t.agents]
+    assert fresh.num_values() == t.agents[0].num_values()
 
 
 # ============================================================================ runs
@@ -136,8 +185,9 @@ def _final_agent(run_dir):
     return checkpoint.load_latest(run_dir)[0]["agent"]
 
 
-def test_neural_coop_trash_run_resumes_exactly(tmp_path):
-    cfg = load_config(CONFIGS / "trash_coop_neural.yaml", TRASH)
+@pytest.mark.parametrize("shared", [False, True], ids=["own-networks", "shared-networks"])
+def test_neural_coop_trash_run_resumes_exactly(tmp_path, shared):
+    cfg = load_config(CONFIGS / "trash_coop_neural.yaml", [*TRASH, f"learner.share_tables={str(shared).lower()}"])
     ref = tmp_path / "ref"
     summary = run.train(cfg, ref, progress=False)
     assert summary["mode"] == "neural" and summary["learner"] == "coop" and summary["primitive_steps"] == 600
@@ -145,7 +195,7 @@ def test_neural_coop_trash_run_resumes_exactly(tmp_path):
     assert [r["steps"] for r in rows] == [300, 600]
     last = rows[-1]
     assert "losses/Root/agent0" in last and "losses/Root/agent1" in last and last["charts/updates_per_s"] > 0
-    assert last["charts/replay_size/primitives/agent1"] == 600
+    assert last["charts/replay_size/primitives/agent1"] == 600 * (2 if shared else 1)  # shared: both agents' rows
     assert any((ref / "tb").iterdir())
     out = tmp_path / "run"
     with pytest.raises(run.Interrupted):
@@ -186,8 +236,9 @@ def test_config_check_accepts_neural_maxq_learners_only():
         check_config(load_config(CONFIGS / name, ["mode=neural"]))  # no error
     with pytest.raises(ConfigError, match="neural mode runs the MAXQ learners"):
         load_config(CONFIGS / "trash_flat.yaml", ["mode=neural"])
+    check_config(load_config(CONFIGS / "agv_coop_neural.yaml", ["learner.share_tables=true"]))  # neural too
     for option in ("learner.leaf_alpha=mean", "learner.init_tilde=80", "learner.root_average=0.01",
-                   "learner.share_tables=true", "learner.joint_context=same"):  # tabular-only: refused, never dropped
+                   "learner.joint_context=same"):  # tabular-only: refused, never dropped
         with pytest.raises(ConfigError, match=f"config key '{option.split('=')[0]}'"):
             load_config(CONFIGS / "agv_coop_neural.yaml", [option])
 

@@ -89,7 +89,8 @@ class MaxQConfig(_LearnerConfig):
 
 class SelfishConfig(MaxQConfig):
     """``name: selfish``: one MAXQ-Q learner per agent, no knowledge of the others.
-    share_tables: one table set for all homogeneous agents (not in the paper; tabular only)."""
+    share_tables: one table set for all homogeneous agents (not in the paper); in neural mode
+        one set of networks, one optimiser and one replay buffer for all of them."""
 
     name: Literal["selfish"]  # type: ignore[assignment]
     share_tables: bool = False
@@ -129,7 +130,7 @@ LearnerConfig = Annotated[
 ]
 
 #: Options only the tabular mode has, with the value that means "not used".
-TABULAR_ONLY = {"leaf_alpha": None, "init_tilde": None, "root_average": None, "share_tables": False}
+TABULAR_ONLY = {"leaf_alpha": None, "init_tilde": None, "root_average": None}
 
 
 class BudgetConfig(_Strict):

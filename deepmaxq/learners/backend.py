@@ -95,11 +95,21 @@ class ValueBackend(ABC):
 
     values: Any
     alpha: float
+    #: several stack machines with the same state keys may hold this backend (one value store
+    #: read and trained by homogeneous agents); otherwise each learner needs its own
+    shareable: bool = False
 
     def bind(self, keys: StateKeys) -> None:
-        """Called once by the stack machine that holds this backend."""
-        if getattr(self, "keys", None) is not None:
-            raise ValueError("this value backend serves a learner already: give each learner its own")
+        """Called by each stack machine that holds this backend (once, unless ``shareable``)."""
+        bound = getattr(self, "keys", None)
+        if bound is not None:
+            if not self.shareable:
+                raise ValueError("this value backend serves a learner already: give each learner its own")
+            if (keys.nodes, keys.joint_levels, keys.joint_key, keys.cache) != (
+                    bound.nodes, bound.joint_levels, bound.joint_key, bound.cache):
+                raise ValueError("a shared value backend needs learners with the same state keys (hierarchy, "
+                                 "joint levels, joint key, caching)")
+            return
         self.keys = keys
 
     @abstractmethod

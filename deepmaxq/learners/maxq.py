@@ -555,17 +555,22 @@ class MaxQQ(Learner):
 
     # ================================================================= checkpoints
     def state_dict(self) -> dict:
-        """The backend's state (values, ...), the per-node decision counts and the
-        exploration generator: plain python and tensors only."""
-        return {
-            **self.backend.state_dict(),
-            "decisions": list(self.decisions),
-            "rng": self.rng.bit_generator.state,  # exploration draws continue where they stopped
-        }
+        """The backend's state (values, ...) and :meth:`machine_state`: plain python and
+        tensors only."""
+        return {**self.backend.state_dict(), **self.machine_state()}
+
+    def machine_state(self) -> dict:
+        """What is the agent's own beside its backend (which a team's agents may share): the
+        per-node decision counts and the exploration generator."""
+        return {"decisions": list(self.decisions), "rng": self.rng.bit_generator.state}
 
     def load_state_dict(self, state: dict) -> None:
         """Restore what :meth:`state_dict` returned."""
         self.backend.load_state_dict(state)
+        self.load_machine_state(state)
+
+    def load_machine_state(self, state: dict) -> None:
+        """Restore what :meth:`machine_state` returned."""
         self.decisions = list(state["decisions"])
         if state.get("rng") is not None:
-            self.rng.bit_generator.state = state["rng"]
+            self.rng.bit_generator.state = state["rng"]  # exploration draws continue where they stopped

@@ -47,8 +47,9 @@ def same_subtask(child: str, others: tuple) -> int:
 class Team(Learner):
     """Learners acting side by side (any :class:`~deepmaxq.learners.base.Learner`).
 
-    With ``shared=True`` every agent holds the same value tables: the state dict keeps them
-    once, and the values are counted once.
+    With ``shared=True`` every agent holds the same value tables (tabular: one
+    :class:`TabularValues`; neural: one backend -- networks, optimiser, replay): the state
+    dict keeps them once, and the values are counted once.
     """
 
     def __init__(self, agents: Sequence, shared: bool = False):
@@ -134,8 +135,15 @@ class Team(Learner):
         for a, s in zip(self.agents, states):
             a.set_episode_state(s)
 
+    def _one_backend(self) -> bool:
+        """The agents share one value backend (neural shared networks), not only tables."""
+        b = getattr(self.agents[0], "backend", None)
+        return self.share_tables and all(getattr(a, "backend", None) is b for a in self.agents)
+
     def state_dict(self) -> dict:
         """Every agent's learner state (shared tables once), for checkpoints."""
+        if self._one_backend():
+            return {"backend": self.agents[0].backend.state_dict(), "machines": [a.machine_state() for a in self.agents]}
         if self.share_tables:
             own = [{k: v for k, v in a.state_dict().items() if k != "values"} for a in self.agents]
             return {"shared": self.agents[0].state_dict(), "decisions": [a.decisions for a in self.agents], "own": own}
@@ -143,6 +151,11 @@ class Team(Learner):
 
     def load_state_dict(self, state: dict) -> None:
         """Restore what :meth:`state_dict` returned."""
+        if self._one_backend():
+            self.agents[0].backend.load_state_dict(state["backend"])
+            for a, m in zip(self.agents, state["machines"]):
+                a.load_machine_state(m)
+            return
         if self.share_tables:
             self.agents[0].load_state_dict(state["shared"])
             for k, (a, d) in enumerate(zip(self.agents, state["decisions"])):
@@ -213,8 +226,11 @@ def maxq_team(
     take the context, e.g. ``deepmaxq.envs.trash.features.trash_features``) with the
     ``neural`` config (a ``NeuralConfig`` or its dict); member j's torch generator is seeded
     from ``(seed, j)``. ``leaf_alpha`` is tabular only (a network regresses V(a, s) on the
-    rewards, which is a mean already); ``share_tables``, ``init_tilde``, ``root_average`` and
-    ``joint_context="same"`` are tabular only.
+    rewards, which is a mean already); ``init_tilde``, ``root_average`` and
+    ``joint_context="same"`` are tabular only. ``share_tables`` in neural mode: every agent
+    reads and trains agent 0's backend -- one set of networks, one optimiser, one replay
+    buffer that all agents write (each gradient step draws from the pooled experience, as
+    parameter-sharing DQN does; one draw per step, not one per agent) -- seeded as member 0.
     """
     if joint_context not in JOINT_CONTEXTS:
         raise ValueError(f"joint_context must be one of {JOINT_CONTEXTS}, got {joint_context!r}")
@@ -222,8 +238,6 @@ def maxq_team(
         raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
     if mode not in ("tabular", "neural"):
         raise ValueError(f"mode must be 'tabular' or 'neural', got {mode!r}")
-    if mode == "neural" and share_tables:
-        raise ConfigError("config key 'learner.share_tables': shared tables are for the tabular mode only")
     if mode == "neural" and joint_context == "same":
         raise ConfigError("config key 'learner.joint_context': 'same' is for the tabular mode only")
     if mode == "neural":
@@ -252,7 +266,8 @@ def maxq_team(
 
             member_seed = int(np.random.SeedSequence((seed, j)).generate_state(1)[0])
             agent = build_neural_maxq(hierarchy, encoder=features, neural=neural, init=init, rng=rngs[j],
-                                      seed=member_seed, context=context, **common)
+                                      seed=member_seed, context=context,
+                                      backend=agents[0].backend if share_tables and agents else None, **common)
         else:
             agent = MaxQQ(hierarchy, rng=rngs[j], init=init, init_tilde=init_tilde, root_average=root_average,
                           leaf_alpha=leaf_alpha,

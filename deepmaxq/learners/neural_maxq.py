@@ -380,14 +380,19 @@ class NeuralBackend(ValueBackend):
         """``num_threads`` for the learner's own torch work, the caller's setting restored after."""
         return _Threads(self.cfg.num_threads)
 
+    shareable = True  # homogeneous agents may read and train one backend (maxq_team's share_tables)
+
     def bind(self, keys: StateKeys) -> None:
         """A composite at a joint depth must have one depth only (its key carries
         ``context[depth]``, and its MLP's input width depends on being joint). The machine's
         per-state key memos are bounded here (:class:`BoundedDict`)."""
+        first = getattr(self, "keys", None) is None
         super().bind(keys)
-        self.cache_keys = keys.cache
         if keys.cache:
             keys._cache = [BoundedDict() for _ in keys._cache]
+        if not first:
+            return
+        self.cache_keys = keys.cache
         if keys.joint_levels == 0:
             return
         depths: dict[int, set] = {self.h.root: {0}}
@@ -798,6 +803,9 @@ class NeuralMaxQ(MaxQQ):
     features: encoders of every Q node's and primitive's key (:mod:`deepmaxq.values.features`).
     config: :class:`NeuralConfig`.
     seed: seeds the learner's ``torch.Generator`` (initial weights and replay sampling).
+    backend: another learner's :class:`NeuralBackend` to read and train (its networks,
+        optimiser and replay: homogeneous agents sharing one set of networks); ``features``,
+        ``config``, ``alpha`` and ``seed`` are then that backend's and not read.
 
     ``alpha`` is used only where ``config.lr`` is None. ``rng`` drives exploration, as in
     the tabular learner; with the same rng and equal values the two make the same choices.
@@ -817,8 +825,10 @@ class NeuralMaxQ(MaxQQ):
         joint_levels: int = 0,
         context: Callable[[int], Hashable] | None = None,
         cache_keys: bool = True,
+        backend: NeuralBackend | None = None,
     ):
-        backend = NeuralBackend(hierarchy, features, config, alpha=alpha, seed=seed)
+        if backend is None:
+            backend = NeuralBackend(hierarchy, features, config, alpha=alpha, seed=seed)
         super().__init__(hierarchy, gamma=gamma, epsilon=epsilon, rng=rng, joint_levels=joint_levels,
                          context=context, cache_keys=cache_keys, backend=backend)
 
@@ -895,6 +905,7 @@ def build_neural_maxq(
     context_encoder: Encoder | None = None,
     init: float | None = None,
     cache_keys: bool = True,
+    backend: NeuralBackend | None = None,
 ) -> NeuralMaxQ:
     """The neural MAXQ-Q learner for ``hierarchy``.
 
@@ -903,6 +914,7 @@ def build_neural_maxq(
         encodes the others' subtasks at joint levels).
     neural: a :class:`NeuralConfig` or the config's ``neural:`` section as a dict.
     init: the tabular init; used as ``output_init`` where a dict section does not set it.
+    backend: share another learner's backend (see :class:`NeuralMaxQ`).
     The rest as for :class:`MaxQQ`; ``seed`` seeds the learner's torch generator.
     """
     if encoder is None:
@@ -922,4 +934,5 @@ def build_neural_maxq(
         joint_levels=joint_levels,
         context=context,
         cache_keys=cache_keys,
+        backend=backend,
     )

@@ -23,7 +23,10 @@ rounds of the ratio within a round, robust to load that drifts between rounds):
 
 Each loop first runs ``--warmup`` env steps (past every ``learning_starts``). The replay
 line times deepmaxq's TorchRL buffer (one ``extend`` of the step's rows, one stratified
-``sample`` of the step's batch) against the same reads and writes on plain tensors.
+``sample`` of the step's batch) against the same reads and writes on plain tensors; the
+activation line times the hidden layer's activation over one step's block of rows (Q rows x
+hidden units): ``torch.tanh``, numpy's ``tanh`` (what deepmaxq's eager CPU tanh runs) and
+``torch.relu``.
 
 **Against an old checkout** (``--against OLD``): ``configs/taxi_maxq_neural.yaml``,
 ``configs/trash_coop_neural.yaml`` and ``configs/agv_coop_neural.yaml`` trained through the
@@ -268,6 +271,21 @@ def interleaved(loops: list, rounds: int, window: int) -> dict[str, list[float]]
     return rates
 
 
+def activation_costs(rows: int, width: int, n: int = 2000) -> dict[str, float]:
+    """CPU microseconds per call of each activation on a ``(rows, width)`` float32 block."""
+    x = torch.randn(rows, width, generator=torch.Generator().manual_seed(0))
+    fns = {"torch.tanh": lambda: torch.tanh(x), "numpy tanh": lambda: np.tanh(x.numpy()),
+           "torch.relu": lambda: torch.relu(x)}
+    out = {}
+    for name, f in fns.items():
+        f()
+        t0 = time.process_time()
+        for _ in range(n):
+            f()
+        out[name] = 1e6 * (time.process_time() - t0) / n
+    return out
+
+
 def taxi(args) -> None:
     torch.set_num_threads(1)
     maxq = MaxQLoop(0, overrides(args.neural))
@@ -292,6 +310,9 @@ def taxi(args) -> None:
     t_rl, t_plain = (1e6 / statistics.median(io_rates[lp.name]) for lp in io)
     print(f"\nreplay I/O per env step ({io[0].n} rows sampled, 3 written): TorchRL buffer {t_rl:.0f} us, "
           f"plain tensors {t_plain:.0f} us ({t_rl / t_plain:.1f}x)")
+    act = activation_costs(BATCH * (len(io[0].ready) - 1), HIDDEN)
+    print(f"activation over one step's hidden block ({BATCH * (len(io[0].ready) - 1)} x {HIDDEN}): "
+          + ", ".join(f"{k} {v:.1f} us" for k, v in act.items()))
     m = maxq.agent.metrics()
     print(f"deepmaxq: {m['charts/updates_per_s']:,.0f} updates/s of training time, "
           f"{len(maxq.agent.backend.views)} interned views")

@@ -3,7 +3,9 @@
 
 Samples RSS from /proc/self/statm every ``--interval`` seconds in a background thread and
 prints RSS at the start of training, after the first tenth of the run (tables warm) and at
-the end, plus the growth over the last 90 %. Example::
+the end, plus the growth over the last 90 %; and the cost of a primitive step in the first
+and the last tenth (training wall time per agent-0 primitive step, from the run's own
+metrics rows: evaluations excluded), which a growing memo or buffer would also show. Example::
 
     python scripts/measure_rss.py configs/taxi_maxq.yaml --factor 10
 """
@@ -39,7 +41,13 @@ def main() -> None:
     ap.add_argument("overrides", nargs="*")
     ap.add_argument("--factor", type=float, default=10.0, help="budget multiple of the config's own")
     ap.add_argument("--interval", type=float, default=0.5)
+    ap.add_argument("--memo-limit", type=int, default=None,
+                    help="entries of each per-state memo of a neural learner (deepmaxq.learners.neural_maxq.MEMO_LIMIT)")
     args = ap.parse_args()
+    if args.memo_limit is not None:
+        from deepmaxq.learners import neural_maxq
+
+        neural_maxq.MEMO_LIMIT = args.memo_limit
     cfg = load_config(args.config, args.overrides)
     key = get_domain(cfg.env.id).budget
     budget = getattr(cfg.budget, key) * args.factor
@@ -59,17 +67,34 @@ def main() -> None:
     th.start()
     with tempfile.TemporaryDirectory() as d:
         summary = run.train(cfg, Path(d) / "run", progress=False)
+        rows = [json.loads(line) for line in (Path(d) / "run" / "metrics.jsonl").read_text().splitlines()]
     stop.set()
     th.join()
     end = samples[-1][1]
     total = samples[-1][0]
     warm = next(r for t, r in samples if t >= total / 10)
     print(json.dumps({
-        "config": args.config, key: budget, "wall_s": round(total, 1),
+        "config": args.config, key: budget, "memo_limit": args.memo_limit, "wall_s": round(total, 1),
         "rss_start_mib": round(start, 1), "rss_after_10pct_mib": round(warm, 1), "rss_end_mib": round(end, 1),
         "rss_peak_mib": round(max(r for _, r in samples), 1),
         "growth_last_90pct_mib": round(end - warm, 1), "values_stored": summary.get("values_stored"),
+        **step_cost(rows, key),
     }, indent=2))
+
+
+def step_cost(rows: list[dict], key: str) -> dict:
+    """Training wall microseconds per primitive step (agent 0's, where the learner counts them)
+    in the first and the last of the run's evaluation intervals: the interval's budget units
+    over its ``charts/steps_per_s`` is its training time."""
+    tag = next((k for k in ("charts/primitive_steps", "charts/primitive_steps/agent0") if k in rows[0]), None)
+    if tag is None or len(rows) < 2:
+        return {}
+
+    def cost(prev: dict, row: dict) -> float:
+        seconds = (row[key] - prev.get(key, 0.0)) / row["charts/steps_per_s"]
+        return round(1e6 * seconds / max(row[tag] - prev.get(tag, 0.0), 1.0), 1)
+
+    return {"us_per_step_first_10pct": cost({}, rows[0]), "us_per_step_last_10pct": cost(rows[-2], rows[-1])}
 
 
 if __name__ == "__main__":

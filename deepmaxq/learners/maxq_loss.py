@@ -138,8 +138,9 @@ class MaxQLoss(LossModule):
         leaf_row_loss)`` of the Q rows ``q_start`` (Q node, key row) with targets ``y``, ``y~``
         and row weights ``weight`` (None: the mean), and of the primitive rows ``leaf_start``
         (primitive index, key row) with rewards ``reward`` (either part None: absent; its loss
-        0, its row losses None). The neural backend calls this directly: no TensorDicts
-        built and read per step (their cost on Taxi: docs/results.md, Speed)."""
+        0, its row losses None). The neural backend calls this directly: on networks as small
+        as Taxi's, building and reading TensorDicts every step cost a visible share of the
+        step (``scripts/bench_neural.py``)."""
         v = self.values
         args = [None] * 10
         if q_start is not None:

@@ -202,7 +202,8 @@ class LeanAdam(torch.optim.Adam):
     the time of a step on networks this small. Anything else goes through ``Adam.step``.
 
     ``step`` is also left out of ``Optimizer``'s per-call wrapper (a profiler record and the
-    step hooks, a measurable share of a Taxi step: docs/results.md), so step hooks are refused."""
+    step hooks: a visible share of a Taxi step, ``scripts/bench_neural.py``), so step hooks
+    are refused."""
 
     def __init__(self, params, **kwargs):
         super().__init__(params, **{**kwargs, "fused": True})

@@ -57,8 +57,8 @@ from deepmaxq.values.keys import pack, unpack
 
 class _HostTanh(torch.autograd.Function):
     """``tanh`` whose forward is numpy's kernel (several times faster than ``torch.tanh``'s on
-    the CPU build measured in docs/results.md; within an ulp of it, and what acting already
-    uses) and whose backward is autograd's own ``tanh_backward``."""
+    the CPU builds measured, ``scripts/bench_neural.py``; within an ulp of it, and what acting
+    already uses) and whose backward is autograd's own ``tanh_backward``."""
 
     @staticmethod
     def forward(ctx, x):

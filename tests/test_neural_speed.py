@@ -323,7 +323,10 @@ def test_memos_are_bounded(monkeypatch):
     assert all(isinstance(c, BoundedDict) for c in agent.keys._cache)
     train_on_gym(agent, 600, seed=0)
     b = agent.backend
-    for memo in (b._views, b._view_ids, *agent.keys._cache):
+    for s in range(N_STATES):  # greedy reads with no training between them (an evaluation): one version
+        if not agent.h.nodes[agent.h.root].terminal(s):
+            b.evaluate(agent.h.root, s, 0, ())
+    for memo in (b._views, b._view_ids, b._ev_cache, *agent.keys._cache):
         assert len(memo) <= 50
 
 

@@ -355,7 +355,7 @@ class NeuralBackend(ValueBackend):
         self._recent: dict[int, tuple] = {}
         self._views = BoundedDict()  # (s, ctx) -> (view, covered nodes): acting
         self._view_ids = BoundedDict()  # (s', ctx, task, depth) -> view id: replay rows
-        self._ev_cache: dict = {}
+        self._ev_cache = BoundedDict()  # (s, ctx) -> evaluation under the current version (acting)
         self._ev_version = -1
         self._host_eval = isinstance(v.net.q, StackedMLP)
 

@@ -226,6 +226,9 @@ def test_segment_writer_rings_and_stratified_draws():
     idx, _ = sampler.sample(None, 3 * 1000)
     parts = idx.view(3, 1000)
     assert set(parts[0].tolist()) == {0, 1} and set(parts[1].tolist()) == {4, 5, 6} and set(parts[2].tolist()) == {7}
+    u = torch.rand((3, 1000), generator=torch.Generator().manual_seed(0), dtype=torch.float64)  # the same draw
+    count, offset = torch.tensor([[2], [3], [1]]), torch.tensor([[0], [4], [7]])
+    assert torch.equal(idx, (u * count).long().clamp_max_(count - 1).add_(offset).view(-1))  # the device formula
     with pytest.raises(RuntimeError, match="split"):
         sampler.sample(None, 1000)
 
@@ -233,13 +236,13 @@ def test_segment_writer_rings_and_stratified_draws():
 def test_replay_batch_is_batch_size_rows_of_each_task_and_the_primitives(monkeypatch):
     calls = []
     agent = taxi()
-    real = agent.backend.loss.forward
+    real = agent.backend.loss.losses
 
-    def forward(td):
-        calls.append({k: td[k]["start"][:, 0].tolist() for k in td.keys()})
-        return real(td)
+    def losses(q_start=None, y=None, yt=None, weight=None, leaf_start=None, reward=None):
+        calls.append({k: x[:, 0].tolist() for k, x in (("q", q_start), ("leaf", leaf_start)) if x is not None})
+        return real(q_start, y, yt, weight, leaf_start, reward)
 
-    monkeypatch.setattr(agent.backend.loss, "forward", forward)
+    monkeypatch.setattr(agent.backend.loss, "losses", losses)
     train_on_gym(agent, 300, seed=0)
     v, bs = agent.values, agent.cfg.batch_size
     last = calls[-1]
@@ -320,7 +323,10 @@ def test_memos_are_bounded(monkeypatch):
     assert all(isinstance(c, BoundedDict) for c in agent.keys._cache)
     train_on_gym(agent, 600, seed=0)
     b = agent.backend
-    for memo in (b._views, b._view_ids, *agent.keys._cache):
+    for s in range(N_STATES):  # greedy reads with no training between them (an evaluation): one version
+        if not agent.h.nodes[agent.h.root].terminal(s):
+            b.evaluate(agent.h.root, s, 0, ())
+    for memo in (b._views, b._view_ids, b._ev_cache, *agent.keys._cache):
         assert len(memo) <= 50
 
 
@@ -400,6 +406,21 @@ def test_lean_adam_is_fused_adam():
         for p, q in zip(a, b):
             assert torch.equal(p, q), k
     assert lean._fast is not None
+    with pytest.raises(NotImplementedError, match="hooks"):
+        lean.register_step_pre_hook(lambda *a: None)
+
+
+def test_host_tanh_is_torch_tanh_to_an_ulp_with_its_gradient():
+    """The eager CPU tanh (numpy's kernel) agrees with torch.tanh to float32 rounding, and its
+    gradient is g (1 - tanh^2) at its own output."""
+    from deepmaxq.values.neural import _tanh
+
+    x = (torch.randn(300, 64, generator=torch.Generator().manual_seed(0)) * 2).requires_grad_()
+    y = _tanh(x)
+    torch.testing.assert_close(y, torch.tanh(x), rtol=0, atol=2e-7)
+    g = torch.randn(300, 64)
+    (gx,) = torch.autograd.grad(y, x, g)
+    torch.testing.assert_close(gx, g * (1 - y.detach() ** 2), rtol=1e-6, atol=1e-7)
 
 
 @pytest.mark.slow
@@ -411,3 +432,13 @@ def test_bench_neural_against_a_checkout_runs(capsys):
     out = capsys.readouterr().out
     for config in ("taxi_maxq_neural.yaml", "trash_coop_neural.yaml", "agv_coop_neural.yaml"):
         assert config in out
+
+
+def test_measure_rss_step_cost_is_training_time_per_step_of_an_interval():
+    """measure_rss's per-step cost: an interval's budget units over its training rate, per
+    primitive step it took."""
+    mod = load_script("measure_rss")
+    rows = [{"sim_time": 100.0, "charts/steps_per_s": 50.0, "charts/primitive_steps/agent0": 400.0},
+            {"sim_time": 200.0, "charts/steps_per_s": 25.0, "charts/primitive_steps/agent0": 600.0}]
+    assert mod.step_cost(rows, "sim_time") == {"us_per_step_first_10pct": 5000.0, "us_per_step_last_10pct": 20000.0}
+    assert mod.step_cost(rows[:1], "sim_time") == {}

@@ -98,7 +98,7 @@ def test_taxi_lockstep_and_equal_values():
     features = exact_one_hot(h, range(N_STATES))
     eps = EpsilonSchedule(1.0, 0.05, 200)
     tab = MaxQQ(h, alpha=0.25, gamma=1.0, epsilon=eps, rng=np.random.default_rng(3))
-    neu = NeuralMaxQ(h, features=features, config=TABULAR_EQUIVALENT, alpha=0.25, gamma=1.0, epsilon=eps,
+    neu = NeuralMaxQ(h, features=features, config=TABULAR_EQUIVALENT, all_goals=True, alpha=0.25, gamma=1.0, epsilon=eps,
                      rng=np.random.default_rng(3))
     env = gym.make("Taxi-v4")
     steps = 0
@@ -129,7 +129,7 @@ def test_corridor_pseudo_reward_c_tilde_equal():
     features = exact_one_hot(h, range(CORRIDOR_STATES))
     eps = EpsilonSchedule(1.0, 0.1, 100)
     tab = MaxQQ(h, alpha=0.5, gamma=0.95, epsilon=eps, rng=np.random.default_rng(0))
-    neu = NeuralMaxQ(h, features=features, config=TABULAR_EQUIVALENT, alpha=0.5, gamma=0.95, epsilon=eps,
+    neu = NeuralMaxQ(h, features=features, config=TABULAR_EQUIVALENT, all_goals=True, alpha=0.5, gamma=0.95, epsilon=eps,
                      rng=np.random.default_rng(0))
     env_rng = np.random.default_rng(1)
     for ep in range(40):
@@ -172,7 +172,7 @@ def test_trash_joint_level_context_equal():
         return lambda depth: tuple(sorted(a.started[depth] or "" for k, a in enumerate(agents) if k != j))
 
     for j in range(2):
-        agents.append(NeuralMaxQ(h, features=features, config=TABULAR_EQUIVALENT, alpha=0.5, gamma=1.0, epsilon=eps,
+        agents.append(NeuralMaxQ(h, features=features, config=TABULAR_EQUIVALENT, all_goals=True, alpha=0.5, gamma=1.0, epsilon=eps,
                                  rng=rngs[j], joint_levels=1, context=context_of(j)))
     neu_team = Team(agents)
     steps = run_lockstep(world, tab_team, neu_team, episodes=15)

@@ -142,12 +142,12 @@ def test_every_update_goes_through_the_loss(monkeypatch, replay):
 
 
 def test_neural_backend_is_a_value_backend_for_any_maxqq():
-    """NeuralMaxQ is MaxQQ with a NeuralBackend: built by hand, the same learner."""
+    """NeuralMaxQ is MaxQQ with a NeuralBackend (and its default all_goals=False): built by hand, the same learner."""
     h = taxi_hierarchy()
     cfg = NeuralConfig(hidden=(8,), batch_size=8, learning_starts=30)
     a = NeuralMaxQ(h, features=taxi_features(h), config=cfg, alpha=1.0, epsilon=EpsilonSchedule(1.0, 0.1, 50),
                    rng=np.random.default_rng(2), seed=5)
-    b = MaxQQ(h, epsilon=EpsilonSchedule(1.0, 0.1, 50), rng=np.random.default_rng(2),
+    b = MaxQQ(h, epsilon=EpsilonSchedule(1.0, 0.1, 50), rng=np.random.default_rng(2), all_goals=False,
               backend=NeuralBackend(h, taxi_features(h), cfg, alpha=1.0, seed=5))
     from taxi_util import train_on_gym
 

@@ -103,11 +103,12 @@ def test_coop_neural_team_equals_tabular_team_on_the_real_trash_map():
     states = [(c, a, b) for c in range(world.n_cells) for a in range(4) for b in range(4)]
     contexts = [(x,) for x in context_vocab(h, 0)]
     features = exact_one_hot(h, states, joint_levels=1, contexts=contexts)
-    common = dict(kind="coop", joint_levels=1, alpha=0.5, gamma=1.0, epsilon=EpsilonSchedule(1.0, 0.1, 150))
+    common = dict(kind="coop", joint_levels=1, alpha=0.5, gamma=1.0, epsilon=EpsilonSchedule(1.0, 0.1, 150),
+                  all_goals=True)  # the sibling samples of all-goals updating reach both backends alike
     tab = maxq_team(h, 2, rng=np.random.default_rng(5), **common)
     neu = maxq_team(h, 2, rng=np.random.default_rng(5), mode="neural", features=features, neural=TABULAR_EQUIVALENT,
                     **common)
-    steps = run_lockstep(world, tab, neu, episodes=3)
+    steps = run_lockstep(world, tab, neu, episodes=6)
     assert steps > 500
     root = h.by_name["Root"]
     joint = 0

@@ -101,12 +101,14 @@ class CoopConfig(SelfishConfig):
     joint_levels: levels below the root whose completion functions are joint.
     joint_context: how the others' subtasks key a joint completion value: ``multiset``
         (sorted; exact for homogeneous agents), ``ordered`` (the paper's Eq. 2 literally) or
-        ``same`` (how many others run the Q node's own subtask; tabular only).
+        ``same`` (how many others run the Q node's own subtask; tabular only) or ``counts``
+        (one count per subtask: the multiset's information as k numbers, a neural input
+        whose width does not grow with the team).
     """
 
     name: Literal["coop"]  # type: ignore[assignment]
     joint_levels: int = Field(1, ge=0, le=2)
-    joint_context: Literal["multiset", "ordered", "same"] = "multiset"
+    joint_context: Literal["multiset", "ordered", "same", "counts"] = "multiset"
 
 
 class FlatQConfig(_LearnerConfig):

@@ -58,10 +58,12 @@ def build_agent(cfg: RunConfig, rng: np.random.Generator):
         return Team([FlatQ(actions, rng=r, **common) for r in rng.spawn(n)]) if team else FlatQ(actions, rng=rng, **common)
     hierarchy = dom.hierarchy(kw)
     levels = lc.joint_levels if lc.name == "coop" else 0
+    joint_context = getattr(lc, "joint_context", "multiset")
     features = None
     if cfg.mode == "neural":
         features = dom.features(hierarchy, kw, levels) if dom.features else derived_features(
-            hierarchy, obs_space, joint_levels=levels, n_others=n - 1)
+            hierarchy, obs_space, joint_levels=levels, n_others=n - 1,
+            joint_context=joint_context)
     if lc.name in ("coop", "selfish"):
         extra = dict(mode="neural", features=features, neural=cfg.neural, seed=cfg.seed) if cfg.mode == "neural" else {}
         return maxq_team(
@@ -70,7 +72,7 @@ def build_agent(cfg: RunConfig, rng: np.random.Generator):
             kind=lc.name,
             joint_levels=levels,
             share_tables=lc.share_tables,
-            joint_context=getattr(lc, "joint_context", "multiset"),
+            joint_context=joint_context,
             leaf_alpha=lc.leaf_alpha,
             init_tilde=lc.init_tilde,
             root_average=lc.root_average,

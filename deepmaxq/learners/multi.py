@@ -11,8 +11,9 @@
 
 Either kind runs tabular members (:class:`MaxQQ`) or neural ones
 (:class:`~deepmaxq.learners.neural_maxq.NeuralMaxQ`, ``mode="neural"``): at the joint levels
-a neural member's Q-node input adds a one-hot of the others' subtasks (its feature map's
-``Joint`` encoders), the same context the tabular member keys its tables with.
+a neural member's Q-node input adds the others' subtasks (its feature map's ``Joint``
+encoders: a one-hot per other agent, or with ``joint_context="counts"`` one count per
+subtask), the same context the tabular member keys its tables with.
 
 Choice the paper leaves open: what ``a^-k`` is while agent k is between two subtasks (it has
 ended one and not yet chosen the next, e.g. when several agents decide at the same instant
@@ -32,11 +33,11 @@ from deepmaxq.hierarchy import Hierarchy
 from deepmaxq.learners.base import Learner
 from deepmaxq.learners.maxq import EpsilonSchedule, MaxQQ
 from deepmaxq.values.keys import unpack
-from deepmaxq.values.features import FeatureMap, check_joint_features
+from deepmaxq.values.features import FeatureMap, check_joint_features, subtask_vocab
 from deepmaxq.values.tabular import TabularValues
 
 KINDS = ("coop", "selfish")
-JOINT_CONTEXTS = ("multiset", "ordered", "same")
+JOINT_CONTEXTS = ("multiset", "ordered", "same", "counts")
 
 
 def same_subtask(child: str, others: tuple) -> int:
@@ -230,16 +231,24 @@ def maxq_team(
         refuse_tabular_only(init_tilde=init_tilde, root_average=root_average)
     levels = joint_levels if kind == "coop" else 0
     if mode == "neural" and isinstance(features, FeatureMap):
-        check_joint_features(hierarchy, features, levels)
+        check_joint_features(hierarchy, features, levels, joint_context)
     rngs = (rng if rng is not None else np.random.default_rng(0)).spawn(n_agents)
     shared = TabularValues(hierarchy, init, init_tilde, root_average) if share_tables else None
     agents: list[MaxQQ] = []
     common = dict(alpha=alpha, gamma=gamma, epsilon=epsilon, joint_levels=levels, cache_keys=cache_keys)
 
+    count_index = [{name: i for i, name in enumerate(subtask_vocab(hierarchy, d))} for d in range(levels)]
+
     def context_of(j: int):
         """What agent j knows of the others: the subtask each last started at each joint level."""
 
         def context(depth: int) -> tuple:
+            if joint_context == "counts":
+                index, counts = count_index[depth], [0] * len(count_index[depth])
+                for k, a in enumerate(agents):
+                    if k != j and a.started[depth]:
+                        counts[index[a.started[depth]]] += 1
+                return tuple(counts)
             others = tuple(a.started[depth] or "" for k, a in enumerate(agents) if k != j)
             return others if joint_context == "ordered" else tuple(sorted(others))
 

@@ -13,9 +13,9 @@ from deepmaxq.values.tabular import TabularValues
 
 _NEURAL = {"NeuralValues", "StackedMLP", "LoopMLP"}
 _FEATURES = {
-    "Encoder", "OneHot", "KeyIndex", "Values", "Joint", "FeatureMap", "factored_one_hot", "exact_one_hot",
+    "Encoder", "OneHot", "KeyIndex", "Values", "Counts", "Joint", "FeatureMap", "factored_one_hot", "exact_one_hot",
     "infer_factored", "enumerate_keys", "context_vocab", "traced_one_hot", "traced_cardinalities",
-    "joint_context_encoders",
+    "joint_context_encoders", "subtask_vocab",
 }
 
 __all__ = ["TabularValues", *sorted(_NEURAL), *sorted(_FEATURES)]

@@ -16,6 +16,8 @@ Encoders here:
   tabular/neural equivalence test relies on it).
 * :class:`Values` -- one-hot of hashable values from a vocabulary (the other agents'
   subtasks at a joint level: one value, or a tuple of one per other agent).
+* :class:`Counts` -- the others' subtasks as per-subtask counts, scaled by the number of
+  others (``joint_context="counts"``): k inputs whatever the team's size.
 * :class:`Joint` -- ``(key, context) -> [base(key), context(context)]``.
 
 Builders: :func:`traced_one_hot` (cardinalities traced through the abstractions for a
@@ -136,6 +138,25 @@ class Values(Encoder):
         return f"Values({self.vocab}, n={self.n})"
 
 
+class Counts(Encoder):
+    """The others' subtasks at a joint level as ``k`` counts, one per subtask (the context of
+    ``joint_context="counts"``), divided by ``n``, the number of others: the input width is
+    ``k`` for any team size, where :class:`Values` grows by a block per agent."""
+
+    def __init__(self, k: int, n: int):
+        self.dim = int(k)
+        self.n = max(int(n), 1)
+        self.nnz = min(self.dim, self.n)  # n others occupy at most n of the k counts
+
+    def __call__(self, counts) -> np.ndarray:
+        if len(counts) != self.dim:
+            raise ValueError(f"context {counts!r}: expected {self.dim} counts")
+        return np.asarray(counts, dtype=np.float64) / self.n
+
+    def __repr__(self) -> str:
+        return f"Counts({self.dim}, n={self.n})"
+
+
 class Joint(Encoder):
     """A joint-level Q-node key ``(key, context)`` -> ``[base(key), context(context)]``."""
 
@@ -195,6 +216,12 @@ def context_vocab(hierarchy: Hierarchy, depth: int, nothing: Hashable = "") -> l
                 for c in hierarchy.slot_nodes(s):
                     names.setdefault(hierarchy.nodes[c].name, None)
     return list(names)
+
+
+def subtask_vocab(hierarchy: Hierarchy, depth: int) -> list:
+    """The subtasks another agent can run below stack depth ``depth``, in a fixed order: what a
+    ``joint_context="counts"`` context counts, entry by entry."""
+    return context_vocab(hierarchy, depth)[1:]
 
 
 def joint_nodes(hierarchy: Hierarchy, joint_levels: int) -> set[int]:
@@ -360,21 +387,27 @@ def traced_one_hot(
     return factored_one_hot(hierarchy, table, joint_levels=joint_levels, context=context)
 
 
-def joint_context_encoders(hierarchy: Hierarchy, joint_levels: int, n_others: int) -> list[Encoder]:
-    """At each joint depth, one-hot of the subtask each of the ``n_others`` other agents runs
-    there (``deepmaxq.learners.multi``'s context: a tuple, ordered or sorted)."""
+def joint_context_encoders(hierarchy: Hierarchy, joint_levels: int, n_others: int,
+                           joint_context: str = "multiset") -> list[Encoder]:
+    """At each joint depth, the encoder of ``deepmaxq.learners.multi``'s context there: a
+    one-hot of the subtask each of the ``n_others`` other agents runs (a tuple, ordered or
+    sorted), or with ``joint_context="counts"`` the per-subtask counts (:class:`Counts`)."""
+    if joint_context == "counts":
+        return [Counts(len(subtask_vocab(hierarchy, d)), n_others) for d in range(joint_levels)]
     return [Values(context_vocab(hierarchy, d), n=n_others) for d in range(joint_levels)]
 
 
-def derived_features(hierarchy: Hierarchy, observation_space, *, joint_levels: int = 0, n_others: int = 0) -> FeatureMap:
+def derived_features(hierarchy: Hierarchy, observation_space, *, joint_levels: int = 0, n_others: int = 0,
+                     joint_context: str = "multiset") -> FeatureMap:
     """The feature map neural mode uses when a domain gives none: factored one-hots of every
     Q node's and primitive's key, with the cardinalities traced through the hierarchy's
     abstractions for a ``MultiDiscrete`` observation space (:func:`traced_one_hot`) or read
     off the enumerated states of a ``Discrete`` one (:func:`infer_factored`); at the joint
-    levels the others' subtasks join each Q node's input (:func:`joint_context_encoders`)."""
+    levels the others' subtasks join each Q node's input (:func:`joint_context_encoders`, in
+    the form ``joint_context`` gives them)."""
     from gymnasium import spaces
 
-    context = joint_context_encoders(hierarchy, joint_levels, n_others) if joint_levels else None
+    context = joint_context_encoders(hierarchy, joint_levels, n_others, joint_context) if joint_levels else None
     if isinstance(observation_space, spaces.MultiDiscrete):
         return traced_one_hot(hierarchy, [int(n) for n in observation_space.nvec.ravel()],
                               joint_levels=joint_levels, context=context)
@@ -387,15 +420,24 @@ def derived_features(hierarchy: Hierarchy, observation_space, *, joint_levels: i
     )
 
 
-def check_joint_features(hierarchy: Hierarchy, features: FeatureMap, joint_levels: int) -> None:
+def check_joint_features(hierarchy: Hierarchy, features: FeatureMap, joint_levels: int,
+                         joint_context: str = "multiset") -> None:
     """ConfigError where an encoder cannot take the keys its Q node will get: at the joint
     levels the key is ``(key, others' subtasks)``, which a factored :class:`OneHot` cannot
-    encode; elsewhere it is the plain key, which a :class:`Joint` encoder cannot."""
+    encode; elsewhere it is the plain key, which a :class:`Joint` encoder cannot. A
+    ``"counts"`` context (a count vector) needs a :class:`Counts` context encoder, and the
+    other contexts (tuples of subtask names) one that is not."""
     features.check(hierarchy)
     joint = joint_nodes(hierarchy, joint_levels)
     for n in hierarchy.composites:
         for s in n.slots:
             enc = features.qnodes[(n.id, s.index)]
+            if isinstance(enc, Joint) and isinstance(enc.context, Counts) != (joint_context == "counts"):
+                raise ConfigError(
+                    f"feature map does not fit joint_context={joint_context!r}: Q node {n.name}/{s.label} encodes "
+                    f"its context with {enc.context!r}; build it with "
+                    f"joint_context_encoders(..., joint_context={joint_context!r}), or use derived_features"
+                )
             if (n.id in joint and isinstance(enc, OneHot)) or (n.id not in joint and isinstance(enc, Joint)):
                 want = "a Joint encoder (key, others' subtasks)" if n.id in joint else "a plain encoder"
                 raise ConfigError(

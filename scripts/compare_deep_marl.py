@@ -1,4 +1,4 @@
-"""Deep flat MARL (IQL, VDN with TorchRL) against cooperative MAXQ and the rules on the AGV task.
+"""Deep flat MARL (IQL, VDN, QMIX with TorchRL) against cooperative MAXQ and the rules on the AGV task.
 
     python scripts/compare_deep_marl.py                # the README's table: 5 seeds (2 for primitive actions), 6,000 s each
     python scripts/compare_deep_marl.py --lr 1e-3 --target-tau 0.01 --methods IQL-subtask VDN-subtask  # the first try
@@ -32,6 +32,8 @@ DEEP = {  # label -> (algo, action space)
     "VDN-primitive": ("vdn", "primitive"),
     "IQL-subtask": ("iql", "subtask"),
     "VDN-subtask": ("vdn", "subtask"),
+    "QMIX-primitive": ("qmix", "primitive"),
+    "QMIX-subtask": ("qmix", "subtask"),
 }
 MAXQ = "coop MAXQ (tabular)"
 MAXQ_NEURAL = "coop MAXQ (neural)"

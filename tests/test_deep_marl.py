@@ -173,6 +173,75 @@ def test_vdn_target_sums_agents_with_busy_ones_on_their_ongoing_action():
     assert loss(batch)["loss"].item() == pytest.approx((q_tot - target) ** 2, rel=1e-5)
 
 
+def test_qmix_target_is_the_monotonic_state_mix_of_the_same_agent_values():
+    """QMIX: Q_tot = QMixer(Q_j(h_j, a_j), state) and the target r + gamma^tau QMixer(masked max Q_j', state'),
+    with the mixer (TorchRL's) reading the face's global state; increasing in every Q_j."""
+    env = AGVTorchRLEnv(AGVConfig(n_agvs=3), "subtask", seed=0)
+    torch.manual_seed(0)
+    net = _linear_net(env, seed=1)
+    gamma = math.exp(-0.01)
+    loss = make_loss("qmix", net, env, gamma, mixing_embed_dim=8)
+    F, A, n, S = env.encoder.size, env.n_act, 3, env.state_size
+    W = net.weight.detach()
+    obs = torch.stack([_onehot(F, j) for j in range(n)]).unsqueeze(0)
+    nobs = torch.stack([_onehot(F, 20 + j) for j in range(n)]).unsqueeze(0)
+    nmask = torch.zeros(1, n, A, dtype=torch.bool)
+    nmask[0, 0] = True
+    nmask[0, 0, int(W[:, 20].argmax())] = False  # the next decider's best action is illegal
+    nmask[0, 1, 4] = True  # agents 1, 2 busy on DA1 and Wait
+    nmask[0, 2, SUBTASK_WAIT] = True
+    act = torch.tensor([[3, 4, SUBTASK_WAIT]])
+    state, nstate = torch.rand(1, S), torch.rand(1, S)
+    r, tau = 0.7, 6.5
+
+    def batch(next_state):
+        return TensorDict(
+            {
+                "agents": TensorDict({"observation": obs, "action_mask": torch.ones(1, n, A, dtype=torch.bool), "action": act}, [1, n]),
+                "state": state,
+                "next": {
+                    "agents": TensorDict({"observation": nobs, "action_mask": nmask}, [1, n]),
+                    "state": next_state,
+                    "reward": torch.tensor([[r]]),
+                    "tau": torch.tensor([[tau]]),
+                    "done": torch.zeros(1, 1, dtype=torch.bool),
+                    "terminated": torch.zeros(1, 1, dtype=torch.bool),
+                },
+            },
+            batch_size=[1],
+        )
+
+    with loss.mixer_network_params.to_module(loss.mixer_network):  # target = online at construction
+        mixer = loss.mixer_network.module
+        q = torch.tensor([[[W[act[0, j], j].item()] for j in range(n)]], requires_grad=True)
+        q_tot = mixer(q, state)
+        nq = torch.tensor([[[W[:, 20][nmask[0, 0]].max().item()], [W[4, 21].item()], [W[SUBTASK_WAIT, 22].item()]]])
+        target = r + gamma**tau * mixer(nq, nstate).item()
+        q_tot.sum().backward()
+        assert (q.grad >= 0).all()  # monotone in every agent's value
+    assert loss(batch(nstate))["loss"].item() == pytest.approx((q_tot.item() - target) ** 2, rel=1e-4)
+    assert abs(loss(batch(torch.rand(1, S)))["loss"].item() - (q_tot.item() - target) ** 2) > 1e-6  # the state is read
+
+
+def test_global_state_is_the_shop_and_the_fleets_fractions():
+    env = AGVTorchRLEnv(AGVConfig.factory8(n_agvs=5), "subtask", horizon=300.0, seed=2)
+    torch.manual_seed(0)
+
+    def uniform(td):
+        return td.set(("agents", "action"), torch.distributions.Categorical(td["agents", "action_mask"].float()).sample())
+
+    td = env.rollout(10**6, uniform, break_when_any_done=True)
+    m, cells, n_act = 8, env.sim.layout.n, env.n_act
+    assert env.state_size == 4 * m + cells + 2 * m + 1 + n_act == AGVTorchRLEnv(AGVConfig.factory8(n_agvs=32)).state_size
+    x = td["next", "state"][-1]
+    s = env.sim
+    assert x[:m].tolist() == pytest.approx([w / 10 for w in s.wh_items])
+    assert x[3 * m : 4 * m].tolist() == [float(b) for b in s.busy]
+    fleet = x[4 * m :]
+    assert fleet[:cells].sum().item() == pytest.approx(1.0) and fleet[cells + s.load(0)] > 0
+    assert fleet[cells + 2 * m + 1 :].sum().item() == pytest.approx(1.0)
+
+
 def test_agent_transitions_discount_epoch_rewards_from_each_decision():
     """Two AGVs; epochs: 0 decides (tau 2, r 1), 1 decides (tau 3, r 2), 0 decides (tau 1, r 4), 1 decides."""
     beta = 0.1
@@ -249,6 +318,22 @@ def test_quick_iql_on_one_agv_learns():
     assert res["final"]["throughput"] > max(0.06, random_tp + 0.005)
 
 
+@pytest.mark.parametrize("algo", ["vdn", "qmix"])
+def test_quick_mixer_runs_learn_and_count_their_parameters(algo):
+    """Two AGVs on the 8-machine factory, 300 simulated s: the loop trains, evaluates and counts
+    the Q network's weights plus the mixer's (VDN's sum has none; QMIX's hyper-networks read the state)."""
+    cfg = AGVConfig.factory8(n_agvs=2)
+    run = DeepMARLConfig(algo=algo, sim_time=300.0, eval_every=300.0, eval_horizon=100.0, explore_time=200.0,
+                         warmup=16, frames_per_batch=8, updates_per_batch=4, hidden=16, mixing_embed_dim=4)
+    res = train(run, cfg)
+    assert res["final"]["updates"] > 10 and 0.0 <= res["final"]["throughput"]
+    env = AGVTorchRLEnv(cfg, "subtask")
+    F, A, S, E = env.encoder.size, env.n_act, env.state_size, 4
+    q_net = (F * 16 + 16) + (16 * 16 + 16) + (16 * A + A)
+    mixer = 0 if algo == "vdn" else (S * E * 2 + E * 2) + (S * E + E) + (S * E + E) + (S * E + E) + (E + 1)
+    assert res["parameters"] == q_net + mixer
+
+
 def test_compare_script_quick(tmp_path):
     import json
     import subprocess
@@ -262,8 +347,8 @@ def test_compare_script_quick(tmp_path):
         check=True, capture_output=True, cwd=tmp_path,
     )
     res = json.loads((out / "results.json").read_text())
-    assert set(res["learners"]) == {"IQL-primitive", "VDN-primitive", "IQL-subtask", "VDN-subtask", "coop MAXQ (tabular)",
-                                    "coop MAXQ (neural)"}
+    assert set(res["learners"]) == {"IQL-primitive", "VDN-primitive", "QMIX-primitive", "IQL-subtask", "VDN-subtask",
+                                    "QMIX-subtask", "coop MAXQ (tabular)", "coop MAXQ (neural)"}
     assert all(len(runs) == 1 and len(runs[0]["curve"]) == 2 for runs in res["learners"].values())
     assert "| capacity bound | 0.1667" in (out / "table.md").read_text()
     assert (out / "agv_deep_marl.png").stat().st_size > 10_000

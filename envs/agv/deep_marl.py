@@ -1,4 +1,4 @@
-"""Deep flat MARL baselines on the AGV task with TorchRL's own parts: IQL and VDN.
+"""Deep flat MARL baselines on the AGV task with TorchRL's own parts: IQL, VDN and QMIX.
 
 Both run on :class:`~deepmaxq.envs.agv.torchrl_face.AGVTorchRLEnv`, one step per decision epoch
 (the AGV whose action just ended decides), over primitive actions or over the top-level
@@ -13,12 +13,15 @@ order env -> model -> buffer -> loss -> target update -> loop:
   **VDN** ``QMixerLoss`` with ``VDNMixer`` on the epoch transitions: ``Q_tot = sum_j Q_j(h_j, a_j)``
   where a busy AGV contributes the value of its ongoing action at the features of the decision
   that started it (its mask at the next epoch allows only that action, so the target max is
-  that value too). Both bootstrap with ``gamma ** tau``, ``gamma = exp(-beta)``: the TD(0)
+  that value too); **QMIX** the same with ``QMixer``: ``Q_tot`` a monotonic mix of the
+  ``Q_j`` whose weights a hyper-network reads off the face's global ``"state"`` (the shop and
+  the fleet's make-up, a width independent of the fleet). All bootstrap with ``gamma ** tau``,
+  ``gamma = exp(-beta)``: the TD(0)
   estimator's ``steps_to_next_obs`` key is pointed at ``("next", "tau")``, the simulated seconds
   to the next decision;
 - target update: ``SoftUpdate``;
 - loop: TorchRL's ``Collector`` steps the epoch env with the exploring policy; its batches are
-  VDN's transitions as they are, and :class:`AgentTransitions` stitches them into IQL's
+  VDN's and QMIX's transitions as they are, and :class:`AgentTransitions` stitches them into IQL's
   per-agent transitions (an AGV's reward over its own interval is the epoch rewards in it,
   each discounted by ``exp(-beta * elapsed)``).
 
@@ -43,7 +46,7 @@ from torchrl.collectors import Collector
 from torchrl.data import Categorical, Composite, LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.data.replay_buffers.samplers import RandomSampler
 from torchrl.envs.utils import ExplorationType, set_exploration_type
-from torchrl.modules import EGreedyModule, QValueModule, VDNMixer
+from torchrl.modules import EGreedyModule, QMixer, QValueModule, VDNMixer
 from torchrl.objectives import DQNLoss, QMixerLoss, SoftUpdate, ValueEstimators
 
 from deepmaxq.envs.agv.bound import capacity_bound
@@ -51,14 +54,14 @@ from deepmaxq.envs.agv.config import AGVConfig
 from deepmaxq.envs.agv.torchrl_face import AGVTorchRLEnv
 from deepmaxq.domain import EVAL_SEED
 
-ALGOS = ("iql", "vdn")
+ALGOS = ("iql", "vdn", "qmix")
 GROUP = "agents"
 TAU_KEY = ("next", "tau")  # what steps_to_next_obs reads: simulated seconds to the next decision
-VDN_KEYS = [
-    (GROUP, "observation"), (GROUP, "action_mask"), (GROUP, "action"),
-    ("next", GROUP, "observation"), ("next", GROUP, "action_mask"),
+EPOCH_KEYS = [
+    (GROUP, "observation"), (GROUP, "action_mask"), (GROUP, "action"), "state",
+    ("next", GROUP, "observation"), ("next", GROUP, "action_mask"), ("next", "state"),
     ("next", "reward"), TAU_KEY, ("next", "done"), ("next", "terminated"),
-]  # what a VDN replay entry keeps of an epoch
+]  # what a VDN / QMIX replay entry keeps of an epoch
 
 
 @dataclass
@@ -66,7 +69,8 @@ class DeepMARLConfig:
     """One deep baseline run on the AGV task."""
 
     algo: str = "iql"
-    """``"iql"`` (independent DQN) or ``"vdn"`` (value decomposition, sum mixer)."""
+    """``"iql"`` (independent DQN), ``"vdn"`` (value decomposition, sum mixer) or ``"qmix"``
+    (monotonic mixer conditioned on the global state)."""
     actions: str = "subtask"
     """``"subtask"`` (DM1..DA4, Wait over the rules' navigation) or ``"primitive"`` (8 moves)."""
     sim_time: float = 10_000.0
@@ -79,6 +83,8 @@ class DeepMARLConfig:
     """Seeds the training sim, torch and the evaluation horizon (EVAL_SEED + seed)."""
     hidden: int = 64
     """Width of the two hidden layers of the shared Q network."""
+    mixing_embed_dim: int = 32
+    """QMIX: width of the mixing network's hidden layer (the QMIX paper's 32)."""
     lr: float = 3e-4
     """Adam learning rate, kept small for a stable greedy policy (what a larger one did:
     ``docs/results.md``)."""
@@ -138,16 +144,18 @@ def flat_policy(net: nn.Module, n_act: int) -> TensorDictSequential:
     )
 
 
-def make_loss(algo: str, net: nn.Module, env: AGVTorchRLEnv, gamma: float):
-    """DQNLoss (IQL) or QMixerLoss + VDNMixer (VDN), TD(0) with per-sample discount gamma ** tau."""
+def make_loss(algo: str, net: nn.Module, env: AGVTorchRLEnv, gamma: float, mixing_embed_dim: int = 32):
+    """DQNLoss (IQL) or QMixerLoss with VDNMixer (VDN) or QMixer over ``"state"`` (QMIX), TD(0)
+    with per-sample discount gamma ** tau."""
     if algo == "iql":
         loss = DQNLoss(flat_policy(net, env.n_act), action_space=Categorical(env.n_act), delay_value=True)
     else:
-        mixer = TensorDictModule(
-            VDNMixer(n_agents=env.n_agents, device="cpu"),
-            in_keys=[(GROUP, "chosen_action_value")],
-            out_keys=["chosen_action_value"],
-        )
+        if algo == "vdn":
+            mix, keys = VDNMixer(n_agents=env.n_agents, device="cpu"), [(GROUP, "chosen_action_value")]
+        else:
+            mix = QMixer(state_shape=(env.state_size,), mixing_embed_dim=mixing_embed_dim, n_agents=env.n_agents, device="cpu")
+            keys = [(GROUP, "chosen_action_value"), "state"]
+        mixer = TensorDictModule(mix, in_keys=keys, out_keys=["chosen_action_value"])
         loss = QMixerLoss(group_policy(net, env), mixer, action_space=env.full_action_spec[GROUP, "action"], delay_value=True)
     loss.make_value_estimator(ValueEstimators.TD0, gamma=gamma)
     loss.value_estimator.set_keys(steps_to_next_obs=TAU_KEY)
@@ -229,7 +237,8 @@ def train(cfg: DeepMARLConfig, config: AGVConfig | None = None, log=None) -> dic
 
     The result: ``curve`` (rows of ``sim_time``, ``throughput`` (greedy, fresh horizon),
     ``online_throughput`` (while exploring), ``epochs``, ``updates``, ``wall_s``), ``final`` (the
-    last row), ``wall_s``, ``config``. ``log(row)`` is called with each row.
+    last row), ``wall_s``, ``parameters`` (trained weights: the Q network and any mixer),
+    ``config``. ``log(row)`` is called with each row.
     """
     config = config or AGVConfig()
     torch.manual_seed(cfg.seed)
@@ -243,7 +252,7 @@ def train(cfg: DeepMARLConfig, config: AGVConfig | None = None, log=None) -> dic
         action_key=(GROUP, "action"),
         action_mask_key=(GROUP, "action_mask"),
     )
-    loss = make_loss(cfg.algo, net, env, gamma=math.exp(-config.beta))
+    loss = make_loss(cfg.algo, net, env, gamma=math.exp(-config.beta), mixing_embed_dim=cfg.mixing_embed_dim)
     optim = torch.optim.Adam(loss.parameters(), lr=cfg.lr)
     target = SoftUpdate(loss, tau=cfg.target_tau)
     buffer = TensorDictReplayBuffer(
@@ -260,7 +269,7 @@ def train(cfg: DeepMARLConfig, config: AGVConfig | None = None, log=None) -> dic
             epochs += batch.numel()
             now = float(env.sim.time)
             explore.eps.fill_(cfg.epsilon(now))
-            data = stitch(batch) if stitch is not None else batch.select(*VDN_KEYS)
+            data = stitch(batch) if stitch is not None else batch.select(*EPOCH_KEYS)
             if data is not None:
                 buffer.extend(data)
             if len(buffer) >= cfg.warmup:
@@ -291,4 +300,6 @@ def train(cfg: DeepMARLConfig, config: AGVConfig | None = None, log=None) -> dic
                 break
     finally:
         collector.shutdown()
-    return {"config": asdict(cfg), "curve": curve, "final": curve[-1], "wall_s": time.perf_counter() - t0}
+    n_params = sum(p.numel() for p in loss.parameters())
+    return {"config": asdict(cfg), "curve": curve, "final": curve[-1], "wall_s": time.perf_counter() - t0,
+            "parameters": n_params}

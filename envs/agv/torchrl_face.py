@@ -18,6 +18,11 @@ here is not "every agent acts" but "the one agent whose action just ended acts":
   epoch's simulated duration, so the bootstrap discount is ``gamma ** tau`` with
   ``gamma = exp(-beta)`` (TorchRL's ``steps_to_next_obs`` read from ``("next", "tau")``);
   ``"time"`` ``[1]``: simulated time at the end of the epoch.
+- ``"state"`` float ``[S]``: the global state a centralised mixer (QMIX) conditions on, at the
+  epoch's start: per machine the warehouse queue / its capacity, the drop-off occupancy
+  (parts waiting plus slots being filled) and the pick-up contents / buffer capacity, and
+  whether the machine works; the fraction of AGVs at each cell, carrying each load and
+  running each action. Fractions, not one block per AGV, so S does not grow with the fleet.
 
 **Action spaces** (``actions=``):
 
@@ -113,6 +118,8 @@ class AGVTorchRLEnv(EnvBase):
         self._beta = self.config.beta
         self._cap = self.config.buffer_capacity
         self.encoder = ObsEncoder(self.config, self.n_act)
+        self._n_cells = self.sim.layout.n
+        self.state_size = 4 * m + self._n_cells + (2 * m + 1) + self.n_act
         # The rules' trip code executes the chosen subtasks; its own choice (here FCFS's) is never asked.
         self.executor = RuleDriver(self.sim, "fcfs", macro=True) if actions == "subtask" else None
         F, A = self.encoder.size, self.n_act
@@ -125,6 +132,7 @@ class AGVTorchRLEnv(EnvBase):
             ),
             tau=Unbounded((1,), dtype=torch.float32),
             time=Unbounded((1,), dtype=torch.float32),
+            state=Unbounded((self.state_size,), dtype=torch.float32),
         )
         self.full_action_spec = Composite(agents=Composite(action=Categorical(A, (n,), dtype=torch.int64), shape=(n,)))
         self.full_reward_spec = Composite(reward=Unbounded((1,), dtype=torch.float32))
@@ -215,6 +223,17 @@ class AGVTorchRLEnv(EnvBase):
         self.executor.claim(j, p)
         return self.executor.decide(j, self.sim.location(j), self.sim.load(j))
 
+    def global_state(self) -> np.ndarray:
+        """The ``"state"`` entry (module docstring): the shop and the fleet's make-up, as fractions."""
+        s, m, n = self.sim, self.n_machines, self.n_agents
+        cap, whcap = float(self._cap), float(self.config.warehouse_capacity)
+        shop = [[w / whcap for w in s.wh_items], [(a + b) / cap for a, b in zip(s.in_items, s.in_inc)],
+                [o / cap for o in s.out_items], [float(b) for b in s.busy]]
+        fleet = [np.bincount([s.location(j) for j in range(n)], minlength=self._n_cells),
+                 np.bincount([s.load(j) for j in range(n)], minlength=2 * m + 1),
+                 np.bincount(self._ongoing, minlength=self.n_act)]
+        return np.concatenate([np.ravel(shop), np.concatenate(fleet) / n]).astype(np.float32)
+
     def _output(self, reward: float, tau: float, done: bool) -> TensorDictBase:
         n = self.n_agents
         mask = np.zeros((n, self.n_act), dtype=bool)
@@ -236,6 +255,7 @@ class AGVTorchRLEnv(EnvBase):
                 "reward": torch.tensor([reward], dtype=torch.float32),
                 "tau": torch.tensor([tau], dtype=torch.float32),
                 "time": torch.tensor([self.sim.time], dtype=torch.float32),
+                "state": torch.from_numpy(self.global_state()),
                 "done": torch.tensor([done]),
                 "terminated": torch.tensor([False]),
                 "truncated": torch.tensor([done]),

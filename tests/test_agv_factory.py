@@ -379,7 +379,8 @@ def test_the_hierarchy_over_m_machines():
         cfg = AGVConfig.factory8() if m == 8 else _factory(m, random.Random(m))
         h = agv_hierarchy(cfg)
         root = h.nodes[h.root]
-        assert [s.label for s in root.slots] == list(top_level(m)) and len(root.slots) == 2 * m + 1
+        drive_on = ["DriveOn"] if cfg.congestion else []  # an idle AGV on a congested lane drives on
+        assert [s.label for s in root.slots] == list(top_level(m)) + drive_on and len(root.slots) == 2 * m + 1 + len(drive_on)
         assert {n.action for n in h.primitives} == {FORWARD, BRANCH, UNLOAD, WAIT} | {load_action(i) for i in range(1, m + 1)}
         for t in nav_targets(m):
             assert h.by_name[f"Nav({t})"].slots[0].label == "Forward"
@@ -398,10 +399,14 @@ def test_hierarchy_primitives_are_the_simulators_mask_with_8_machines(congestion
     rng = random.Random(3)
     act = busy_random(rng, sim)
     ds = sim.reset()
+    free = cfg.floor.unlimited
     for _ in range(3000):
         d = ds[0]
         for n in h.primitives:
-            if n.name != "Wait":
+            if n.name in ("Wait", "DriveOn"):  # Root's choices for an idle AGV (test_agv_hierarchy)
+                if n.can_start(d.obs):
+                    assert d.mask[n.action] and (n.name == "Wait") == (free[d.obs[0]] or not congestion)
+            else:
                 assert n.can_start(d.obs) == bool(d.mask[n.action]), (n.name, d.obs)
         ds = sim.step({d.agent: act(d)})
 

@@ -240,3 +240,43 @@ def test_root_state_is_an_env_kwarg_checked_when_the_config_loads():
     assert h.nodes[h.root].slots[0].key(obs(loc=5)) == obs(loc=5)
     with pytest.raises(ConfigError, match="env.kwargs.root_state"):
         load_config(root / "configs" / "agv_coop.yaml", ["env.kwargs.root_state=all"])
+
+
+def test_with_congestion_an_idle_agv_waits_only_where_any_number_may_stand():
+    """On a path cell an idle AGV drives on (DriveOn = FORWARD) instead of parking on the lane."""
+    from deepmaxq.envs.agv.sim import FORWARD
+
+    cfg = AGVConfig.factory8(n_agvs=4)
+    h = agv_hierarchy(cfg)
+    wait, drive = h.by_name["Wait"], h.by_name["DriveOn"]
+    free = cfg.floor.unlimited
+    path = next(c for c in range(cfg.floor.n) if not free[c])
+    idle_at = lambda loc, wh=0: (loc, 0, *[0] * 16, wh, *[0] * 7)  # noqa: E731 (empty AGV, empty shop)
+    assert drive.action == FORWARD and "DriveOn" in [s.label for s in h.nodes[h.root].slots]
+    for c in range(cfg.floor.n):
+        assert (wait.can_start(idle_at(c)), drive.can_start(idle_at(c))) == ((True, False) if free[c] else (False, True))
+    assert not wait.can_start(idle_at(path, wh=1)) and not drive.can_start(idle_at(path, wh=1))  # work to do: neither
+    plain = agv_hierarchy(AGVConfig.factory8(congestion=False))
+    assert "DriveOn" not in plain.by_name and plain.by_name["Wait"].can_start(idle_at(path))
+
+
+def test_a_learning_coop_fleet_keeps_the_congested_factory_moving():
+    """16 learning AGVs on factory8: with Wait allowed on path cells this run stopped delivering
+    for good after ~1,000 s (an idle AGV parked in front of the AGVs that would have given it work)."""
+    import numpy as np
+
+    from deepmaxq.domain import get_domain
+    from deepmaxq.experiments.config import load_config
+    from deepmaxq.experiments.drivers import AECDriver
+    from deepmaxq.experiments.run import build_agent
+
+    cfg = load_config(Path(__file__).resolve().parent.parent / "configs" / "factory8_n16_congestion_coop.yaml")
+    dom = get_domain("agv")
+    env = dom.make_env(dom.parse_kwargs(cfg.env.kwargs), 3000.0, 0)
+    driver = AECDriver(env, build_agent(cfg, np.random.default_rng(0)), clock="sim_time")
+    driver.reset()
+    at_2000 = None
+    while not driver.step(auto_reset=False)[1]:
+        if at_2000 is None and env.sim.time >= 2000.0:
+            at_2000 = env.sim.delivered
+    assert env.sim.delivered - at_2000 > 50 and env.sim.invariant_violations() == []

@@ -14,6 +14,7 @@
         NavUnload = Nav(UD)
         Unload
       Wait        (primitive WAIT)
+      DriveOn     (primitive FORWARD; with congestion only, see below)
     Nav(t), t in LD, UD, D1..D4, P1..P4:  ends when the AGV is at t
       Forward, Branch (primitives FORWARD, BRANCH)
 
@@ -33,7 +34,12 @@ running task ends when it becomes true):
   work-conserving, as the dispatching rules are. ``Root`` never terminates.
 
 So an AGV carrying part i whose drop-off buffer is full can only Wait; an empty AGV with
-nothing to fetch can only Wait; an AGV with something to do cannot. Why Wait is restricted:
+nothing to fetch can only Wait; an AGV with something to do cannot. **With congestion** an idle
+AGV waits only where any number may stand (LD, UD, Di, Pi); on a path cell it drives on instead
+(``DriveOn``, one FORWARD move, offered only there), because an AGV parked on a path cell blocks
+the lane behind it, and when the AGVs it blocks are the ones that would give it work, nothing
+ever changes again (a DMi / DAi that becomes unavailable en route leaves its AGV idle wherever
+it is; what that did: ``docs/results.md``). Why Wait is restricted:
 the task is continuing and the reward is the team's, so Q(Root, Wait) is the team's value a
 second later, bootstrapped from the max over the other choices' noisy values at almost the
 same state, and it drifts above the work that earns it (what that did: ``docs/results.md``).
@@ -185,6 +191,8 @@ def agv_hierarchy(config: AGVConfig | None = None, root_state: str = "paper") ->
     # assembly. Ending (so: not offering) Nav(t) otherwise orders each DMi / DAi the way Fig. 5
     # draws it; the load does not change while navigating, so Nav's cell-only C stays exact.
     carrying_fits = {"LD": lambda ld: ld == EMPTY, "UD": lambda ld: ld > m}
+    # Where an idle AGV may wait: anywhere without congestion, else only on the unlimited cells.
+    may_park = [True] * floor.n if not config.congestion else list(floor.unlimited)
     for i in types:
         carrying_fits[f"D{i}"] = lambda ld, i=i: ld == part(i)
         carrying_fits[f"P{i}"] = lambda ld: ld == EMPTY
@@ -195,8 +203,11 @@ def agv_hierarchy(config: AGVConfig | None = None, root_state: str = "paper") ->
         Primitive("Forward", FORWARD, abstraction=_loc_load),
         Primitive("Branch", BRANCH, abstraction=_loc_load, available=can_branch),
         Primitive("Unload", UNLOAD, abstraction=_loc_load, available=can_unload),
-        Primitive("Wait", WAIT, abstraction=_loc_load, available=lambda s: idle(s, cap, m)),
+        Primitive("Wait", WAIT, abstraction=_loc_load, available=lambda s: may_park[s[OBS_LOC]] and idle(s, cap, m)),
     ]
+    if config.congestion:
+        defs.append(Primitive("DriveOn", FORWARD, abstraction=_loc_load,
+                              available=lambda s: not may_park[s[OBS_LOC]] and idle(s, cap, m)))
     defs += [Primitive(f"Load{i}", load_action(i), abstraction=_loc_load, available=can_load(i)) for i in types]
     defs.append(
         Task(
@@ -248,6 +259,8 @@ def agv_hierarchy(config: AGVConfig | None = None, root_state: str = "paper") ->
         k = i - 1
         root_children.append(Child(f"DA{i}", abstraction=lambda s, k=k: (s[OBS_LOC], s[OBS_LOAD], s[OBS_OUT + k])))
     root_children.append(Child("Wait", abstraction=_loc_load))
+    if config.congestion:
+        root_children.append(Child("DriveOn", abstraction=_loc_load))
     if root_state == "full":
         root_children = [replace(c, abstraction=tuple) for c in root_children]
     defs.append(Task("Root", root_children, terminal=lambda s: False))

@@ -18,7 +18,6 @@ import argparse
 from collections import Counter
 from pathlib import Path
 
-from deepmaxq.envs.agv.layout import LAYOUT
 from deepmaxq.domain import EVAL_SEED
 from deepmaxq.envs.agv.domain import make_env, parse_kwargs
 from deepmaxq.envs.agv.sim import OBS_LOAD, OBS_LOC, load_name
@@ -26,11 +25,12 @@ from deepmaxq.experiments.drivers import AECDriver
 from deepmaxq.experiments.run import load
 
 
-def _instrument(agent, choices: Counter, started: Counter, succeeded: Counter, unfinished: Counter,
+def _instrument(agent, layout, choices: Counter, started: Counter, succeeded: Counter, unfinished: Counter,
                 moves: Counter) -> None:
     """Count agent's top-level (depth 1) choices as it acts and their ends as it observes, and
-    each navigation's (depth 2) moves until it reaches its target."""
+    each navigation's (depth 2) moves until it reaches its target (on the run's ``layout``)."""
     act, observe, by_name = agent.act, agent.observe, agent.h.by_name
+    m = layout.n_stations
     agent.trace = []
     nav: list = []  # [start cell, target cell, moves] of the navigation under way
 
@@ -39,10 +39,10 @@ def _instrument(agent, choices: Counter, started: Counter, succeeded: Counter, u
         action = act(obs, *args, **kw)
         for kind, depth, name in agent.trace[n:]:
             if depth == 1 and kind in ("enter", "act"):
-                choices[(LAYOUT.name(obs[OBS_LOC]), load_name(obs[OBS_LOAD]), name)] += 1
+                choices[(layout.name(obs[OBS_LOC]), load_name(obs[OBS_LOAD], m), name)] += 1
                 started[name] += 1
             elif depth == 2 and kind == "enter" and name.startswith("Nav("):
-                nav[:] = [obs[OBS_LOC], LAYOUT.loc(name[4:-1]), 0]
+                nav[:] = [obs[OBS_LOC], layout.loc(name[4:-1]), 0]
             elif depth == 3 and nav:
                 nav[2] += 1
         return action
@@ -58,7 +58,7 @@ def _instrument(agent, choices: Counter, started: Counter, succeeded: Counter, u
                 start, target, made = nav
                 if obs[OBS_LOC] == target:  # arrived (not ended because its parent did)
                     moves["made"] += made
-                    moves["shortest"] += len(LAYOUT.path(start, target))
+                    moves["shortest"] += len(layout.path(start, target))
                 nav.clear()
 
     agent.act, agent.observe = counting_act, counting_observe
@@ -73,7 +73,7 @@ def policy_stats(run_dir: str | Path, horizon: float = 5000.0) -> dict:
     env = make_env(parse_kwargs(cfg.env.kwargs), horizon, EVAL_SEED + cfg.seed)
     counts: dict[str, Counter] = {k: Counter() for k in ("choices", "started", "succeeded", "unfinished", "moves")}
     for agent in team.agents:
-        _instrument(agent, **counts)
+        _instrument(agent, env.sim.layout, **counts)
     driver = AECDriver(env, team, clock="sim_time")
     driver.reset()
     while not driver.step(auto_reset=False)[1]:

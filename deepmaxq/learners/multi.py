@@ -32,7 +32,7 @@ from deepmaxq.errors import ConfigError
 from deepmaxq.hierarchy import Hierarchy
 from deepmaxq.learners.base import Learner
 from deepmaxq.learners.maxq import EpsilonSchedule, MaxQQ
-from deepmaxq.values.keys import unpack
+from deepmaxq.values.keys import pack_counts, unpack
 from deepmaxq.values.features import FeatureMap, check_joint_features, subtask_vocab
 from deepmaxq.values.tabular import TabularValues
 
@@ -137,8 +137,8 @@ class Team(Learner):
 
     def state_dict(self) -> dict:
         """Every agent's learner state (shared tables once), for checkpoints."""
-        if self.share_tables:
-            own = [{k: v for k, v in a.state_dict().items() if k != "values"} for a in self.agents]
+        if self.share_tables:  # each agent's own part only: packing the shared tables once per agent cost n x
+            own = [{"leaf_counts": pack_counts(a.leaf_counts), "rng": a.rng.bit_generator.state} for a in self.agents]
             return {"shared": self.agents[0].state_dict(), "decisions": [a.decisions for a in self.agents], "own": own}
         return {"agents": [a.state_dict() for a in self.agents]}
 

@@ -1,0 +1,258 @@
+"""Scaling to many AGVs: rules, deep MARL and MAXQ learners on the 8-machine factory with congestion.
+
+    python scripts/scale_agv.py                 # docs/results.md's table ("AGV at scale"; budget below)
+    python scripts/scale_agv.py --quick         # CI-sized (seconds): 2 and 3 AGVs and the paper's, tiny budgets
+
+For every fleet size n in ``--n`` the factory is ``AGVConfig.factory8(n_agvs=n)`` (congestion on; its
+parameters are fixed there, never tuned here), plus the paper's factory (fast travel, 4 AGVs) as a
+reference row. Every learner gets the same learning budget of ``--sim-time`` simulated seconds on
+one continuing shop run, and every method -- rule or learner -- is scored like
+``configs/factory8_n16_congestion_*.yaml``: the greedy fleet over ``--eval-horizon`` simulated
+seconds from an empty shop on the arrival stream ``EVAL_SEED + seed``. Per method and n: greedy
+throughput and its fraction of the capacity bound (mean ± std over the seeds), the values stored
+(tabular) or trained parameters (networks), and the CPU seconds per 1,000 simulated seconds of the
+whole run (learning plus the final evaluation, ``time.process_time``; one process, one torch thread).
+
+Methods: the rules FCFS / HQF / NSF; IQL, VDN and QMIX over the subtasks (``envs/agv/deep_marl.py``,
+the rules' navigation below them); selfish MAXQ, coop MAXQ tabular with the ``same`` or the
+``counts`` joint context, and coop MAXQ neural (``counts`` context), all through
+``deepmaxq.experiments.run.train`` from ``configs/factory8_n16_congestion_coop.yaml`` with
+``env.kwargs.n_agvs=n`` and ``learner.init_tilde`` that factory's pseudo-reward. Neural MAXQ,
+the costly one (one network set per AGV: its CPU per simulated second is a few times the
+tables'), runs ``--costly-seeds`` seeds on the fleets in ``--costly-n`` only.
+
+Writes ``results.json`` (every run) and ``table.md`` under ``--out``, the throughput figure to
+``--img`` and the cost figure to ``--cost-img``. ``--replot`` rebuilds them from ``results.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import statistics
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+COOP_YAML = ROOT / "configs" / "factory8_n16_congestion_coop.yaml"
+RULES = ("FCFS", "HQF", "NSF")
+DEEP = {"IQL": "iql", "VDN": "vdn", "QMIX": "qmix"}
+TABULAR_ONLY = ["~learner.leaf_alpha", "~learner.init_tilde", "~learner.share_tables"]
+MAXQ = {  # label -> overrides of configs/factory8_n16_congestion_coop.yaml
+    "selfish MAXQ": ["learner.name=selfish", "~learner.joint_levels", "~learner.joint_context"],
+    "coop MAXQ (same)": [],
+    "coop MAXQ (counts)": ["learner.joint_context=counts"],
+    "coop MAXQ neural (counts)": ["mode=neural", "learner.joint_context=counts", *TABULAR_ONLY,
+                                  "neural.train_every=8", "neural.batch_size=16", "neural.buffer_size=10000"],
+}
+COSTLY = {"coop MAXQ neural (counts)"}
+METHODS = (*RULES, *DEEP, *MAXQ)
+PAPER = "paper (fast, 4)"  # the reference row's fleet label
+
+
+def factory(n) -> "AGVConfig":
+    """The factory of fleet ``n``: factory8 with n AGVs, or the paper's (fast travel, 4 AGVs)."""
+    from deepmaxq.envs.agv.config import AGVConfig
+
+    return AGVConfig() if n == PAPER else AGVConfig.factory8(n_agvs=n)
+
+
+def env_overrides(n) -> list[str]:
+    """``env.kwargs`` overrides that turn the coop yaml's factory into ``factory(n)``."""
+    if n != PAPER:
+        return [f"env.kwargs.n_agvs={n}"]
+    return ["~env.kwargs", "env.kwargs={regime: fast, n_agvs: 4, buffer_capacity: 3}"]
+
+
+def run_rule(label: str, n, seed: int, args) -> dict:
+    from deepmaxq.domain import EVAL_SEED
+    from deepmaxq.envs.agv.rules import evaluate_rule
+
+    res = evaluate_rule(factory(n), label.lower(), args.eval_horizon, EVAL_SEED + seed)
+    return {"throughput": res["throughput"], "bound": res["capacity_bound"], "size": 0}
+
+
+def run_deep(label: str, n, seed: int, args) -> dict:
+    from deepmaxq.envs.agv.deep_marl import DeepMARLConfig, train
+
+    cfg = DeepMARLConfig(algo=DEEP[label], actions="subtask", sim_time=args.sim_time, eval_every=args.sim_time,
+                         eval_horizon=args.eval_horizon, explore_time=args.sim_time / 2, seed=seed)
+    res = train(cfg, factory(n))
+    return {"throughput": res["final"]["throughput"], "bound": res["final"]["capacity_bound"], "size": res["parameters"]}
+
+
+def run_maxq(label: str, n, seed: int, args) -> dict:
+    from deepmaxq.envs.agv.hierarchy import pseudo_reward
+    from deepmaxq.experiments.config import load_config
+    from deepmaxq.experiments.run import train
+
+    out = Path(args.out) / "runs" / f"{label.replace(' ', '_').replace('(', '').replace(')', '')}__n{n}__seed{seed}"
+    shutil.rmtree(out, ignore_errors=True)
+    over = [*env_overrides(n), *MAXQ[label], f"seed={seed}", f"budget.sim_time={args.sim_time}",
+            f"eval.every={args.sim_time}", f"eval.horizon={args.eval_horizon}", "logger.tensorboard=false",
+            "checkpoint.every=null"]
+    if "neural" not in label:
+        over.append(f"learner.init_tilde={pseudo_reward(factory(n)):.6g}")
+    summary = train(load_config(COOP_YAML, over), out, progress=False)
+    return {"throughput": summary["eval"]["throughput"], "bound": summary["eval"]["capacity_bound"],
+            "size": summary["values_stored"]}
+
+
+def run_one(label: str, n, seed: int, args) -> dict:
+    """One method on one fleet and seed, with its CPU seconds per 1,000 simulated seconds."""
+    job = run_rule if label in RULES else run_deep if label in DEEP else run_maxq
+    t = time.process_time()
+    res = job(label, n, seed, args)
+    cpu = time.process_time() - t
+    simulated = args.eval_horizon + (0.0 if label in RULES else args.sim_time)
+    return {**res, "seed": seed, "cpu_s": cpu, "cpu_per_1000": 1000.0 * cpu / simulated}
+
+
+def _ms(xs: list[float], fmt: str = ".4f") -> str:
+    sd = statistics.stdev(xs) if len(xs) > 1 else 0.0
+    return f"{statistics.mean(xs):{fmt}} ± {sd:{fmt}}"
+
+
+def table(results: dict) -> str:
+    """Markdown: one row per (fleet, method)."""
+    out = ["| AGVs | bound (/s) | method | seeds | throughput | fraction of bound | values / parameters | CPU s per 1,000 sim s |",
+           "|---|---|---|---|---|---|---|---|"]
+    for n, per in results["runs"].items():
+        for label, runs in per.items():
+            if not runs:
+                continue
+            bound = runs[0]["bound"]
+            size = statistics.mean(r["size"] for r in runs)
+            out.append(
+                f"| {n} | {bound:.4f} | {label} | {len(runs)} | {_ms([r['throughput'] for r in runs])} | "
+                f"{_ms([r['throughput'] / r['bound'] for r in runs], '.2f')} | {f'{size:,.0f}' if size else '—'} | "
+                f"{statistics.mean(r['cpu_per_1000'] for r in runs):.2f} |"
+            )
+    return "\n".join(out)
+
+
+def _finish(fig, ax, fleets: list[str], path: Path) -> None:
+    """Fleet sizes on a log2 axis; the figure written to ``path``."""
+    import matplotlib.pyplot as plt
+
+    ax.set_xscale("log", base=2)
+    ax.set_xticks([int(n) for n in fleets], [str(n) for n in fleets])
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot(results: dict, path: Path, cost_path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    fleets = [n for n in results["runs"] if n != PAPER]
+    a = results["args"]
+    fig, ax = plt.subplots(figsize=(8.5, 5))
+    bound = [results["runs"][n][METHODS[0]][0]["bound"] for n in fleets if results["runs"][n].get(METHODS[0])]
+    if len(bound) == len(fleets):
+        ax.plot([int(n) for n in fleets], bound, "k--", lw=1, label="capacity bound")
+    for label in METHODS:
+        pts = [(int(n), [r["throughput"] for r in results["runs"][n].get(label, [])]) for n in fleets]
+        pts = [(n, y) for n, y in pts if y]
+        if not pts:
+            continue
+        x = np.array([p[0] for p in pts])
+        m = np.array([np.mean(p[1]) for p in pts])
+        s = np.array([np.std(p[1], ddof=1) if len(p[1]) > 1 else 0.0 for p in pts])
+        (line,) = ax.plot(x, m, marker="o", ls=":" if label in RULES else "-", label=label)
+        ax.fill_between(x, m - s, m + s, color=line.get_color(), alpha=0.15)
+    ax.set_xlabel("AGVs (8-machine factory, congestion)")
+    ax.set_ylabel("greedy throughput (assemblies / s)")
+    ax.set_title(f"{a['sim_time']:g} simulated s of learning; {a['eval_horizon']:g} s evaluations; mean ± std over seeds")
+    ax.legend(fontsize=7, loc="upper left")
+    _finish(fig, ax, fleets, path)
+
+    fig, ax = plt.subplots(figsize=(8.5, 5))
+    for label in MAXQ:
+        pts = [(int(n), results["runs"][n].get(label, [])) for n in fleets]
+        pts = [(n, r) for n, r in pts if r]
+        if not pts:
+            continue
+        x = [p[0] for p in pts]
+        y = [statistics.mean(r["cpu_per_1000"] for r in p[1]) / 1000.0 for p in pts]
+        (line,) = ax.plot(x, y, marker="o", label=label)
+        if "neural" not in label:  # the tabular value count beside each point
+            for xi, yi, (_, r) in zip(x, y, pts):
+                ax.annotate(f"{statistics.mean(v['size'] for v in r):,.0f}", (xi, yi), fontsize=7,
+                            textcoords="offset points", xytext=(4, -10), color=line.get_color())
+    ax.set_yscale("log")
+    ax.set_xlabel("AGVs")
+    ax.set_ylabel("CPU s per simulated s (learning + final evaluation)")
+    ax.set_title("Cost of the MAXQ learners (labels: tabular values stored)")
+    ax.legend(fontsize=8)
+    _finish(fig, ax, fleets, cost_path)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--n", nargs="+", type=int, default=[4, 8, 16, 32], help="fleet sizes on factory8")
+    ap.add_argument("--paper", action=argparse.BooleanOptionalAction, default=True, help="the paper's factory as a reference row")
+    ap.add_argument("--seeds", type=int, default=2, help="seeds 0..N-1 for every method but neural MAXQ")
+    ap.add_argument("--costly-seeds", type=int, default=1, help="seeds for neural MAXQ")
+    ap.add_argument("--costly-n", nargs="*", type=int, default=[4, 16, 32], help="fleets neural MAXQ runs on")
+    ap.add_argument("--sim-time", type=float, default=10_000.0, help="learning budget of every learner, simulated s")
+    ap.add_argument("--eval-horizon", type=float, default=5000.0, help="greedy evaluation, simulated s from an empty shop")
+    ap.add_argument("--methods", nargs="+", default=list(METHODS), help=f"any of {list(METHODS)}")
+    ap.add_argument("--out", default="runs/scale_agv")
+    ap.add_argument("--img", default="docs/img/agv_scale_throughput.png")
+    ap.add_argument("--cost-img", default="docs/img/agv_scale_cost.png")
+    ap.add_argument("--replot", action="store_true", help="only rebuild table and figures from --out's results.json")
+    ap.add_argument("--quick", action="store_true", help="CI-sized: 2 and 3 AGVs (and the paper's factory), 1 seed, 200 s budget, 200 s evaluations")
+    args = ap.parse_args()
+    if args.quick:
+        args.n, args.costly_n, args.seeds, args.costly_seeds = [2, 3], [2], 1, 1
+        args.sim_time, args.eval_horizon = 200.0, 200.0
+        args.img, args.cost_img = str(Path(args.out) / "throughput.png"), str(Path(args.out) / "cost.png")
+    import torch
+
+    torch.set_num_threads(1)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    if args.replot:
+        results = json.loads((out / "results.json").read_text())
+    else:
+        results = {"args": vars(args), "runs": {}}
+        fleets = ([PAPER] if args.paper else []) + [str(n) for n in args.n]
+        t0 = time.perf_counter()
+        for n in fleets:
+            results["runs"][n] = {}
+            for label in args.methods:
+                costly = label in COSTLY
+                if costly and n != PAPER and int(n) not in args.costly_n:
+                    continue
+                seeds = args.costly_seeds if costly else args.seeds
+                runs = []
+                for seed in range(seeds):
+                    runs.append(run_one(label, n if n == PAPER else int(n), seed, args))
+                    r = runs[-1]
+                    print(f"n={n} {label} seed {seed}: {r['throughput']:.4f} ({r['throughput'] / r['bound']:.2f} of "
+                          f"the bound), {r['cpu_s']:.1f} CPU s", flush=True)
+                results["runs"][n][label] = runs
+                (out / "results.json").write_text(json.dumps(results, indent=1) + "\n")  # partial results survive
+        results["cpu_s"] = sum(r["cpu_s"] for per in results["runs"].values() for runs in per.values() for r in runs)
+        results["wall_s"] = time.perf_counter() - t0
+        (out / "results.json").write_text(json.dumps(results, indent=1) + "\n")
+    md = table(results)
+    (out / "table.md").write_text(md + "\n")
+    plot(results, Path(args.img), Path(args.cost_img))
+    a = results["args"]
+    print(md)
+    print(f"\nBudget: {a['sim_time']:g} simulated s of learning per run, {a['eval_horizon']:g} s greedy evaluations; "
+          f"seeds 0-{a['seeds'] - 1} (neural MAXQ: seeds 0-{a['costly_seeds'] - 1}, fleets "
+          f"{a['costly_n']} and the reference row); {results.get('cpu_s', 0):.0f} CPU s in all. "
+          f"Figures: {a['img']}, {a['cost_img']}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,39 @@
+"""scripts/scale_agv.py --quick: every method runs on every fleet it is meant for, is scored on
+the rules' evaluation stream, and the table, the figures and the stated budget come out."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def test_scale_script_quick(tmp_path):
+    out = tmp_path / "scale"
+    res = subprocess.run([sys.executable, str(ROOT / "scripts" / "scale_agv.py"), "--quick", "--out", str(out)],
+                         check=True, capture_output=True, text=True, cwd=tmp_path)
+    assert "Budget: 200 simulated s of learning per run, 200 s greedy evaluations" in res.stdout
+    runs = json.loads((out / "results.json").read_text())["runs"]
+    sys.path.insert(0, str(ROOT / "scripts"))
+    from scale_agv import COSTLY, METHODS, PAPER
+
+    assert set(runs) == {PAPER, "2", "3"}
+    assert set(runs[PAPER]) == set(runs["2"]) == set(METHODS)
+    assert set(runs["3"]) == set(METHODS) - COSTLY  # the costly learners run the fleets of --costly-n only
+    assert runs[PAPER]["NSF"][0]["bound"] == 1 / 6  # the paper's factory, fast travel
+    for per in runs.values():
+        for label, rs in per.items():
+            assert len(rs) == 1 and rs[0]["cpu_per_1000"] > 0 and 0 <= rs[0]["throughput"] <= 2 * rs[0]["bound"]
+            assert (rs[0]["size"] > 0) == (label not in ("FCFS", "HQF", "NSF"))
+    # the rules are scored exactly as evaluate_rule scores them on the evaluation stream EVAL_SEED + seed
+    from deepmaxq.domain import EVAL_SEED
+    from deepmaxq.envs.agv.config import AGVConfig
+    from deepmaxq.envs.agv.rules import evaluate_rule
+
+    assert runs["3"]["NSF"][0]["throughput"] == evaluate_rule(AGVConfig.factory8(n_agvs=3), "nsf", 200.0, EVAL_SEED)["throughput"]
+    table = (out / "table.md").read_text()
+    assert table.count("\n") == 2 + 2 * len(METHODS) + len(METHODS) - len(COSTLY)
+    assert (out / "throughput.png").stat().st_size > 10_000 and (out / "cost.png").stat().st_size > 10_000

@@ -22,7 +22,13 @@ import numpy as np
 LEAVES = {"i", "b", "f", "s", "n"}  # int, bool, float, str, None
 
 
+_EXACT = {int: "i", float: "f", str: "s"}  # the common leaf types, without the ABC checks below
+
+
 def _code(x: Any) -> str:
+    c = _EXACT.get(type(x))
+    if c is not None:
+        return c
     if isinstance(x, (bool, np.bool_)):
         return "b"
     if isinstance(x, numbers.Integral):

@@ -30,7 +30,7 @@ learner:
   joint_levels: 1
   share_tables: true
   joint_context: same
-  init_tilde: 333.3
+  init_tilde: 333.333
   epsilon: {start: 1.0, end: 0.05, decay_steps: 300}
 budget:
   sim_time: 10000

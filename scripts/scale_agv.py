@@ -22,7 +22,8 @@ the costly one (one network set per AGV: its CPU per simulated second is a few t
 tables'), runs ``--costly-seeds`` seeds on the fleets in ``--costly-n`` only.
 
 Writes ``results.json`` (every run) and ``table.md`` under ``--out``, the throughput figure to
-``--img`` and the cost figure to ``--cost-img``. ``--replot`` rebuilds them from ``results.json``.
+``--img`` and the cost figure to ``--cost-img``. ``--replot`` rebuilds them from ``results.json``,
+with ``--with`` the rows of other runs' ``results.json`` added (e.g. a fleet run on its own).
 """
 
 from __future__ import annotations
@@ -188,7 +189,7 @@ def plot(results: dict, path: Path, cost_path: Path) -> None:
                             textcoords="offset points", xytext=(4, -10), color=line.get_color())
     ax.set_yscale("log")
     ax.set_xlabel("AGVs")
-    ax.set_ylabel("CPU s per simulated s (learning + final evaluation)")
+    ax.set_ylabel("CPU s per simulated s (learning, final evaluation, checkpoint)")
     ax.set_title("Cost of the MAXQ learners (labels: tabular values stored)")
     ax.legend(fontsize=8)
     _finish(fig, ax, fleets, cost_path)
@@ -208,6 +209,7 @@ def main() -> None:
     ap.add_argument("--img", default="docs/img/agv_scale_throughput.png")
     ap.add_argument("--cost-img", default="docs/img/agv_scale_cost.png")
     ap.add_argument("--replot", action="store_true", help="only rebuild table and figures from --out's results.json")
+    ap.add_argument("--with", dest="extra", nargs="*", default=[], help="--replot: add these results.json files' rows")
     ap.add_argument("--quick", action="store_true", help="CI-sized: 2 and 3 AGVs (and the paper's factory), 1 seed, 200 s budget, 200 s evaluations")
     args = ap.parse_args()
     if args.quick:
@@ -221,6 +223,9 @@ def main() -> None:
     out.mkdir(parents=True, exist_ok=True)
     if args.replot:
         results = json.loads((out / "results.json").read_text())
+        for path in args.extra:
+            for n, per in json.loads(Path(path).read_text())["runs"].items():
+                results["runs"].setdefault(n, {}).update(per)
     else:
         results = {"args": vars(args), "runs": {}}
         fleets = ([PAPER] if args.paper else []) + [str(n) for n in args.n]
@@ -240,18 +245,17 @@ def main() -> None:
                           f"the bound), {r['cpu_s']:.1f} CPU s", flush=True)
                 results["runs"][n][label] = runs
                 (out / "results.json").write_text(json.dumps(results, indent=1) + "\n")  # partial results survive
-        results["cpu_s"] = sum(r["cpu_s"] for per in results["runs"].values() for runs in per.values() for r in runs)
         results["wall_s"] = time.perf_counter() - t0
         (out / "results.json").write_text(json.dumps(results, indent=1) + "\n")
     md = table(results)
     (out / "table.md").write_text(md + "\n")
     plot(results, Path(args.img), Path(args.cost_img))
     a = results["args"]
+    cpu = sum(r["cpu_s"] for per in results["runs"].values() for runs in per.values() for r in runs)
     print(md)
     print(f"\nBudget: {a['sim_time']:g} simulated s of learning per run, {a['eval_horizon']:g} s greedy evaluations; "
-          f"seeds 0-{a['seeds'] - 1} (neural MAXQ: seeds 0-{a['costly_seeds'] - 1}, fleets "
-          f"{a['costly_n']} and the reference row); {results.get('cpu_s', 0):.0f} CPU s in all. "
-          f"Figures: {a['img']}, {a['cost_img']}")
+          f"seeds 0..k-1 with k in the table's seeds column; {cpu:.0f} CPU s in all (one process, one torch "
+          f"thread). Figures: {args.img}, {args.cost_img}")
 
 
 if __name__ == "__main__":

@@ -15,7 +15,7 @@ def test_scale_script_quick(tmp_path):
     out = tmp_path / "scale"
     res = subprocess.run([sys.executable, str(ROOT / "scripts" / "scale_agv.py"), "--quick", "--out", str(out)],
                          check=True, capture_output=True, text=True, cwd=tmp_path)
-    assert "Budget: 200 simulated s of learning per run, 200 s greedy evaluations" in res.stdout
+    assert "Budget: 200 simulated s of learning per run, 200 s greedy evaluations; seeds 0..k-1" in res.stdout
     runs = json.loads((out / "results.json").read_text())["runs"]
     sys.path.insert(0, str(ROOT / "scripts"))
     from scale_agv import COSTLY, METHODS, PAPER
@@ -37,3 +37,12 @@ def test_scale_script_quick(tmp_path):
     table = (out / "table.md").read_text()
     assert table.count("\n") == 2 + 2 * len(METHODS) + len(METHODS) - len(COSTLY)
     assert (out / "throughput.png").stat().st_size > 10_000 and (out / "cost.png").stat().st_size > 10_000
+    # --replot --with: another run's rows join the table (here a copy of this run with its fleet 3 renamed 5)
+    other = json.loads((out / "results.json").read_text())
+    other["runs"] = {"5": other["runs"]["3"]}
+    (tmp_path / "other.json").write_text(json.dumps(other))
+    subprocess.run([sys.executable, str(ROOT / "scripts" / "scale_agv.py"), "--replot", "--out", str(out), "--img",
+                    str(out / "throughput.png"), "--cost-img", str(out / "cost.png"), "--with", str(tmp_path / "other.json")],
+                   check=True, capture_output=True, cwd=tmp_path)
+    merged = (out / "table.md").read_text()
+    assert merged.startswith(table) and merged.count("| 5 | ") == len(METHODS) - len(COSTLY)

@@ -11,15 +11,16 @@ one continuing shop run, and every method -- rule or learner -- is scored like
 seconds from an empty shop on the arrival stream ``EVAL_SEED + seed``. Per method and n: greedy
 throughput and its fraction of the capacity bound (mean ± std over the seeds), the values stored
 (tabular) or trained parameters (networks), and the CPU seconds per 1,000 simulated seconds of the
-whole run (learning plus the final evaluation, ``time.process_time``; one process, one torch thread).
+whole run (learning, the final evaluation and the final checkpoint, ``time.process_time``; one
+process, one torch thread).
 
 Methods: the rules FCFS / HQF / NSF; IQL, VDN and QMIX over the subtasks (``envs/agv/deep_marl.py``,
 the rules' navigation below them); selfish MAXQ, coop MAXQ tabular with the ``same`` or the
 ``counts`` joint context, and coop MAXQ neural (``counts`` context), all through
 ``deepmaxq.experiments.run.train`` from ``configs/factory8_n16_congestion_coop.yaml`` with
-``env.kwargs.n_agvs=n`` and ``learner.init_tilde`` that factory's pseudo-reward. Neural MAXQ,
-the costly one (one network set per AGV: its CPU per simulated second is a few times the
-tables'), runs ``--costly-seeds`` seeds on the fleets in ``--costly-n`` only.
+``env.kwargs.n_agvs=n`` and ``learner.init_tilde`` that factory's pseudo-reward. Neural MAXQ
+(``neural`` as in ``configs/agv_coop_neural.yaml``), the costly one (one network set per AGV), runs
+``--costly-seeds`` seeds on the fleets in ``--costly-n`` only.
 
 Writes ``results.json`` (every run) and ``table.md`` under ``--out``, the throughput figure to
 ``--img`` and the cost figure to ``--cost-img``. ``--replot`` rebuilds them from ``results.json``,

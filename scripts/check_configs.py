@@ -48,10 +48,11 @@ def train(name: str, seeds: list[int], extra: list[str], runs: Path, workers: in
     by_seed = {}
     for run, summary in res.summaries.items():
         final = dict(summary["eval"])
-        rows = [json.loads(line) for line in (out / run / "metrics.jsonl").read_text().splitlines()]
-        half = summary["steps"] / 2
-        for metric, value in summary["eval"].items():
-            later = [r[metric] for r in rows if r["steps"] > half and isinstance(r.get(metric), (int, float))]
+        curve = out / run / "metrics.jsonl"  # absent for a rule, which only evaluates
+        rows = [json.loads(line) for line in curve.read_text().splitlines()] if curve.is_file() else []
+        unit = "steps" if "steps" in summary else "sim_time"  # the budget's unit
+        for metric, value in summary["eval"].items() if rows else ():
+            later = [r[metric] for r in rows if r[unit] > summary[unit] / 2 and isinstance(r.get(metric), (int, float))]
             if later and isinstance(value, (int, float)) and value > 0:
                 final[f"settle/{metric}"] = max(later) / value
         by_seed[summary["seed"]] = final

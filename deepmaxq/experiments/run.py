@@ -82,15 +82,16 @@ def build_agent(cfg: RunConfig, rng: np.random.Generator):
             **extra,
             **common,
         )
+    # all_goals None: the learner's own default for its mode (MaxQQ on, NeuralMaxQ off)
+    ends = dict(episode_end=lc.episode_end, **({} if lc.all_goals is None else {"all_goals": lc.all_goals}))
     if cfg.mode == "neural":
         from deepmaxq.learners.neural_maxq import build_neural_maxq
 
         agent = build_neural_maxq(hierarchy, encoder=features, neural=cfg.neural, seed=cfg.seed, rng=rng,
-                                  episode_end=lc.episode_end, all_goals=bool(lc.all_goals), **common)
+                                  **ends, **common)
     else:
         agent = MaxQQ(hierarchy, rng=rng, leaf_alpha=lc.leaf_alpha, init_tilde=lc.init_tilde,
-                      root_average=lc.root_average, episode_end=lc.episode_end,
-                      all_goals=lc.all_goals is not False, **common)
+                      root_average=lc.root_average, **ends, **common)
     return Team([agent]) if team else agent
 
 

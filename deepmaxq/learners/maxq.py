@@ -562,7 +562,7 @@ class MaxQQ(Learner):
         for sib in self.siblings[self.stack[depth].node]:
             node = self.nodes[sib]
             slot = node.slots[slot_index]
-            if node.terminal(s) or slot.node(s) != prim:
+            if not node.can_start(s) or slot.node(s) != prim:
                 continue
             own = node.ends(s1, events)
             if interrupted and not own:

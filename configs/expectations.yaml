@@ -80,3 +80,24 @@ agv_slow_selfish.yaml:
   seeds: 10
   expect: {throughput: {min: 0.055}}
   why: "selfish with slow travel: 0.062 on seeds 0-4"
+# Factories no shipped config uses (issue 19): the slow coop recipe unchanged, only env.kwargs,
+# against the best of the three rules on the mean of 5 seeds. Fixed before any run; each moves
+# a number the recipe could have been fitted to (pseudo-reward, fleet, mix, travel):
+"factory: six AGVs":
+  config: agv_slow_coop_shared.yaml
+  overrides: [env.kwargs.n_agvs=6]
+  seeds: 5
+  expect: {throughput: {mean_at_least: [agv_slow_nsf.yaml, agv_slow_fcfs.yaml, agv_slow_hqf.yaml]}}
+  why: "fleet size: transport bound 0.113 (pseudo-reward 112.9 where the paper's factory has 80)"
+"factory: busier, another mix":
+  config: agv_slow_coop_shared.yaml
+  overrides: [env.kwargs.interarrival_mean=3.0, "env.kwargs.part_mix=[0.35,0.15,0.35,0.15]"]
+  seeds: 5
+  expect: {throughput: {mean_at_least: [agv_slow_nsf.yaml, agv_slow_fcfs.yaml, agv_slow_hqf.yaml]}}
+  why: "a third more arrivals, types 1 and 3 dominant (the paper: 2 and 4): other parts worth fetching"
+"factory: slower travel, five AGVs":
+  config: agv_slow_coop_shared.yaml
+  overrides: [env.kwargs.n_agvs=5, env.kwargs.travel_time=0.8, env.kwargs.load_time=10.0, env.kwargs.unload_time=10.0]
+  seeds: 5
+  expect: {throughput: {mean_at_least: [agv_slow_nsf.yaml, agv_slow_fcfs.yaml, agv_slow_hqf.yaml]}}
+  why: "a travel regime between the paper's two (1.5x slow's costs): bound 0.0665, pseudo-reward 66.5"

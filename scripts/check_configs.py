@@ -9,6 +9,11 @@ no setting was chosen on seeds 10 and up) through :func:`deepmaxq.sweep` (finish
 ``--runs`` are reused), checks every bound of its final greedy evaluation (and of ``settle/<metric>``: how far the
 learning curve rose above its end after half the budget), and prints a table:
 config, seeds passed, each metric's mean ± std and worst seed. Exit code 1 if any fails.
+
+A row is a config name, or a label with ``config:`` and ``overrides:`` (applied to the config
+and to the rules it is scored against: the same config on a world no shipped config uses).
+``at_least`` names a rule config, or a list (per seed, the best of them); ``mean_at_least``
+a list whose best *mean* the config's mean must reach (seeds passed: seeds at or above it).
 """
 
 from __future__ import annotations
@@ -30,21 +35,21 @@ QUICK = {"taxi_maxq.yaml": ["budget.steps=15000"], "taxi_flat_q.yaml": []}
 def load_table(path: Path) -> dict:
     table = yaml.safe_load(path.read_text())
     for name, row in table.items():
-        if not (ROOT / "configs" / name).is_file():
-            raise SystemExit(f"{path}: {name} is not a config in configs/")
+        if not (ROOT / "configs" / row.setdefault("config", name)).is_file():
+            raise SystemExit(f"{path}: {row['config']} is not a config in configs/")
         for metric, bound in row["expect"].items():
-            if not set(bound) <= {"min", "max", "at_least"} or not bound:
-                raise SystemExit(f"{path}: {name}: {metric}: bounds are min, max or at_least")
+            if not set(bound) <= {"min", "max", "at_least", "mean_at_least"} or not bound:
+                raise SystemExit(f"{path}: {name}: {metric}: bounds are min, max, at_least or mean_at_least")
     return table
 
 
-def train(name: str, seeds: list[int], extra: list[str], runs: Path, workers: int) -> dict[int, dict]:
-    """Final greedy evaluation per seed of config ``name`` (runs reused where finished), with
+def train(config: str, seeds: list[int], extra: list[str], runs: Path, workers: int) -> dict[int, dict]:
+    """Final greedy evaluation per seed of ``config`` (runs reused where finished), with
     ``settle/<metric>``: the worst evaluation after the budget's first half over the final one
     (lower-is-better metrics; 1.0 = the curve never rose above its end there)."""
     overrides = [*extra, "logger.tensorboard=false"]
-    out = runs / Path(name).stem
-    res = sweep([(ROOT / "configs" / name, overrides)], seeds, out=out, workers=workers, progress=False)
+    out = runs / Path(config).stem
+    res = sweep([(ROOT / "configs" / config, overrides)], seeds, out=out, workers=workers, progress=False)
     by_seed = {}
     for run, summary in res.summaries.items():
         final = dict(summary["eval"])
@@ -59,24 +64,34 @@ def train(name: str, seeds: list[int], extra: list[str], runs: Path, workers: in
     return by_seed
 
 
-def check(name: str, row: dict, seeds: list[int], extra: list[str], runs: Path, workers: int) -> dict:
+def check(row: dict, seeds: list[int], extra: list[str], runs: Path, workers: int) -> dict:
     """One config's result: per-seed pass/fail and per-metric values."""
-    evals = train(name, seeds, extra, runs, workers)
+    world = list(row.get("overrides", []))
+    evals = train(row["config"], seeds, [*world, *extra], runs, workers)
     passed = {s: True for s in seeds}
     metrics = {}
+    mean_ok = True
+
+    def rules(names) -> list[dict[int, float]]:
+        names = [names] if isinstance(names, str) else names
+        scored = [train(r, seeds, [*world, *row.get("rule_overrides", [])], runs, workers) for r in names]
+        return [{s: by_seed[s][metric] for s in seeds} for by_seed in scored]
+
     for metric, bound in row["expect"].items():
         values = {s: evals[s][metric] for s in seeds}
         reference = None
-        if "at_least" in bound:
-            rule = train(bound["at_least"], seeds, list(row.get("rule_overrides", [])), runs, workers)
-            reference = {s: rule[s][metric] for s in seeds}
+        if "at_least" in bound:  # seed by seed, the best rule on that seed
+            reference = {s: max(r[s] for r in rules(bound["at_least"])) for s in seeds}
+        if "mean_at_least" in bound:  # the rule with the best mean, on the mean
+            reference = max(rules(bound["mean_at_least"]), key=lambda r: statistics.mean(r.values()))
+            mean_ok = mean_ok and statistics.mean(values.values()) >= statistics.mean(reference.values())
         for s, v in values.items():
             ok = (("min" not in bound or v >= bound["min"] - 1e-9) and ("max" not in bound or v <= bound["max"] + 1e-9)
                   and (reference is None or v >= reference[s]))
             passed[s] = passed[s] and ok
         worst = min(values, key=values.get) if "max" not in bound else max(values, key=values.get)
         metrics[metric] = (values, reference, worst)
-    return {"passed": passed, "metrics": metrics}
+    return {"passed": passed, "metrics": metrics, "mean_ok": mean_ok}
 
 
 def fmt(xs) -> str:
@@ -105,9 +120,10 @@ def main(argv: list[str] | None = None) -> int:
         row = table[name]
         n = 2 if args.quick else (args.seeds or row["seeds"])
         seeds = list(range(args.first_seed, args.first_seed + n))
-        res = check(name, row, seeds, QUICK.get(name, []) if args.quick else [], args.runs, args.workers)
+        res = check(row, seeds, QUICK.get(name, []) if args.quick else [], args.runs, args.workers)
         ok = sum(res["passed"].values())
-        failed |= ok < len(seeds)
+        on_mean = any("mean_at_least" in b for b in row["expect"].values())
+        failed |= not res["mean_ok"] if on_mean else ok < len(seeds)
         for metric, (values, reference, worst) in res["metrics"].items():
             bound = row["expect"][metric]
             text = ", ".join(f"{k} {v}" for k, v in bound.items())

@@ -32,3 +32,24 @@ def test_quick_check_trains_on_unseen_seeds_and_reports_a_table(tmp_path, capsys
 @pytest.mark.slow
 def test_every_config_meets_its_expectation():
     assert load_script("check_configs").main(["--workers", "2"]) == 0
+
+
+def test_a_labelled_row_scores_a_config_and_its_rules_on_the_same_changed_world(tmp_path, capsys):
+    """A row with ``config`` + ``overrides`` trains the config and its rules with the overrides;
+    ``mean_at_least`` compares the means (MAXQ-Q is far ahead of flat Q after 3,000 Taxi steps;
+    flat Q is not ahead of MAXQ-Q)."""
+    table = tmp_path / "table.yaml"
+    table.write_text(yaml.safe_dump({
+        "maxq, short": {"config": "taxi_maxq.yaml", "overrides": ["budget.steps=3000"], "seeds": 2,
+                        "expect": {"mean_return": {"mean_at_least": ["taxi_flat_q.yaml"]}}},
+        "flat, short": {"config": "taxi_flat_q.yaml", "overrides": ["budget.steps=3000"], "seeds": 2,
+                        "expect": {"mean_return": {"mean_at_least": ["taxi_maxq.yaml"]}}},
+    }))
+    mod = load_script("check_configs")
+    runs = tmp_path / "runs"
+    assert mod.main(["maxq, short", "--table", str(table), "--runs", str(runs)]) == 0
+    assert mod.main(["flat, short", "--table", str(table), "--runs", str(runs)]) == 1
+    out = capsys.readouterr().out
+    assert "| maxq, short | 2/2 | mean_return |" in out and "| flat, short | 0/2 | mean_return |" in out
+    assert {p.name for p in (runs / "taxi_flat_q").iterdir() if p.is_dir()} == {
+        f"taxi_flat_q__budget.steps-3000__logger.tensorboard-false__seed{s}" for s in (10, 11)}

@@ -621,6 +621,32 @@ def test_init_tilde_starts_only_the_pseudo_rewarded_c_tilde_tables_there():
     assert agent.values.completion_tilde(fetch.id, left, cstate(1, 0)) == pytest.approx(-10.0)  # learned
 
 
+def test_init_tilde_from_pseudo_rewards_is_the_largest_the_task_has_paid():
+    """init_tilde="pseudo_reward": an untried C~ entry of a task with a pseudo-reward starts at
+    init until the task pays one, then at the largest it has paid (Fetch pays 6 on ending at
+    the corridor's end x = 0, else 0); tasks whose C~ aliases C keep init; checkpoints keep it."""
+    h = corridor_hierarchy(pseudo=6.0)
+    fetch, root = h.by_name["Fetch"], h.by_name["Root"]
+
+    def make():
+        return MaxQQ(h, alpha=1.0, init_tilde="pseudo_reward", epsilon=EpsilonSchedule(1.0, 0.0, 300),
+                     rng=np.random.default_rng(0))
+
+    agent = make()
+    untried = ("never", "seen")
+    assert agent.values.completion_tilde(fetch.id, 0, untried) == 0.0
+    P = corridor_model(slip=0.0)
+    train_on_model(agent, P, list(range(CORRIDOR_STATES)), 500, np.random.default_rng(1))
+    assert agent.values.completion_tilde(fetch.id, 0, untried) == 6.0
+    assert agent.values.completion(fetch.id, 0, untried) == 0.0
+    assert agent.values.completion_tilde(root.id, 0, untried) == 0.0
+    again = make()
+    again.load_state_dict(agent.state_dict())
+    assert again.values.completion_tilde(fetch.id, 0, untried) == 6.0
+    with pytest.raises(ValueError, match="pseudo_reward"):
+        MaxQQ(h, init_tilde="largest")
+
+
 def test_root_average_is_an_exponential_average_the_greedy_policy_reads():
     """root_average keeps, per entry of Root's C, the exponential average of its values over
     its updates; learning is unchanged (the same tables as without it), the greedy policy

@@ -76,7 +76,8 @@ class MaxQConfig(_LearnerConfig):
     leaf_alpha: ``mean``: learn each primitive's V(a, s) as the sample mean of its rewards
         (see ``MaxQQ``); default: ``alpha`` like every other table. Tabular only.
     init_tilde: value of a never-updated C~ entry of a task with a pseudo-reward (default
-        ``init``). Tabular only.
+        ``init``), or ``pseudo_reward``: the largest pseudo-reward the task has paid so far
+        (derived from the hierarchy, not fitted). Tabular only.
     root_average: None, or the rate of the per-entry exponential average of the root's
         completion values that the greedy policy reads (evaluation only; tabular only).
     episode_end: ``interrupt``: where the episode ends with the root's own termination, a
@@ -88,7 +89,7 @@ class MaxQConfig(_LearnerConfig):
 
     name: Literal["maxq"]
     leaf_alpha: Literal["mean"] | None = None
-    init_tilde: float | None = None
+    init_tilde: float | Literal["pseudo_reward"] | None = None
     root_average: float | None = Field(None, gt=0.0, le=1.0)
     episode_end: Literal["interrupt", "all"] = "interrupt"
     all_goals: bool | None = None

@@ -158,6 +158,7 @@ class TabularBackend(ValueBackend):
         vals = self.values
         if pseudo is not None:
             tgt_c, tgt_ct = 0.0, pseudo
+            vals.saw_pseudo_reward(nid, pseudo)
         else:
             best = self.greedy(nid, s1, depth, ctx_end)
             if best is None:  # nothing can run in s1 under this task: no sample to learn from
@@ -208,6 +209,8 @@ class MaxQQ(Learner):
         C~ tables of tasks with a pseudo-reward (see :class:`TabularValues`): where the
         pseudo-reward makes those values positive, an init of 0 is pessimistic and a route
         never tried stays untried; an upper bound of the pseudo-reward is optimistic.
+        ``init_tilde="pseudo_reward"``: that bound read off the task itself, the largest
+        pseudo-reward it has paid so far.
     root_average: None, or the rate of an exponential average, per entry, of the root's
         completion values over their updates, which the greedy policy (``training=False``)
         reads instead of the values themselves; learning and exploration use the values. A
@@ -249,7 +252,7 @@ class MaxQQ(Learner):
         epsilon: EpsilonSchedule | None = None,
         rng: np.random.Generator | None = None,
         init: float = 0.0,
-        init_tilde: float | None = None,
+        init_tilde: float | str | None = None,
         root_average: float | None = None,
         leaf_alpha: str | None = None,
         joint_levels: int = 0,

@@ -200,7 +200,7 @@ def maxq_team(
     epsilon: EpsilonSchedule | None = None,
     rng: np.random.Generator | None = None,
     init: float = 0.0,
-    init_tilde: float | None = None,
+    init_tilde: float | str | None = None,
     root_average: float | None = None,
     episode_end: str = "interrupt",
     all_goals: bool | None = None,

@@ -13,6 +13,9 @@ from typing import Hashable
 from deepmaxq.hierarchy import Hierarchy
 from deepmaxq.values.keys import pack, unpack
 
+#: ``init_tilde`` that derives C~'s start from the pseudo-rewards each task pays.
+INIT_FROM_PSEUDO = "pseudo_reward"
+
 
 class TabularValues:
     """``C[i][slot]``, ``Ct[i][slot]`` (C~) and ``V[a]`` as dicts over abstract keys.
@@ -20,7 +23,9 @@ class TabularValues:
     ``init`` is the value of a key never updated (0 is optimistic for negative rewards);
     ``init_tilde`` (default ``init``) that of a C~ entry of a task with a pseudo-reward, whose
     values are the pseudo-reward's scale rather than the task's (``ct_init[i]``: C~'s default
-    per node).
+    per node). ``init_tilde="pseudo_reward"`` derives it from the task: the largest of ``init``
+    and the pseudo-rewards task i has paid so far (:meth:`saw_pseudo_reward`), an optimistic
+    start that needs no number fitted to one task.
     C~ is kept separately only for tasks with a pseudo-reward; elsewhere ``Ct`` aliases ``C``
     (they obey the same update, so storing both would only double the count).
 
@@ -29,8 +34,10 @@ class TabularValues:
     averaging of a constant-step iterate), which the greedy policy reads at the root.
     """
 
-    def __init__(self, hierarchy: Hierarchy, init: float = 0.0, init_tilde: float | None = None,
+    def __init__(self, hierarchy: Hierarchy, init: float = 0.0, init_tilde: float | str | None = None,
                  root_average: float | None = None):
+        if isinstance(init_tilde, str) and init_tilde != INIT_FROM_PSEUDO:
+            raise ValueError(f"init_tilde must be a number, None or {INIT_FROM_PSEUDO!r}, got {init_tilde!r}")
         if root_average is not None and not 0.0 < root_average <= 1.0:
             raise ValueError(f"root_average must be in (0, 1] or None, got {root_average!r}")
         self.h = hierarchy
@@ -38,7 +45,8 @@ class TabularValues:
         self.root_average = root_average
         root = hierarchy.nodes[hierarchy.root]
         self.avg: list[dict] | None = None if root_average is None else [{} for _ in root.slots]
-        tilde = self.init if init_tilde is None else float(init_tilde)
+        self.tilde_from_pseudo = init_tilde == INIT_FROM_PSEUDO
+        tilde = self.init if init_tilde is None or self.tilde_from_pseudo else float(init_tilde)
         n = len(hierarchy.nodes)
         self.ct_init = [self.init] * n
         self.C: list[list[dict]] = [[] for _ in range(n)]
@@ -59,6 +67,12 @@ class TabularValues:
 
     def leaf(self, node: int, key: Hashable) -> float:
         return self.V[node].get(key, self.init)
+
+    def saw_pseudo_reward(self, node: int, pseudo: float) -> None:
+        """Task ``node`` paid ``pseudo``: with ``init_tilde="pseudo_reward"`` its untried C~
+        entries start at the largest paid so far."""
+        if self.tilde_from_pseudo and pseudo > self.ct_init[node] and self.Ct[node] is not self.C[node]:
+            self.ct_init[node] = pseudo
 
     def update_average(self, slot: int, key: Hashable) -> None:
         """After an update of the root's C~ at (slot, key): move its average towards it."""
@@ -95,6 +109,8 @@ class TabularValues:
         }
         if self.avg is not None:
             state["avg"] = [dump(t) for t in self.avg]
+        if self.tilde_from_pseudo:
+            state["ct_init"] = list(self.ct_init)
         return state
 
     def load_state_dict(self, state: dict) -> None:
@@ -107,3 +123,5 @@ class TabularValues:
             self.V[n.id] = load(rows)
         if self.avg is not None:
             self.avg = [load(t) for t in state["avg"]]
+        if "ct_init" in state:
+            self.ct_init = [float(x) for x in state["ct_init"]]

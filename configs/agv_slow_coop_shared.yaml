@@ -4,8 +4,9 @@
 #   observations never name the others, so one agent's experience is valid for all).
 # - learner.joint_context: same: Root's joint values for subtask a keyed by how many of the
 #   others run a itself, the interaction the joint values exist for.
-# - learner.init_tilde: the slow regime's pseudo-reward (envs/agv/hierarchy.py), so never-tried
-#   entries of the pseudo-rewarded C~ tables start optimistic and untried routes get tried.
+# - learner.init_tilde: pseudo_reward: never-tried entries of the pseudo-rewarded C~ tables start
+#   at the largest pseudo-reward their task has paid (80 in this factory, envs/agv/hierarchy.py;
+#   read off the task, so another factory gets its own), so untried routes get tried.
 # - learner.root_average: the greedy (evaluated) policy reads, at Root, a per-entry exponential
 #   average of C instead of its noisy last value; learning itself is unchanged.
 seed: 0
@@ -21,7 +22,7 @@ learner:
   joint_levels: 1
   share_tables: true
   joint_context: same
-  init_tilde: 80
+  init_tilde: pseudo_reward
   root_average: 0.003
   epsilon: {start: 1.0, end: 0.05, decay_steps: 300}
 # Every slow learner gets the same budget (see configs/agv_slow_coop.yaml).

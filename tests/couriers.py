@@ -153,12 +153,21 @@ def train(team, steps: int, seed: int, cap: int = 200) -> None:
 
 
 if __name__ == "__main__":  # python tests/couriers.py: the defaults' figures of docs/results.md
+    import argparse
+
     from deepmaxq.learners.multi import maxq_team
 
+    ap = argparse.ArgumentParser(description="the couriers task's exact optimum and the learners' greedy steps")
+    ap.add_argument("--kinds", nargs="+", default=["selfish", "coop"])
+    ap.add_argument("--seeds", type=int, nargs=2, default=(0, 5), metavar=("FIRST", "END"))
+    ap.add_argument("--joint-context", default="multiset", help="maxq_team's joint_context")
+    ap.add_argument("--steps", type=int, default=100_000)
+    args = ap.parse_args()
     print(f"exact optimum: {optimal_steps():.2f} steps")
-    for kind in ("selfish", "coop"):
-        for seed in range(5):
-            team = maxq_team(couriers_hierarchy(), 2, kind=kind, rng=np.random.default_rng(seed))
-            train(team, 100_000, seed)
+    for kind in args.kinds:
+        for seed in range(*args.seeds):
+            team = maxq_team(couriers_hierarchy(), 2, kind=kind, joint_context=args.joint_context,
+                             rng=np.random.default_rng(seed))
+            train(team, args.steps, seed)
             steps, finished = greedy_steps(team)
             print(f"{kind} seed {seed}: {steps:.2f} steps, {finished:.3f} of starts delivered", flush=True)

@@ -166,6 +166,11 @@ def test_coop_reads_the_entry_of_the_other_agents_subtask():
     assert me.value("Root", s, context=(("Put",),)) == 0.0
     with pytest.raises(ValueError, match="context"):
         me.completion("Root", s, "NavT1")
+    # a task below the joint levels keys no context: none is asked for
+    nav = me.values.C[NAV_T1]
+    nav[0][(s[0],)] = -3.0
+    assert me.completion("Nav(T1)", s, "North") == -3.0
+    assert me.value("Nav(T1)", s) == me.value("Nav(T1)", s, context=(("Put",),))
 
 
 def test_coop_update_keys_the_start_and_bootstraps_from_the_end_subtask():

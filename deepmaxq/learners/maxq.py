@@ -349,7 +349,7 @@ class MaxQQ(Learner):
         node = self.h.by_name[task]
         if not node.primitive and node.terminal(state):
             return 0.0  # a task that has ended has nothing left to earn
-        return self._evaluate(node.id, state, self.h.depth[node.id], self._ctx_arg(context))
+        return self._evaluate(node.id, state, self.h.depth[node.id], self._ctx_arg(context, self.h.depth[node.id]))
 
     def completion(self, task: str, state, child: str, context: Hashable = None) -> float:
         """C(task, state, child): ``child`` is a Q-node label ("Navigate(source)") or the
@@ -358,12 +358,13 @@ class MaxQQ(Learner):
         depth = self.h.depth[node.id]
         for slot in node.slots:
             if slot.label == child or self.nodes[slot.node(state)].name == child:
-                key = self.keys.qkey(slot.key(state), depth, self._ctx_arg(context), slot.node(state))
+                key = self.keys.qkey(slot.key(state), depth, self._ctx_arg(context, depth), slot.node(state))
                 return self.values.completion(node.id, slot.index, key)
         raise KeyError(f"{child!r} is not a child of {task!r}")
 
-    def _ctx_arg(self, context) -> tuple:
-        if self.joint_levels == 0:
+    def _ctx_arg(self, context, depth: int) -> tuple:
+        """The context argument checked; a task below the joint levels needs none."""
+        if self.joint_levels == 0 or (context is None and depth >= self.joint_levels):
             return ()
         if context is None:
             raise ValueError("this learner has joint levels: give the others' subtasks as context")

@@ -166,19 +166,68 @@ def test_view_compaction_keeps_rows_and_targets(monkeypatch):
     torch.testing.assert_close(b.loss.value_estimate(q.clone())["target_C"], y_before, rtol=0, atol=0)
 
 
+def _decoded(b) -> tuple[list, list]:
+    """Every replay row's key and every view's keys, decoded (row numbers left out)."""
+    v, Q = b.values, b.values.Q
+    off = b.writer.offsets[b.leaf_segment]
+    start = b._cols["start"].numpy()
+    rows = [(q, v.q_bank.keys[r] if i < off else v.leaf_bank.keys[r]) for i, (q, r) in enumerate(start)]
+    views = [([v.q_bank.keys[r] for r in w[:Q]], list(w[Q : 2 * Q]), [v.leaf_bank.keys[r] for r in w[2 * Q :]])
+             for w in b.views.rows()]
+    return rows, views
+
+
+def test_key_compaction_drops_what_only_acting_met_and_keeps_the_rest():
+    """The key banks hold the keys the replay rows and their views refer to, not every key a
+    run meets: the keys an evaluation interns go at the next compaction (the AGV memory
+    growth, docs/results.md). What is kept decodes to the same keys; targets and greedy
+    values are unchanged."""
+    agent = taxi(buffer_size=40)  # small rings: most keys seen in training fall out too
+    train_on_gym(agent, 400, seed=2)
+    b, v, root = agent.backend, agent.values, agent.h.root
+    b.flush_replay()
+    states = [s for s in range(N_STATES) if not agent.h.nodes[root].terminal(s)]
+    greedy = [b.evaluate(root, s, 0, ()) for s in states]  # interns every state's keys
+    grown = len(v.q_bank), len(v.leaf_bank)
+    b._compact_views()  # the first thing a key compaction does (it drops views, not keys)
+    rows, views = _decoded(b)
+    nid = agent.h.by_name["Get"].id
+    seg = b.buffers[nid][:]
+    q = TensorDict({k: seg[k] for k in ("start", "discount", "terminal", "pseudo_reward", "next_view_id")},
+                   batch_size=seg.batch_size)
+    y_before = b.loss.value_estimate(q.clone())["target_C"]
+    b._compact_keys()
+    assert len(v.q_bank) < grown[0] and len(v.leaf_bank) <= grown[1]
+    off, Q = b.writer.offsets[b.leaf_segment], v.Q
+    start, table = b._cols["start"].numpy(), b.views.rows()
+    live_q = set(start[:off, 1]) | set(table[:, :Q].ravel()) | {0}
+    live_leaf = set(start[off:, 1]) | set(table[:, 2 * Q :].ravel()) | {0}
+    assert live_q == set(range(len(v.q_bank))) and live_leaf == set(range(len(v.leaf_bank)))
+    assert _decoded(b) == (rows, views)
+    assert len(b.views.ids) == len(b.views)
+    q.set("start", b.buffers[nid][:]["start"])
+    torch.testing.assert_close(b.loss.value_estimate(q.clone())["target_C"], y_before, rtol=0, atol=0)
+    assert [b.evaluate(root, s, 0, ()) for s in states] == greedy
+
+
 def test_resume_is_exact_across_view_compactions(monkeypatch):
-    """A checkpoint between compactions of the view table (forced often here) resumes to the
-    very run never stopped: same actions, parameters, replay rows and view table."""
+    """A checkpoint between compactions of the view table and the key banks (forced often
+    here) resumes to the very run never stopped: same actions, parameters, replay rows, view
+    table and keys."""
     import io
 
     monkeypatch.setattr(neural_maxq, "VIEWS_COMPACT_AT", 20)
     monkeypatch.setattr(neural_maxq, "VIEWS_GROWTH", 1.02)
-    compactions = []
+    monkeypatch.setattr(neural_maxq, "KEYS_COMPACT_AT", 40)
+    compactions, key_compactions = [], []
     real = neural_maxq.NeuralBackend._compact_views
     monkeypatch.setattr(neural_maxq.NeuralBackend, "_compact_views", lambda self: (compactions.append(self), real(self)))
+    real_keys = neural_maxq.NeuralBackend._compact_keys
+    monkeypatch.setattr(neural_maxq.NeuralBackend, "_compact_keys",
+                        lambda self: (key_compactions.append(self), real_keys(self)))
     a = taxi(seed=3, buffer_size=300)  # small rings: views fall out of the buffer and get dropped
     train_on_gym(a, 900, seed=3)
-    before = len(compactions)
+    before, keys_before = len(compactions), len(key_compactions)
     buf = io.BytesIO()
     torch.save(a.state_dict(), buf)
     buf.seek(0)
@@ -203,10 +252,13 @@ def test_resume_is_exact_across_view_compactions(monkeypatch):
     assert steps[0] == steps[1]
     after_a = sum(x is a.backend for x in compactions[before:])
     assert before > 0 and after_a > 0 and sum(x is b.backend for x in compactions) == after_a
+    keys_a = sum(x is a.backend for x in key_compactions[keys_before:])
+    assert keys_before > 0 and keys_a > 0 and sum(x is b.backend for x in key_compactions) == keys_a
     for pa, pb in zip(a.values.net.parameters(), b.values.net.parameters()):
         assert torch.equal(pa, pb)
     sa, sb = a.state_dict(), b.state_dict()
     assert torch.equal(sa["views"], sb["views"])
+    assert a.values.q_bank.keys == b.values.q_bank.keys and a.values.leaf_bank.keys == b.values.leaf_bank.keys
     for k, col in a.backend._cols.items():
         assert torch.equal(col, b.backend._cols[k]), k
     assert sa["replay"]["_writer"] == sb["replay"]["_writer"]

@@ -72,6 +72,7 @@ _DTYPES = {"float32": torch.float32, "float64": torch.float64}  # NeuralConfig.d
 MEMO_LIMIT = 1 << 14  # entries of each per-state memo before it starts afresh
 VIEWS_COMPACT_AT = 1 << 13  # views interned before the first compaction of the view table
 VIEWS_GROWTH = 2.0  # the next compaction when the table is this many times what the last one kept
+KEYS_COMPACT_AT = 1 << 14  # rows of a key bank before its first compaction (then VIEWS_GROWTH as for views)
 
 
 class BoundedDict(dict):
@@ -342,6 +343,7 @@ class NeuralBackend(ValueBackend):
         self._pending: list[tuple] = []  # rows not yet in the buffer (flush_replay)
         self._weights: dict[int, torch.Tensor] = {}
         self._compact_at = VIEWS_COMPACT_AT  # view-table size that triggers the next compaction
+        self._keys_compact_at = KEYS_COMPACT_AT  # key-bank size (either bank) that triggers the next one
         # counters
         self.steps = 0  # primitive steps observed while training (with replay)
         self.grad_steps = 0  # training steps (replay) -- one optimiser update each when batched
@@ -353,7 +355,7 @@ class NeuralBackend(ValueBackend):
         # primitives (-1: the last replayed batch; online: by primitive), as (Q rows' start,
         # their losses, primitive rows' start, their losses)
         self._recent: dict[int, tuple] = {}
-        self._views = BoundedDict()  # (s, ctx) -> (view, covered nodes): acting
+        self._views = BoundedDict()  # (s, ctx) -> (view, covered-node flags): acting
         self._view_ids = BoundedDict()  # (s', ctx, task, depth) -> view id: replay rows
         self._ev_cache = BoundedDict()  # (s, ctx) -> evaluation under the current version (acting)
         self._ev_version = -1
@@ -391,6 +393,7 @@ class NeuralBackend(ValueBackend):
         super().bind(keys)
         if keys.cache:
             keys._cache = [BoundedDict() for _ in keys._cache]
+            self._key_memos = [*getattr(self, "_key_memos", []), *keys._cache]
         if not first:
             return
         self.cache_keys = keys.cache
@@ -409,17 +412,18 @@ class NeuralBackend(ValueBackend):
                 )
 
     # ================================================================= graph views
-    def _view(self, s, ctx: tuple, nid: int, depth: int) -> tuple[np.ndarray, set]:
+    def _view(self, s, ctx: tuple, nid: int, depth: int) -> tuple[np.ndarray, bytearray]:
         """The graph view of ``s`` covering every node reachable from ``nid`` (at stack depth
         ``depth``) through children that may start in ``s`` -- the nodes the tabular
-        ``evaluate(nid, s)`` would visit, and the set of nodes it covers. Memoised per
-        (state, context) with ``cache_keys``; a later request extends the same view."""
+        ``evaluate(nid, s)`` would visit, and which nodes it covers (a ``bytearray`` flag per
+        node: 84 B for AGV's 27 nodes where a ``set`` took up to 2.2 KB). Memoised per (state,
+        context) with ``cache_keys``; a later request extends the same view."""
         entry = self._views.get((s, ctx)) if self.cache_keys else None
         if entry is None:
-            entry = (np.zeros(self.values.W, dtype=np.int32), set())
+            entry = (np.zeros(self.values.W, dtype=np.int32), bytearray(self.values.N))
             if self.cache_keys:
                 self._views[(s, ctx)] = entry
-        if nid not in entry[1]:
+        if not entry[1][nid]:
             self._fill_view(*entry, s, ctx, nid, depth)
         return entry
 
@@ -428,19 +432,20 @@ class NeuralBackend(ValueBackend):
         what a replay row holds must not depend on what the cache had covered before (a
         resumed run starts with an empty cache)."""
         arr = np.zeros(self.values.W, dtype=np.int32)
-        self._fill_view(arr, set(), s, ctx, nid, depth)
+        self._fill_view(arr, bytearray(self.values.N), s, ctx, nid, depth)
         return arr
 
-    def _fill_view(self, arr: np.ndarray, done: set, s, ctx: tuple, nid: int, depth: int) -> None:
-        """Write into ``arr`` the rows of every node reachable from ``nid`` not in ``done``."""
+    def _fill_view(self, arr: np.ndarray, done: bytearray, s, ctx: tuple, nid: int, depth: int) -> None:
+        """Write into ``arr`` the rows of every node reachable from ``nid`` not flagged in
+        ``done`` (flagging them)."""
         v, keys = self.values, self.keys
         Q, nodes = v.Q, self.nodes
         todo = [(nid, depth)]
         while todo:
             n, d = todo.pop()
-            if n in done:
+            if done[n]:
                 continue
-            done.add(n)
+            done[n] = 1
             if nodes[n].primitive:
                 p = v.pidx[n]
                 arr[2 * Q + p] = v.leaf_bank.row(p, keys.leaf(n, s))
@@ -476,7 +481,8 @@ class NeuralBackend(ValueBackend):
             self._ev_version = self.version
         view, covered = self._view(s, ctx, nid, depth)
         hit = self._ev_cache.get((s, ctx))
-        if hit is not None and hit[0] == len(covered) and nid in hit[1]:
+        n_covered = covered.count(1)
+        if hit is not None and hit[0] == n_covered and nid in hit[1]:
             return view, hit[2]
         if self._host_eval:
             V, CC, best = self.values.evaluate_one(view, self.version, nid)
@@ -488,7 +494,7 @@ class NeuralBackend(ValueBackend):
             done = self.values.reach(self.h.root)
         ev = (V, CC[:, 0], best)
         if self.cache_keys:
-            self._ev_cache[(s, ctx)] = (len(covered), done, ev)
+            self._ev_cache[(s, ctx)] = (n_covered, done, ev)
         return view, ev
 
     # ================================================================= greedy reads
@@ -587,6 +593,8 @@ class NeuralBackend(ValueBackend):
                 col.index_copy_(0, at, torch.tensor(c, dtype=col.dtype).to(self.device))
         if len(self.views) >= self._compact_at:
             self._compact_views()
+        if max(len(self.values.q_bank), len(self.values.leaf_bank)) >= self._keys_compact_at:
+            self._compact_keys()
 
     def _bind_storage(self) -> None:
         """The storage's field tensors (and numpy views of them on the CPU), for direct I/O."""
@@ -602,6 +610,51 @@ class NeuralBackend(ValueBackend):
         self.targets.compacted(np.flatnonzero(remap >= 0))
         self._view_ids.clear()
         self._compact_at = max(VIEWS_COMPACT_AT, int(VIEWS_GROWTH * len(self.views)) + 1)
+
+    def _compact_keys(self) -> None:
+        """Drop the key rows that neither a replay row nor a live view refers to (keys met only
+        while acting or in overwritten rows: without this the banks grow by every distinct key
+        a run meets), renumbering the rest in the storage and the views. The acting memos,
+        which hold rows, start afresh; nothing learned changes (a row is only a name for its
+        key's encoding)."""
+        self._compact_views()
+        v, start = self.values, self._cols["start"]
+        off = self.writer.offsets[self.leaf_segment]  # rows [0, off): tasks' (q, q_bank row); after: primitives'
+        views = self.views.rows()
+        q_cols, leaf_cols = slice(0, v.Q), slice(2 * v.Q, v.W)
+        rows = start[:, 1].cpu().numpy()
+        rq = v.q_bank.compact(np.union1d(rows[:off], views[:, q_cols]))
+        rl = v.leaf_bank.compact(np.union1d(rows[off:], views[:, leaf_cols]))
+        rows = np.concatenate([rq[rows[:off]], rl[rows[off:]]])
+        start[:, 1].copy_(torch.from_numpy(rows).to(start.device))
+        views = views.copy()
+        views[:, q_cols], views[:, leaf_cols] = rq[views[:, q_cols]], rl[views[:, leaf_cols]]
+        self.views.rewrite(views)
+        self._views.clear()
+        self._view_ids.clear()
+        self._ev_cache.clear()
+        grown = int(VIEWS_GROWTH * max(len(v.q_bank), len(v.leaf_bank))) + 1
+        self._keys_compact_at = max(KEYS_COMPACT_AT, grown)
+
+    def memory_bytes(self) -> dict[str, int]:
+        """Bytes of the backend's arrays now: ``replay`` (preallocated, so already its size at
+        capacity), ``key_banks`` (their arrays; the interned keys' dict and list come on top),
+        ``views``, ``target_cache`` (these three bounded by what the buffer refers to, through
+        compaction). The per-state memos are bounded by entries (:meth:`memo_entries`)."""
+        v = self.values
+        banks = (v.q_bank, v.leaf_bank)
+        return {
+            "replay": sum(t.element_size() * t.numel() for t in self._cols.values()),
+            "key_banks": sum(t.np.nbytes for k in banks for t in (k._idx, k._val, k._flat)),
+            "views": self.views._rows.np.nbytes,
+            "target_cache": 2 * self.targets.V.element_size() * self.targets.V.numel(),
+        }
+
+    def memo_entries(self) -> tuple[int, int]:
+        """(entries, bound) of the per-state memos: the backend's three and the bound key
+        memos of the machines it serves (one per node; ``MEMO_LIMIT`` entries each at most)."""
+        memos = [self._views, self._view_ids, self._ev_cache, *getattr(self, "_key_memos", [])]
+        return sum(len(m) for m in memos), sum(getattr(m, "limit", 0) for m in memos)
 
     # ================================================================= learning
     def _update(self, q: tuple | None, leaf: tuple | None, holds: tuple) -> None:
@@ -744,6 +797,7 @@ class NeuralBackend(ValueBackend):
                 "samples_used": self.samples_used,
                 "train_time": self.train_time,
                 "compact_at": self._compact_at,
+                "keys_compact_at": self._keys_compact_at,
             },
         }
 
@@ -767,6 +821,7 @@ class NeuralBackend(ValueBackend):
         self.steps, self.grad_steps = int(c["steps"]), int(c["grad_steps"])
         self.updates, self.samples_used, self.train_time = int(c["updates"]), int(c["samples_used"]), float(c["train_time"])
         self._compact_at = int(c["compact_at"])
+        self._keys_compact_at = int(c.get("keys_compact_at", KEYS_COMPACT_AT))  # absent before key compaction
         self.version += 1
         self._views.clear()
         self._view_ids.clear()

@@ -458,6 +458,20 @@ class KeyBank:
         return (torch.from_numpy(member * (self.width + 1) + idx[None]).to(self.device),
                 None if one_hot else torch.from_numpy(val[None].copy()).to(self.device))
 
+    def compact(self, live: np.ndarray) -> np.ndarray:
+        """Keep only the rows in ``live`` (and row 0), renumbered in their order; returns
+        ``remap`` with ``remap[old row] = new row`` (-1 for a dropped row). ``binary`` is
+        recomputed from the kept rows (as a checkpoint's reload would)."""
+        keep = np.union1d(np.asarray(live, dtype=np.int64), [0])
+        remap = np.full(len(self), -1, dtype=np.int64)
+        remap[keep] = np.arange(len(keep))
+        for t in (self._idx, self._val, self._flat):
+            t.replace(t.np[keep])
+        self.keys = [self.keys[i] for i in keep]
+        self.rows = {mk: r for r, mk in enumerate(self.keys) if r}
+        self.binary = bool(np.all((self._val.np[: len(keep)] == 0) | (self._val.np[: len(keep)] == 1)))
+        return remap
+
     def state_dict(self) -> dict:
         """The interned (member, key) pairs in row order, through the key codec."""
         return pack(dict.fromkeys(self.keys[1:], 0.0))
@@ -513,6 +527,16 @@ class ViewTable:
         remap[keep] = np.arange(len(keep))
         self._load(self._rows.np[keep])
         return remap
+
+    def rows(self) -> np.ndarray:
+        """Every view, ``(len, W)`` (a view of the table's memory)."""
+        return self._rows.np[: len(self)]
+
+    def rewrite(self, rows: np.ndarray) -> None:
+        """Replace every view's contents (same count, same ids; e.g. key rows renumbered)."""
+        if len(rows) != len(self):
+            raise ValueError(f"ViewTable.rewrite: {len(rows)} views for a table of {len(self)}")
+        self._load(rows)
 
     def _load(self, rows: np.ndarray) -> None:
         self._rows.replace(rows)

@@ -19,7 +19,7 @@ Trash and AGV run the CLI's own training loop (``deepmaxq.experiments.run.train`
 (neural), both with the same ``--steps`` budget (primitive steps for trash, simulated
 seconds for AGV) and ``--every``; the curve is the run's own greedy evaluation
 (``metrics.jsonl``): trash, greedy steps until both items are in the Dump over 100 fixed
-starts (lower is better); AGV, greedy throughput on a fresh 2,000 s horizon. Default
+starts (lower is better); AGV, greedy throughput on a fresh 5,000 s horizon. Default
 budgets: trash 200k steps (where tabular coop has levelled off, 50.5 steps to goal over 5
 seeds; it is still at 96 at its config's 100k); AGV 3,000 of the tabular config's 30,000 s,
 so that the ablation fits a small machine. Both modes always get the same budget.
@@ -63,7 +63,7 @@ TEAM_ENVS = {
                   title="Trash, 2 coop robots: tabular vs neural MAXQ-Q", xlabel="primitive steps"),
     "agv": dict(configs=("agv_coop.yaml", "agv_coop_neural.yaml"), unit="sim_time", metric="throughput",
                 higher=True, budget=3_000, every=1_000, quick=(300, 150),
-                ylabel="greedy throughput, assemblies/s (2,000 s horizon)",
+                ylabel="greedy throughput, assemblies/s (5,000 s horizon)",
                 title="AGV, 4 coop AGVs, fast travel: tabular vs neural MAXQ-Q", xlabel="simulated seconds"),
 }
 

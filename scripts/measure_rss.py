@@ -5,7 +5,10 @@ Samples RSS from /proc/self/statm every ``--interval`` seconds in a background t
 prints RSS at the start of training, after the first tenth of the run (tables warm) and at
 the end, plus the growth over the last 90 %; and the cost of a primitive step in the first
 and the last tenth (training wall time per agent-0 primitive step, from the run's own
-metrics rows: evaluations excluded), which a growing memo or buffer would also show. Example::
+metrics rows: evaluations excluded), which a growing memo or buffer would also show. For a
+neural learner also the MiB its backends' arrays hold at the end (``NeuralBackend.memory_bytes``,
+summed over agents: the replay storage is preallocated, so that figure is its size at
+capacity) and its per-state memos' entries against their bound. Example::
 
     python scripts/measure_rss.py configs/taxi_maxq.yaml --factor 10
 """
@@ -49,6 +52,17 @@ def main() -> None:
 
         neural_maxq.MEMO_LIMIT = args.memo_limit
     cfg = load_config(args.config, args.overrides)
+    backends = []  # every NeuralBackend the run builds (memory_bytes at the end)
+    if cfg.mode == "neural":
+        from deepmaxq.learners import neural_maxq
+
+        init = neural_maxq.NeuralBackend.__init__
+
+        def record(self, *a, **kw):
+            init(self, *a, **kw)
+            backends.append(self)
+
+        neural_maxq.NeuralBackend.__init__ = record
     key = get_domain(cfg.env.id).budget
     budget = getattr(cfg.budget, key) * args.factor
     cfg = load_config(args.config, [*args.overrides, f"budget.{key}={budget}", "logger.tensorboard=false",
@@ -68,6 +82,11 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as d:
         summary = run.train(cfg, Path(d) / "run", progress=False)
         rows = [json.loads(line) for line in (Path(d) / "run" / "metrics.jsonl").read_text().splitlines()]
+        arrays, memos = {}, [0, 0]
+        for back in {id(x): x for x in backends}.values():
+            for k, n in back.memory_bytes().items():
+                arrays[k] = arrays.get(k, 0) + n
+            memos = [a + b for a, b in zip(memos, back.memo_entries())]
     stop.set()
     th.join()
     end = samples[-1][1]
@@ -78,6 +97,8 @@ def main() -> None:
         "rss_start_mib": round(start, 1), "rss_after_10pct_mib": round(warm, 1), "rss_end_mib": round(end, 1),
         "rss_peak_mib": round(max(r for _, r in samples), 1),
         "growth_last_90pct_mib": round(end - warm, 1), "values_stored": summary.get("values_stored"),
+        **({"neural_arrays_mib": {k: round(n / 2**20, 1) for k, n in arrays.items()},
+            "memo_entries": memos[0], "memo_entries_bound": memos[1]} if arrays else {}),
         **step_cost(rows, key),
     }, indent=2))
 

@@ -117,10 +117,12 @@ def test_taxi_lockstep_and_equal_values():
                 break
     assert steps > 700
     assert assert_same_values(tab, neu) > 150
-    # the projected value function through the graph agrees too
+    # the projected value function through the graph agrees too, at every node: composites
+    # (0 where the task has ended) and primitives (V(a, s) at the primitive's key)
     for s in range(0, N_STATES, 7):
-        if not h.nodes[h.root].terminal(s):
-            assert neu.value("Root", s) == pytest.approx(tab.value("Root", s), abs=TOL)
+        for node in h.nodes:
+            assert neu.value(node.name, s) == pytest.approx(tab.value(node.name, s), abs=TOL), (node.name, s)
+    assert any(tab.value(p.name, s) != 0.0 for p in h.primitives for s in range(0, N_STATES, 7))
 
 
 def test_corridor_pseudo_reward_c_tilde_equal():

@@ -173,6 +173,59 @@ def test_shared_neural_team_trains_one_set_of_networks_stored_once():
     assert fresh.num_values() == t.agents[0].num_values()
 
 
+def test_neural_agv_values_follow_the_value_contract_at_every_node():
+    """``value(task, s, context)`` of a neural coop AGV is the tabular contract: a primitive's
+    V(a, s) (Wait included: it once raised KeyError), a composite's V through the graph, 0 for
+    an ended task; so V(Root, s) = max over Root's runnable children j of V(j, s) + C(Root, s, j)
+    (Root has no pseudo-reward: its greedy choice reads C)."""
+    from deepmaxq.envs.agv.faces import AGVAECEnv
+    from deepmaxq.experiments.drivers import AECDriver
+    from deepmaxq.learners.base import hashable
+
+    config = AGVConfig(n_agvs=3, buffer_capacity=2)
+    h = agv_hierarchy(config)
+    neural = {"hidden": [16], "batch_size": 16, "learning_starts": 50, "buffer_size": 2000, "train_every": 2}
+    team = maxq_team(h, config.n_agvs, kind="coop", alpha=0.5, epsilon=EpsilonSchedule(1.0, 0.1, 50),
+                     rng=np.random.default_rng(0), mode="neural", features=agv_features(h, config, joint_levels=1),
+                     neural=neural)
+    env = AGVAECEnv(config, horizon=100.0, seed=0)
+    driver = AECDriver(env, team, clock="sim_time")
+    driver.reset()
+    seen, k = [], 0
+    while not driver.step(auto_reset=False)[1]:
+        k += 1
+        if k % 25 == 0:
+            for j, a in enumerate(team.agents):
+                ctx = tuple(a.context(d) for d in range(a.joint_levels))
+                seen.append((a, hashable(env.observe(f"agv_{j}")), ctx))
+    assert team.agents[0].grad_steps > 0 and len(seen) > 20
+    # so short a run delivers nothing (every value is still 0): perturb the networks, so that
+    # the identities below compare distinct numbers
+    gen = torch.Generator().manual_seed(0)
+    for a in team.agents:
+        with torch.no_grad():
+            for p in a.values.net.parameters():
+                p.add_(0.3 * torch.randn(p.shape, generator=gen, dtype=p.dtype))
+        a.backend.version += 1  # the parameters changed: the value caches and host copies are stale
+    root, wait = h.by_name["Root"], h.by_name["Wait"]
+    checked = 0
+    for a, s, ctx in seen:
+        assert a.value("Wait", s, ctx) == pytest.approx(a.values.leaf(wait.id, a.keys.leaf(wait.id, s)), abs=1e-6)
+        for p in h.primitives:  # every primitive, runnable in s or not (as the tabular V(a, s))
+            assert np.isfinite(a.value(p.name, s, ctx))
+        for n in h.composites:
+            if n.terminal(s):
+                assert a.value(n.name, s, ctx) == 0.0
+        if root.terminal(s):
+            continue
+        kids = [h.nodes[child].name for _, child, _ in a.keys.children(root.id, s)]
+        best = max(a.value(c, s, ctx) + a.completion("Root", s, c, ctx) for c in kids)
+        assert a.value("Root", s, ctx) == pytest.approx(best, rel=1e-5, abs=1e-5)
+        checked += 1
+    assert checked > 20
+    assert len({round(a.value("Wait", s, ctx), 6) for a, s, ctx in seen}) > 3  # not one constant
+
+
 # ============================================================================ runs
 
 SMALL = [

@@ -493,7 +493,11 @@ class NeuralBackend(ValueBackend):
 
     # ================================================================= greedy reads
     def evaluate(self, nid: int, s, depth: int, ctx, average: bool = False) -> float:
-        """V(i, s) through the graph (see ``NeuralValues.evaluate_one``)."""
+        """V(i, s) through the graph (see ``NeuralValues.evaluate_one``); for a primitive, its
+        leaf network at the primitive's key, as the tabular backend's first case (the graph
+        evaluation covers composites only: asked for a primitive it raised KeyError)."""
+        if self.nodes[nid].primitive:
+            return self.values.leaf(nid, self.keys.leaf(nid, s))
         _, ev = self._evaluation(s, ctx, nid, depth)
         return float(ev[0][nid])
 

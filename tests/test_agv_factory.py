@@ -671,12 +671,14 @@ def test_congested_checkpoints_resume_exactly():
     assert sim.get_state() == twin.get_state()
 
 
-def _liveness_run(cfg, seed, rule, horizon, check_every=25):
+def _liveness_run(cfg, seed, rule, horizon, check_every=25, max_events=None):
     """A rule-driven congested run, checked after every step; returns its events. Liveness: every
-    AGV keeps deciding (a deadlocked one would stop for the rest of the run)."""
+    AGV keeps deciding (a deadlocked one would stop for the rest of the run): no AGV goes a third
+    of the run without a decision. ``max_events``: stop there (bounds a test's time whatever
+    the draw); a run so cut is checked over the time it ran, and a deadlock would also show as
+    a wait-for cycle (``invariant_violations``) before that."""
     sim = AGVSim(cfg, seed=seed, horizon=horizon)
     drv = RuleDriver(sim, rule, macro=seed % 3 != 0)
-    free = sim.layout.unlimited
     last = [0.0] * cfg.n_agvs
     gap = 0.0
     ds = sim.reset()
@@ -685,7 +687,7 @@ def _liveness_run(cfg, seed, rule, horizon, check_every=25):
         for d in ds:
             gap = max(gap, sim.time - last[d.agent])
             last[d.agent] = sim.time
-        if sim.done:
+        if sim.done or (max_events is not None and sim.n_events >= max_events):
             break
         limited = [c for j in range(cfg.n_agvs) for c in sim.held_cells(j)]
         assert len(limited) == len(set(limited)), "two AGVs on one path cell"
@@ -695,13 +697,19 @@ def _liveness_run(cfg, seed, rule, horizon, check_every=25):
         d = ds[0]
         ds = sim.step({d.agent: drv.act(d)})
     recount(sim)
-    assert gap < horizon / 3, f"an AGV went {gap:.0f} s without deciding"
+    gap = max(gap, *(sim.time - t for t in last))  # and since each AGV's last decision
+    span = horizon if sim.done else max(sim.time, 300.0)  # a cut run: at least 100 s (gaps of 59 s were seen in 600 s runs)
+    assert gap < span / 3, f"an AGV went {gap:.0f} s of {sim.time:.0f} without deciding"
     return sim.n_events
 
 
 @st.composite
-def congested_factories(draw):
-    spec = draw(st.sampled_from(["paper", "loop"]))
+def congested_factories(draw, max_agvs: int = 40, factory8: bool = False):
+    """Congested factories: the paper's map or a generated loop (``factory8``: or the scaled
+    factory itself), random fleets and shop parameters."""
+    spec = draw(st.sampled_from(["paper", "loop", "factory8"] if factory8 else ["paper", "loop"]))
+    if spec == "factory8":
+        return AGVConfig.factory8(n_agvs=draw(st.integers(1, max_agvs)))
     if spec == "loop":
         k = draw(st.integers(1, 10))
         spec = f"loop:{k}:gap={draw(st.integers(0, 3))}:depth={draw(st.integers(1, 4))}" + (":cross" if draw(st.booleans()) else "")
@@ -710,7 +718,7 @@ def congested_factories(draw):
     w = [draw(st.floats(0.05, 1.0)) for _ in range(k)]
     mean = draw(st.floats(0.3, 5.0))
     return AGVConfig(
-        layout=spec, congestion=True, n_agvs=draw(st.integers(1, 40)), part_mix=[x / sum(w) for x in w],
+        layout=spec, congestion=True, n_agvs=draw(st.integers(1, max_agvs)), part_mix=[x / sum(w) for x in w],
         assembly_mean=[draw(st.floats(0.5, 30.0)) for _ in range(k)], assembly_var=draw(st.floats(0.0, 3.0)),
         interarrival_mean=mean, interarrival_var=draw(st.floats(0.0, 1.0)) * mean * mean / 3,
         buffer_capacity=draw(st.integers(1, 3)), warehouse_capacity=draw(st.integers(1, 8)),
@@ -719,30 +727,74 @@ def congested_factories(draw):
     )
 
 
-@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(cfg=congested_factories(), seed=st.integers(0, 2**31), rule=st.sampled_from(RULES))
-def test_congestion_never_shares_a_cell_nor_deadlocks_under_the_rules(cfg, seed, rule):
-    _liveness_run(cfg, seed, rule, horizon=600.0)
-
-
-@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(cfg=congested_factories(), seed=st.integers(0, 2**31), n=st.integers(100, 1500))
-def test_congestion_never_shares_a_cell_nor_forms_a_cycle_under_random_policies(cfg, seed, n):
-    """Random moves, gotos and waits (AGVs parked on path cells block those behind them -- the
-    policy's choice -- but never into a cycle)."""
+def _random_run(cfg, seed, n, check_every=20):
+    """Random moves, gotos and waits for ``n`` decisions, checked after every one (AGVs parked
+    on path cells block those behind them -- the policy's choice -- but never into a cycle:
+    ``invariant_violations`` runs the wait-for-cycle check); returns its events."""
     sim = AGVSim(cfg, seed=seed, horizon=2000.0)
     act = busy_random(random.Random(seed), sim)
-    free = sim.layout.unlimited
     ds = sim.reset()
     for k in range(n):
         if sim.done:
             break
         limited = [c for j in range(cfg.n_agvs) for c in sim.held_cells(j)]
-        assert len(limited) == len(set(limited))
-        if k % 20 == 0:
+        assert len(limited) == len(set(limited)), "two AGVs on one path cell"
+        if k % check_every == 0:
             assert sim.invariant_violations() == []
         ds = sim.step({ds[0].agent: act(ds[0])})
-    recount(sim)
+    recount(sim)  # nothing created or lost, every store within capacity
+    return sim.n_events
+
+
+def _count_property(body, max_examples: int, **strategies) -> tuple[int, int]:
+    """Hypothesis over ``strategies``: ``body(**example)`` checks one run and returns the
+    simulator events it covered; returns (examples run, events covered in all)."""
+    seen = {"runs": 0, "events": 0}
+
+    @settings(max_examples=max_examples, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+    @given(**strategies)
+    def prop(**example):
+        seen["events"] += body(**example)
+        seen["runs"] += 1
+
+    prop()
+    return seen["runs"], seen["events"]
+
+
+SEEDS = st.integers(0, 2**31)
+
+
+def test_congestion_never_shares_a_cell_nor_deadlocks_under_the_rules():
+    """25 hypothesis draws of layout, fleet, shop and seed, each a 600 s rule-driven run (cut at
+    10,000 events, so that a draw of 40 AGVs on fast travel cannot take a minute) checked after
+    every decision (no shared path cell; every 25: conservation, capacities, no wait-for cycle or
+    lost wake-up; at the end: recount, and every AGV kept deciding). The events covered are
+    counted; the floor is well below what 25 draws give -- the slow test below asserts 1e5+."""
+    runs, events = _count_property(lambda cfg, seed, rule: _liveness_run(cfg, seed, rule, 600.0, max_events=10_000), 25,
+                                   cfg=congested_factories(), seed=SEEDS, rule=st.sampled_from(RULES))
+    print(f"rules: {runs} draws, {events:,} events")
+    assert runs >= 20 and events >= 10_000, (runs, events)
+
+
+def test_congestion_never_shares_a_cell_nor_forms_a_cycle_under_random_policies():
+    runs, events = _count_property(_random_run, 25, cfg=congested_factories(), seed=SEEDS, n=st.integers(100, 1500))
+    print(f"random policies: {runs} draws, {events:,} events")
+    assert runs >= 20 and events >= 2_500, (runs, events)
+
+
+@pytest.mark.slow
+def test_congestion_properties_over_1e5_events_of_hypothesis_draws():
+    """The two properties above at 1e5+ events each, counted: hypothesis over the paper's map,
+    generated loops and factory8 itself, fleets of 1-48 AGVs, shop parameters and seeds."""
+    runs, events = _count_property(lambda cfg, seed, rule: _liveness_run(cfg, seed, rule, 1500.0, max_events=50_000), 120,
+                                   cfg=congested_factories(max_agvs=48, factory8=True), seed=SEEDS,
+                                   rule=st.sampled_from(RULES))
+    print(f"rules: {runs} draws, {events:,} events")
+    assert runs >= 100 and events >= 100_000, (runs, events)
+    runs, events = _count_property(_random_run, 120, cfg=congested_factories(max_agvs=48, factory8=True), seed=SEEDS,
+                                   n=st.integers(1000, 5000))
+    print(f"random policies: {runs} draws, {events:,} events")
+    assert runs >= 100 and events >= 100_000, (runs, events)
 
 
 def test_congested_runs_of_over_1e5_events_on_generated_factories():

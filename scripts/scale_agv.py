@@ -200,8 +200,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--n", nargs="+", type=int, default=[4, 8, 16, 32], help="fleet sizes on factory8")
     ap.add_argument("--paper", action=argparse.BooleanOptionalAction, default=True, help="the paper's factory as a reference row")
-    ap.add_argument("--seeds", type=int, default=2, help="seeds 0..N-1 for every method but neural MAXQ")
+    ap.add_argument("--seeds", type=int, default=2, help="how many seeds (from --first-seed on) for every method but neural MAXQ")
     ap.add_argument("--costly-seeds", type=int, default=1, help="seeds for neural MAXQ")
+    ap.add_argument("--first-seed", type=int, default=0, help="seeds run from here on (first-seed .. first-seed + N - 1)")
     ap.add_argument("--costly-n", nargs="*", type=int, default=[4, 16, 32], help="fleets neural MAXQ runs on")
     ap.add_argument("--sim-time", type=float, default=10_000.0, help="learning budget of every learner, simulated s")
     ap.add_argument("--eval-horizon", type=float, default=5000.0, help="greedy evaluation, simulated s from an empty shop")
@@ -239,7 +240,7 @@ def main() -> None:
                     continue
                 seeds = args.costly_seeds if costly else args.seeds
                 runs = []
-                for seed in range(seeds):
+                for seed in range(args.first_seed, args.first_seed + seeds):
                     runs.append(run_one(label, n if n == PAPER else int(n), seed, args))
                     r = runs[-1]
                     print(f"n={n} {label} seed {seed}: {r['throughput']:.4f} ({r['throughput'] / r['bound']:.2f} of "

@@ -24,7 +24,9 @@ the rules' navigation below them); selfish MAXQ, coop MAXQ tabular with the ``sa
 
 Writes ``results.json`` (every run) and ``table.md`` under ``--out``, the throughput figure to
 ``--img`` and the cost figure to ``--cost-img``. ``--replot`` rebuilds them from ``results.json``,
-with ``--with`` the rows of other runs' ``results.json`` added (e.g. a fleet run on its own).
+with ``--with`` the rows of other runs' ``results.json`` added (e.g. a fleet run on its own; a
+method already there gains the seeds it lacks). ``paired.md``: each coop MAXQ learner against the
+best rule, the best deep baseline and selfish MAXQ, paired by seed.
 """
 
 from __future__ import annotations
@@ -134,6 +136,32 @@ def table(results: dict) -> str:
     return "\n".join(out)
 
 
+def paired(results: dict) -> str:
+    """Markdown: per fleet, each coop MAXQ learner against the best rule, the best of IQL / VDN /
+    QMIX (each the best by mean over its seeds) and selfish MAXQ, paired by seed (every method
+    of a seed is scored on the same arrival stream): the mean ± std of the per-seed differences
+    and on how many seeds coop is above."""
+    out = ["| AGVs | coop learner | against | seeds paired | coop − other (mean ± std) | coop above on |",
+           "|---|---|---|---|---|---|"]
+    for n, per in results["runs"].items():
+        by_seed = {label: {r["seed"]: r["throughput"] for r in runs} for label, runs in per.items() if runs}
+        mean = {label: statistics.mean(v.values()) for label, v in by_seed.items()}
+        groups = {"best rule": [x for x in RULES if x in by_seed], "best deep": [x for x in DEEP if x in by_seed],
+                  "selfish": [x for x in ("selfish MAXQ",) if x in by_seed]}
+        for coop in (x for x in MAXQ if x.startswith("coop") and x in by_seed):
+            for what, labels in groups.items():
+                if not labels:
+                    continue
+                other = max(labels, key=mean.get)
+                seeds = sorted(set(by_seed[coop]) & set(by_seed[other]))
+                if not seeds:
+                    continue
+                d = [by_seed[coop][k] - by_seed[other][k] for k in seeds]
+                out.append(f"| {n} | {coop} | {what} ({other}) | {len(seeds)} | {_ms(d)} | "
+                           f"{sum(x > 0 for x in d)} of {len(seeds)} |")
+    return "\n".join(out)
+
+
 def _finish(fig, ax, fleets: list[str], path: Path) -> None:
     """Fleet sizes on a log2 axis; the figure written to ``path``."""
     import matplotlib.pyplot as plt
@@ -211,7 +239,8 @@ def main() -> None:
     ap.add_argument("--img", default="docs/img/agv_scale_throughput.png")
     ap.add_argument("--cost-img", default="docs/img/agv_scale_cost.png")
     ap.add_argument("--replot", action="store_true", help="only rebuild table and figures from --out's results.json")
-    ap.add_argument("--with", dest="extra", nargs="*", default=[], help="--replot: add these results.json files' rows")
+    ap.add_argument("--with", dest="extra", nargs="*", default=[],
+                    help="--replot: add these results.json files' rows (and a method's seeds it lacks)")
     ap.add_argument("--quick", action="store_true", help="CI-sized: 2 and 3 AGVs (and the paper's factory), 1 seed, 200 s budget, 200 s evaluations")
     args = ap.parse_args()
     if args.quick:
@@ -227,7 +256,11 @@ def main() -> None:
         results = json.loads((out / "results.json").read_text())
         for path in args.extra:
             for n, per in json.loads(Path(path).read_text())["runs"].items():
-                results["runs"].setdefault(n, {}).update(per)
+                mine = results["runs"].setdefault(n, {})
+                for label, runs in per.items():  # a method already here gains the seeds it lacks
+                    have = {r["seed"] for r in mine.get(label, [])}
+                    mine[label] = sorted(mine.get(label, []) + [r for r in runs if r["seed"] not in have],
+                                         key=lambda r: r["seed"])
     else:
         results = {"args": vars(args), "runs": {}}
         fleets = ([PAPER] if args.paper else []) + [str(n) for n in args.n]
@@ -251,10 +284,14 @@ def main() -> None:
         (out / "results.json").write_text(json.dumps(results, indent=1) + "\n")
     md = table(results)
     (out / "table.md").write_text(md + "\n")
+    pairs = paired(results)
+    (out / "paired.md").write_text(pairs + "\n")
     plot(results, Path(args.img), Path(args.cost_img))
     a = results["args"]
     cpu = sum(r["cpu_s"] for per in results["runs"].values() for runs in per.values() for r in runs)
     print(md)
+    print()
+    print(pairs)
     print(f"\nBudget: {a['sim_time']:g} simulated s of learning per run, {a['eval_horizon']:g} s greedy evaluations; "
           f"seeds 0..k-1 with k in the table's seeds column; {cpu:.0f} CPU s in all (one process, one torch "
           f"thread). Figures: {args.img}, {args.cost_img}")

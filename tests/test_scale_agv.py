@@ -37,6 +37,15 @@ def test_scale_script_quick(tmp_path):
     table = (out / "table.md").read_text()
     assert table.count("\n") == 2 + 2 * len(METHODS) + len(METHODS) - len(COSTLY)
     assert (out / "throughput.png").stat().st_size > 10_000 and (out / "cost.png").stat().st_size > 10_000
+    # paired by seed: every coop learner of a fleet against its best rule, best deep baseline and selfish
+    pairs = (out / "paired.md").read_text()
+    coop = [x for x in METHODS if x.startswith("coop")]
+    assert pairs.count(f"| {PAPER} | coop") == pairs.count("| 2 | coop") == 3 * len(coop)
+    assert pairs.count("| 3 | coop") == 3 * (len(coop) - len(COSTLY))
+    nsf = runs["3"]["NSF"][0]["throughput"]
+    best_rule = max(("FCFS", "HQF", "NSF"), key=lambda x: runs["3"][x][0]["throughput"])
+    d = runs["3"]["coop MAXQ (same)"][0]["throughput"] - runs["3"][best_rule][0]["throughput"]
+    assert f"| 3 | coop MAXQ (same) | best rule ({best_rule}) | 1 | {d:.4f} ± 0.0000 | {int(d > 0)} of 1 |" in pairs, pairs
     # --replot --with: another run's rows join the table (here a copy of this run with its fleet 3 renamed 5)
     other = json.loads((out / "results.json").read_text())
     other["runs"] = {"5": other["runs"]["3"]}
@@ -46,3 +55,12 @@ def test_scale_script_quick(tmp_path):
                    check=True, capture_output=True, cwd=tmp_path)
     merged = (out / "table.md").read_text()
     assert merged.startswith(table) and merged.count("| 5 | ") == len(METHODS) - len(COSTLY)
+    # --with a method's other seeds: they join its row (a seed already there is kept, not doubled)
+    more = json.loads((out / "results.json").read_text())
+    more["runs"] = {"3": {"NSF": [dict(runs["3"]["NSF"][0], seed=1, throughput=nsf + 0.5), runs["3"]["NSF"][0]]}}
+    (tmp_path / "more.json").write_text(json.dumps(more))
+    subprocess.run([sys.executable, str(ROOT / "scripts" / "scale_agv.py"), "--replot", "--out", str(out), "--img",
+                    str(out / "throughput.png"), "--cost-img", str(out / "cost.png"), "--with", str(tmp_path / "more.json")],
+                   check=True, capture_output=True, cwd=tmp_path)
+    row = next(line for line in (out / "table.md").read_text().splitlines() if line.startswith("| 3 | ") and "| NSF |" in line)
+    assert f"| NSF | 2 | {nsf + 0.25:.4f} ± " in row

@@ -24,6 +24,7 @@ env:
     unload_time: 3.0
 learner:
   name: coop
+  all_goals: false  # as the other AGV configs; on, seed 0 drops from 0.289 to 0.248 (docs/results.md)
   alpha: 0.5
   leaf_alpha: mean
   gamma: 1.0

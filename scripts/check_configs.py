@@ -72,7 +72,8 @@ def check(row: dict, seeds: list[int], extra: list[str], runs: Path, workers: in
     metrics = {}
     mean_ok = True
 
-    def rules(names) -> list[dict[int, float]]:
+    def rules(names, metric: str) -> list[dict[int, float]]:
+        """Each rule's ``metric`` per seed, on the row's world."""
         names = [names] if isinstance(names, str) else names
         scored = [train(r, seeds, [*world, *row.get("rule_overrides", [])], runs, workers) for r in names]
         return [{s: by_seed[s][metric] for s in seeds} for by_seed in scored]
@@ -81,9 +82,9 @@ def check(row: dict, seeds: list[int], extra: list[str], runs: Path, workers: in
         values = {s: evals[s][metric] for s in seeds}
         reference = None
         if "at_least" in bound:  # seed by seed, the best rule on that seed
-            reference = {s: max(r[s] for r in rules(bound["at_least"])) for s in seeds}
+            reference = {s: max(r[s] for r in rules(bound["at_least"], metric)) for s in seeds}
         if "mean_at_least" in bound:  # the rule with the best mean, on the mean
-            reference = max(rules(bound["mean_at_least"]), key=lambda r: statistics.mean(r.values()))
+            reference = max(rules(bound["mean_at_least"], metric), key=lambda r: statistics.mean(r.values()))
             mean_ok = mean_ok and statistics.mean(values.values()) >= statistics.mean(reference.values())
         for s, v in values.items():
             ok = (("min" not in bound or v >= bound["min"] - 1e-9) and ("max" not in bound or v <= bound["max"] + 1e-9)

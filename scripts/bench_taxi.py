@@ -59,6 +59,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--gamma", type=float, default=1.0, help="discount of both learners and of V*")
     p.add_argument("--maxq-alpha", type=float, default=1.0)
     p.add_argument("--maxq-init", type=float, default=0.0)
+    p.add_argument("--maxq-planning", type=int, default=0, help="MAXQ-Q's replayed updates per step from its model of the moves")
     p.add_argument("--maxq-eps", type=float, nargs=3, default=[1.0, 0.0, 100.0], metavar=("START", "END", "DECAY"),
                    help="per-node EpsilonSchedule(start, end, decay_steps)")
     p.add_argument("--flat-alpha", type=float, default=1.0)
@@ -68,6 +69,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--timing-steps", type=int, default=30_000, help="primitive steps per timing run")
     p.add_argument("--repeats", type=int, default=5, help="timing runs per loop (medians reported)")
     args = p.parse_args(argv)
+    if args.maxq_planning < 0:
+        p.error("--maxq-planning must be >= 0")
     for name in ("seeds", "budget", "every", "timing_steps", "repeats"):
         if getattr(args, name) <= 0:
             p.error(f"--{name.replace('_', '-')} must be positive")
@@ -83,6 +86,7 @@ def make_maxq(args, seed: int) -> MaxQQ:
         alpha=args.maxq_alpha,
         gamma=args.gamma,
         init=args.maxq_init,
+        planning=args.maxq_planning,
         epsilon=EpsilonSchedule(*args.maxq_eps),
         rng=np.random.default_rng(seed),
     )
@@ -246,7 +250,7 @@ def main(argv=None) -> int:
     print(f"# Taxi-v4: MAXQ-Q vs flat Q\n\n`{' '.join(['python', 'scripts/bench_taxi.py'] + (argv if argv is not None else sys.argv[1:]))}`\n")
     print(
         f"seeds {seeds[0]}..{seeds[-1]}, greedy check every {args.every:,} steps, budget {args.budget:,}, gamma {args.gamma}; "
-        f"MAXQ-Q alpha {args.maxq_alpha}, init {args.maxq_init}, EpsilonSchedule{tuple(args.maxq_eps)} per node; "
+        f"MAXQ-Q alpha {args.maxq_alpha}, init {args.maxq_init}, planning {args.maxq_planning}, EpsilonSchedule{tuple(args.maxq_eps)} per node; "
         f"flat Q alpha {args.flat_alpha}, init {args.flat_init}, EpsilonSchedule{tuple(args.flat_eps)}. "
         f"Optimal mean return (V*, 300 start states): {np.mean(v_star[starts]):.2f}\n",
         flush=True,

@@ -80,6 +80,8 @@ class MaxQConfig(_LearnerConfig):
         (derived from the hierarchy, not fitted). Tabular only.
     root_average: None, or the rate of the per-entry exponential average of the root's
         completion values that the greedy policy reads (evaluation only; tabular only).
+    planning: replayed updates per training step from a model of the moves (Dyna; see
+        ``TabularBackend``); 0: none. Tabular only.
     episode_end: ``interrupt``: where the episode ends with the root's own termination, a
         subtask whose own termination does not hold takes no sample; ``all``: it ends too
         (see ``MaxQQ``).
@@ -91,6 +93,7 @@ class MaxQConfig(_LearnerConfig):
     leaf_alpha: Literal["mean"] | None = None
     init_tilde: float | Literal["pseudo_reward"] | None = None
     root_average: float | None = Field(None, gt=0.0, le=1.0)
+    planning: int = Field(0, ge=0)
     episode_end: Literal["interrupt", "all"] = "interrupt"
     all_goals: bool | None = None
 
@@ -140,7 +143,7 @@ LearnerConfig = Annotated[
 ]
 
 #: Options only the tabular mode has, with the value that means "not used".
-TABULAR_ONLY = {"leaf_alpha": None, "init_tilde": None, "root_average": None}
+TABULAR_ONLY = {"leaf_alpha": None, "init_tilde": None, "root_average": None, "planning": 0}
 
 
 class BudgetConfig(_Strict):

@@ -76,6 +76,7 @@ def build_agent(cfg: RunConfig, rng: np.random.Generator):
             leaf_alpha=lc.leaf_alpha,
             init_tilde=lc.init_tilde,
             root_average=lc.root_average,
+            planning=lc.planning,
             episode_end=lc.episode_end,
             all_goals=lc.all_goals,
             rng=rng,
@@ -91,7 +92,7 @@ def build_agent(cfg: RunConfig, rng: np.random.Generator):
                                   **ends, **common)
     else:
         agent = MaxQQ(hierarchy, rng=rng, leaf_alpha=lc.leaf_alpha, init_tilde=lc.init_tilde,
-                      root_average=lc.root_average, **ends, **common)
+                      root_average=lc.root_average, planning=lc.planning, **ends, **common)
     return Team([agent]) if team else agent
 
 

@@ -52,9 +52,12 @@ from deepmaxq.errors import HierarchyError
 from deepmaxq.hierarchy import Hierarchy
 from deepmaxq.learners.backend import StateKeys, ValueBackend
 from deepmaxq.learners.base import Learner, hashable
-from deepmaxq.values.keys import pack_counts, unpack
+from deepmaxq.values.keys import pack, pack_counts, unpack
 from deepmaxq.values.tabular import TabularValues
 
+
+#: ``TabularBackend(planning=...)``: outcomes kept per (task, slot, key) in the model of the moves
+MODEL_OUTCOMES = 8
 
 #: ``MaxQQ(episode_end=...)``: at the root's own end, are unfinished subtasks interrupted, or ended.
 EPISODE_ENDS = ("interrupt", "all")
@@ -98,17 +101,37 @@ class TabularBackend(ValueBackend):
         rewards (alpha = 1/n per entry; ``leaf_counts`` holds the n).
     The store's ``avg`` (``root_average``) is what :meth:`greedy` reads at the root for the
     greedy policy (``average=True``).
+    planning: Dyna-style planning (Sutton 1990), 0 (default) for none: after every training
+        step, that many SMDP updates replayed from a model of the *moves* -- the samples of
+        Q nodes whose child is a primitive, below the joint levels (a primitive's outcomes are
+        stationary; a subtask's change with its policy, and the others' with theirs). The
+        model keeps each (task, slot, key)'s last :data:`MODEL_OUTCOMES` outcomes; a replay
+        draws an entry, then one of its outcomes, uniformly (``rng``), and applies the update
+        with today's values: a state visited rarely keeps its values in step with its
+        neighbours' instead of where they stood at its last visit.
     """
 
-    def __init__(self, values: TabularValues, *, alpha: float = 0.25, leaf_alpha: str | None = None):
+    def __init__(self, values: TabularValues, *, alpha: float = 0.25, leaf_alpha: str | None = None,
+                 planning: int = 0, rng: np.random.Generator | None = None):
         if leaf_alpha not in (None, "mean"):
             raise ValueError(f"leaf_alpha must be None or 'mean', got {leaf_alpha!r}")
+        if isinstance(planning, bool) or not isinstance(planning, (int, np.integer)) or planning < 0:
+            raise ValueError(f"planning must be an int >= 0, got {planning!r}")
         self.values = values
         self.alpha = float(alpha)
         self.leaf_alpha = leaf_alpha
         self.nodes = values.h.nodes
         self.root = values.h.root
         self.leaf_counts: list[dict] = [{} for _ in self.nodes]
+        self.planning = int(planning)
+        self.rng = rng if rng is not None else np.random.default_rng(0)
+        # the model of the moves (``planning``): (task, slot, key) -> its last outcomes
+        # [(s', g, R~ or None), ...] and how many it has seen; ``_entries`` keeps them in order for uniform draws
+        self.model: dict[tuple, list] = {}
+        self.model_seen: dict[tuple, int] = {}
+        self._entries: list[tuple] = []
+        self._moves = frozenset((n.id, q.index) for n in values.h.composites for q in n.slots
+                                if q.resolve is None and self.nodes[q.target].primitive)
 
     # ----------------------------------------------------------------- greedy reads
     def evaluate(self, nid: int, s, depth: int, ctx, average: bool = False) -> float:
@@ -155,6 +178,12 @@ class TabularBackend(ValueBackend):
     def smdp_sample(self, nid: int, slot: int, depth: int, visited, s1, ctx_end, pseudo: float | None) -> None:
         """The SMDP update of C and C~ at Q node (nid, slot) for every visited state: targets
         0 and R~ where task nid ended in s1, else the greedy child's in s1 under ``ctx_end``."""
+        if self.planning and (nid, slot) in self._moves and depth >= self.keys.joint_levels:
+            for key, g in visited:
+                self._remember((nid, slot, depth, key), (s1, g, pseudo))
+        self._update(nid, slot, depth, visited, s1, ctx_end, pseudo)
+
+    def _update(self, nid: int, slot: int, depth: int, visited, s1, ctx_end, pseudo: float | None) -> None:
         vals = self.values
         if pseudo is not None:
             tgt_c, tgt_ct = 0.0, pseudo
@@ -178,15 +207,51 @@ class TabularBackend(ValueBackend):
             if averaged:
                 vals.update_average(slot, key)
 
+    # ----------------------------------------------------------------- planning
+    def _remember(self, entry: tuple, outcome: tuple) -> None:
+        outcomes = self.model.get(entry)
+        if outcomes is None:
+            outcomes = self.model[entry] = []
+            self._entries.append(entry)
+        seen = self.model_seen.get(entry, 0)
+        if seen < MODEL_OUTCOMES:
+            outcomes.append(outcome)
+        else:  # a ring: the oldest outcome makes room
+            outcomes[seen % MODEL_OUTCOMES] = outcome
+        self.model_seen[entry] = seen + 1
+
+    def after_observe(self) -> None:
+        """``planning`` replayed updates from the model of the moves."""
+        if not self._entries:
+            return
+        rng, entries, model = self.rng, self._entries, self.model
+        for i in rng.integers(len(entries), size=self.planning):
+            nid, slot, depth, key = entry = entries[i]
+            outcomes = model[entry]
+            s1, g, pseudo = outcomes[int(rng.integers(len(outcomes)))] if len(outcomes) > 1 else outcomes[0]
+            # below the joint levels no key reads a context
+            self._update(nid, slot, depth, ((key, g),), s1, None, pseudo)
+
     # ----------------------------------------------------------------- checkpoints
     def state_dict(self) -> dict:
         """The tables and the leaf counts (through the key codec, :mod:`deepmaxq.values.keys`)."""
-        return {"values": self.values.state_dict(), "leaf_counts": pack_counts(self.leaf_counts)}
+        state = {"values": self.values.state_dict(), "leaf_counts": pack_counts(self.leaf_counts)}
+        if self.planning:  # the model: outcome j of entry e as the row (e, j, s', R~) -> g
+            state["model"] = pack({(e, j, s1, pseudo): g for e, outcomes in self.model.items()
+                                   for j, (s1, g, pseudo) in enumerate(outcomes)})
+            state["model_seen"] = pack_counts([self.model_seen])[0]
+        return state
 
     def load_state_dict(self, state: dict) -> None:
         """Restore what :meth:`state_dict` wrote."""
         self.values.load_state_dict(state["values"])
         self.leaf_counts = [unpack(c) for c in state.get("leaf_counts", [[] for _ in self.nodes])]
+        if self.planning:
+            self.model_seen = {e: int(n) for e, n in unpack(state["model_seen"]).items()}
+            self._entries = list(self.model_seen)
+            self.model = {e: [] for e in self._entries}
+            for (e, _, s1, pseudo), g in unpack(state["model"]).items():  # rows in (entry, j) order
+                self.model[e].append((s1, g, pseudo))
 
 
 class MaxQQ(Learner):
@@ -217,7 +282,11 @@ class MaxQQ(Learner):
         constant alpha keeps the values following the noise of the last few samples (under
         a team reward, the others' deliveries), so the greedy choice between near-equal
         subtasks flips from one update to the next; the average follows the values' trend.
-    rng: the run's ``numpy.random.Generator`` (all exploration draws come from it).
+    planning: replayed updates per training step from a model of the moves (Dyna; see
+        :class:`TabularBackend`), 0 for none: a cell visited rarely (a start corner) otherwise
+        keeps the values of its last visit, and a greedy policy can bump into a wall there
+        for ever.
+    rng: the run's ``numpy.random.Generator`` (all exploration and planning draws come from it).
     joint_levels: stack depths whose Q nodes are joint (0 = single agent / selfish).
     context: ``context(depth) -> hashable`` — the other agents' subtasks at that depth.
     joint_key: ``joint_key(child_name, others) -> hashable`` — what of the others' subtasks
@@ -239,7 +308,7 @@ class MaxQQ(Learner):
     values: the :class:`TabularValues` to learn into (e.g. shared by a team); default new ones.
     backend: another value backend (e.g. :class:`~deepmaxq.learners.neural_maxq.NeuralBackend`);
         default a :class:`TabularBackend` over ``values``. The tabular options (``alpha``,
-        ``init``, ``init_tilde``, ``root_average``, ``leaf_alpha``, ``values``) are then the
+        ``init``, ``init_tilde``, ``root_average``, ``leaf_alpha``, ``planning``, ``values``) are then the
         backend's own and must be left at their defaults here.
     """
 
@@ -255,6 +324,7 @@ class MaxQQ(Learner):
         init_tilde: float | str | None = None,
         root_average: float | None = None,
         leaf_alpha: str | None = None,
+        planning: int = 0,
         joint_levels: int = 0,
         context: Callable[[int], Hashable] | None = None,
         joint_key: Callable[[str, Hashable], Hashable] | None = None,
@@ -266,15 +336,17 @@ class MaxQQ(Learner):
     ):
         self.h = hierarchy
         self.nodes = hierarchy.nodes
+        rng = rng if rng is not None else np.random.default_rng(0)
         if backend is None:
             if leaf_alpha not in (None, "mean"):
                 raise ValueError(f"leaf_alpha must be None or 'mean', got {leaf_alpha!r}")
             if values is None:
                 values = TabularValues(hierarchy, init, init_tilde, root_average)
-            backend = TabularBackend(values, alpha=alpha, leaf_alpha=leaf_alpha)
-        elif (alpha, init, init_tilde, root_average, leaf_alpha, values) != (0.25, 0.0, None, None, None, None):
-            raise ValueError("alpha, init, init_tilde, root_average, leaf_alpha and values are the tabular "
-                             "backend's options: with backend=..., give the backend its own")
+            backend = TabularBackend(values, alpha=alpha, leaf_alpha=leaf_alpha, planning=planning, rng=rng)
+        elif (alpha, init, init_tilde, root_average, leaf_alpha, planning, values) != (
+                0.25, 0.0, None, None, None, 0, None):
+            raise ValueError("alpha, init, init_tilde, root_average, leaf_alpha, planning and values are the "
+                             "tabular backend's options: with backend=..., give the backend its own")
         if episode_end not in EPISODE_ENDS:
             raise ValueError(f"episode_end must be one of {EPISODE_ENDS}, got {episode_end!r}")
         self.episode_end = episode_end
@@ -286,7 +358,7 @@ class MaxQQ(Learner):
         ]
         self.gamma = float(gamma)
         self.epsilon = epsilon or EpsilonSchedule()
-        self.rng = rng if rng is not None else np.random.default_rng(0)
+        self.rng = rng
         self.joint_levels = int(joint_levels)
         self.context = context
         self.joint_key = joint_key

@@ -207,6 +207,7 @@ def maxq_team(
     cache_keys: bool = True,
     joint_context: str = "multiset",
     leaf_alpha: str | None = None,
+    planning: int = 0,
     mode: str = "tabular",
     features=None,
     neural=None,
@@ -229,8 +230,8 @@ def maxq_team(
     take the context, e.g. ``deepmaxq.envs.trash.features.trash_features``) with the
     ``neural`` config (a ``NeuralConfig`` or its dict); member j's torch generator is seeded
     from ``(seed, j)``. ``leaf_alpha`` is tabular only (a network regresses V(a, s) on the
-    rewards, which is a mean already); ``init_tilde``, ``root_average`` and
-    ``joint_context="same"`` are tabular only. ``share_tables`` in neural mode: every agent
+    rewards, which is a mean already); ``init_tilde``, ``root_average``, ``planning`` (each
+    member's own model of its moves, see ``MaxQQ``) and ``joint_context="same"`` are tabular only. ``share_tables`` in neural mode: every agent
     reads and trains agent 0's backend -- one set of networks, one optimiser, one replay
     buffer that all agents write (each gradient step draws from the pooled experience, as
     parameter-sharing DQN does; one draw per step, not one per agent) -- seeded as member 0.
@@ -245,7 +246,7 @@ def maxq_team(
     if mode == "neural" and joint_context == "same":
         raise ConfigError("config key 'learner.joint_context': 'same' is for the tabular mode only")
     if mode == "neural":
-        refuse_tabular_only(init_tilde=init_tilde, root_average=root_average)
+        refuse_tabular_only(init_tilde=init_tilde, root_average=root_average, planning=planning or None)
     levels = joint_levels if kind == "coop" else 0
     if mode == "neural" and isinstance(features, FeatureMap):
         check_joint_features(hierarchy, features, levels, joint_context)
@@ -283,7 +284,7 @@ def maxq_team(
                                       backend=agents[0].backend if share_tables and agents else None, **common)
         else:
             agent = MaxQQ(hierarchy, rng=rngs[j], init=init, init_tilde=init_tilde, root_average=root_average,
-                          leaf_alpha=leaf_alpha,
+                          leaf_alpha=leaf_alpha, planning=planning,
                           context=context, values=shared,
                           joint_key=same_subtask if joint_context == "same" else None, **common)
         agents.append(agent)

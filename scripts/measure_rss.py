@@ -105,7 +105,7 @@ def main() -> None:
 
 def step_cost(rows: list[dict], key: str) -> dict:
     """Training wall microseconds per primitive step (agent 0's, where the learner counts them)
-    in the first and the last of the run's evaluation intervals: the interval's budget units
+    in each of the run's evaluation intervals (the first, the last, and all): the interval's budget units
     over its ``charts/steps_per_s`` is its training time."""
     tag = next((k for k in ("charts/primitive_steps", "charts/primitive_steps/agent0") if k in rows[0]), None)
     if tag is None or len(rows) < 2:
@@ -115,7 +115,8 @@ def step_cost(rows: list[dict], key: str) -> dict:
         seconds = (row[key] - prev.get(key, 0.0)) / row["charts/steps_per_s"]
         return round(1e6 * seconds / max(row[tag] - prev.get(tag, 0.0), 1.0), 1)
 
-    return {"us_per_step_first_10pct": cost({}, rows[0]), "us_per_step_last_10pct": cost(rows[-2], rows[-1])}
+    every = [cost(prev, row) for prev, row in zip([{}] + rows[:-1], rows)]
+    return {"us_per_step_first_10pct": every[0], "us_per_step_last_10pct": every[-1], "us_per_step_by_interval": every}
 
 
 if __name__ == "__main__":

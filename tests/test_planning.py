@@ -3,16 +3,21 @@ its replays are exact SMDP updates (the solver's values), and that a resumed run
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
 from taxi_util import make_maxq, taxi_solution, train_on_gym
 
+import deepmaxq
 from deepmaxq.envs.taxi.hierarchy import N_STATES
 from deepmaxq.errors import ConfigError
 from deepmaxq.learners.maxq import MODEL_OUTCOMES, MaxQQ
 from deepmaxq.learners.multi import maxq_team
 from state_util import state_diff
+
+CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 
 
 def navigate_errors(agent: MaxQQ, sol) -> float:
@@ -80,3 +85,23 @@ def test_planning_is_tabular_only_and_a_count():
     assert off.backend.model == {}  # planning 0 keeps no model
     rng = np.random.default_rng(0)
     assert MaxQQ(h, rng=rng, planning=2).backend.rng is rng  # one generator for exploration and planning
+
+
+def test_a_joint_roots_moves_are_modelled_with_their_context_and_survive_a_checkpoint(tmp_path):
+    """Trash coop: Root's Pick / Put (primitive children of the joint level) are modelled with
+    the other robot's subtasks in s' (their targets read joint keys); Nav's moves without one.
+    Read back from the run's checkpoint: the key codec keeps the contexts."""
+    cfg = deepmaxq.load_config(CONFIGS / "trash_coop.yaml", ["budget.steps=4000", "eval.every=4000",
+                                                              "learner.planning=3", "logger.tensorboard=false"])
+    deepmaxq.train(cfg, tmp_path / "run", progress=False)
+    team = deepmaxq.load(tmp_path / "run")
+    for agent in team.agents:
+        b = agent.backend
+        root_rows = [(e, o) for e, o in b.model.items() if e[0] == agent.h.root]
+        nav_rows = [(e, o) for e, o in b.model.items() if e[0] != agent.h.root]
+        assert root_rows and nav_rows
+        assert {agent.nodes[agent.nodes[e[0]].slots[e[1]].target].name for e, _ in root_rows} <= {"Pick", "Put"}
+        for _, outcomes in root_rows:
+            for _s1, ctx, _g, _pseudo in outcomes:
+                assert isinstance(ctx, tuple) and len(ctx) == 1  # the others' subtasks at depth 0
+        assert all(ctx is None for _, outcomes in nav_rows for _s1, ctx, _g, _p in outcomes)

@@ -103,12 +103,14 @@ class TabularBackend(ValueBackend):
     greedy policy (``average=True``).
     planning: Dyna-style planning (Sutton 1990), 0 (default) for none: after every training
         step, that many SMDP updates replayed from a model of the *moves* -- the samples of
-        Q nodes whose child is a primitive, below the joint levels (a primitive's outcomes are
-        stationary; a subtask's change with its policy, and the others' with theirs). The
-        model keeps each (task, slot, key)'s last :data:`MODEL_OUTCOMES` outcomes; a replay
-        draws an entry, then one of its outcomes, uniformly (``rng``), and applies the update
-        with today's values: a state visited rarely keeps its values in step with its
-        neighbours' instead of where they stood at its last visit.
+        Q nodes whose child is a primitive (one step: its outcomes change little; a
+        subtask's change with its policy). The model keeps each (task, slot, key)'s last
+        :data:`MODEL_OUTCOMES` outcomes (s', the joint context in s' at a joint level, the
+        discount, R~ or None); a replay draws an entry, then one of its outcomes, uniformly
+        (``rng``), and applies the update with today's values: a state visited rarely keeps
+        its values in step with its successors' instead of where they stood at its last
+        visit (a route from a start corner; at a joint root, a Put valued when the partner
+        still wandered).
     """
 
     def __init__(self, values: TabularValues, *, alpha: float = 0.25, leaf_alpha: str | None = None,
@@ -125,8 +127,9 @@ class TabularBackend(ValueBackend):
         self.leaf_counts: list[dict] = [{} for _ in self.nodes]
         self.planning = int(planning)
         self.rng = rng if rng is not None else np.random.default_rng(0)
-        # the model of the moves (``planning``): (task, slot, key) -> its last outcomes
-        # [(s', g, R~ or None), ...] and how many it has seen; ``_entries`` keeps them in order for uniform draws
+        # the model of the moves (``planning``): (task, slot, depth, key) -> its last outcomes
+        # [(s', context or None, g, R~ or None), ...] and how many it has seen;
+        # ``_entries``: the keys in order (for uniform draws)
         self.model: dict[tuple, list] = {}
         self.model_seen: dict[tuple, int] = {}
         self._entries: list[tuple] = []
@@ -178,9 +181,10 @@ class TabularBackend(ValueBackend):
     def smdp_sample(self, nid: int, slot: int, depth: int, visited, s1, ctx_end, pseudo: float | None) -> None:
         """The SMDP update of C and C~ at Q node (nid, slot) for every visited state: targets
         0 and R~ where task nid ended in s1, else the greedy child's in s1 under ``ctx_end``."""
-        if self.planning and (nid, slot) in self._moves and depth >= self.keys.joint_levels:
+        if self.planning and (nid, slot) in self._moves:
+            ctx = ctx_end if depth < self.keys.joint_levels else None  # only joint keys read it
             for key, g in visited:
-                self._remember((nid, slot, depth, key), (s1, g, pseudo))
+                self._remember((nid, slot, depth, key), (s1, ctx, g, pseudo))
         self._update(nid, slot, depth, visited, s1, ctx_end, pseudo)
 
     def _update(self, nid: int, slot: int, depth: int, visited, s1, ctx_end, pseudo: float | None) -> None:
@@ -228,17 +232,16 @@ class TabularBackend(ValueBackend):
         for i in rng.integers(len(entries), size=self.planning):
             nid, slot, depth, key = entry = entries[i]
             outcomes = model[entry]
-            s1, g, pseudo = outcomes[int(rng.integers(len(outcomes)))] if len(outcomes) > 1 else outcomes[0]
-            # below the joint levels no key reads a context
-            self._update(nid, slot, depth, ((key, g),), s1, None, pseudo)
+            s1, ctx, g, pseudo = outcomes[int(rng.integers(len(outcomes)))] if len(outcomes) > 1 else outcomes[0]
+            self._update(nid, slot, depth, ((key, g),), s1, ctx, pseudo)
 
     # ----------------------------------------------------------------- checkpoints
     def state_dict(self) -> dict:
         """The tables and the leaf counts (through the key codec, :mod:`deepmaxq.values.keys`)."""
         state = {"values": self.values.state_dict(), "leaf_counts": pack_counts(self.leaf_counts)}
         if self.planning:  # the model: outcome j of entry e as the row (e, j, s', R~) -> g
-            state["model"] = pack({(e, j, s1, pseudo): g for e, outcomes in self.model.items()
-                                   for j, (s1, g, pseudo) in enumerate(outcomes)})
+            state["model"] = pack({(e, j, s1, ctx, pseudo): g for e, outcomes in self.model.items()
+                                   for j, (s1, ctx, g, pseudo) in enumerate(outcomes)})
             state["model_seen"] = pack_counts([self.model_seen])[0]
         return state
 
@@ -250,8 +253,8 @@ class TabularBackend(ValueBackend):
             self.model_seen = {e: int(n) for e, n in unpack(state["model_seen"]).items()}
             self._entries = list(self.model_seen)
             self.model = {e: [] for e in self._entries}
-            for (e, _, s1, pseudo), g in unpack(state["model"]).items():  # rows in (entry, j) order
-                self.model[e].append((s1, g, pseudo))
+            for (e, _, s1, ctx, pseudo), g in unpack(state["model"]).items():  # rows in (entry, j) order
+                self.model[e].append((s1, ctx, g, pseudo))
 
 
 class MaxQQ(Learner):
@@ -283,7 +286,7 @@ class MaxQQ(Learner):
         a team reward, the others' deliveries), so the greedy choice between near-equal
         subtasks flips from one update to the next; the average follows the values' trend.
     planning: replayed updates per training step from a model of the moves (Dyna; see
-        :class:`TabularBackend`), 0 for none: a cell visited rarely (a start corner) otherwise
+        :class:`TabularBackend`), 0 for none: a state visited rarely (a start corner) otherwise
         keeps the values of its last visit, and a greedy policy can bump into a wall there
         for ever.
     rng: the run's ``numpy.random.Generator`` (all exploration and planning draws come from it).

@@ -110,7 +110,10 @@ class TabularBackend(ValueBackend):
         (``rng``), and applies the update with today's values: a state visited rarely keeps
         its values in step with its successors' instead of where they stood at its last
         visit (a route from a start corner; at a joint root, a Put valued when the partner
-        still wandered).
+        still wandered). It assumes a move's outcome is a function of its Q node's key: where
+        another agent can end a task through what that key does not see, a rare entry's last
+        outcome is replayed as often as a common one's, and learning got worse
+        (docs/results.md).
     """
 
     def __init__(self, values: TabularValues, *, alpha: float = 0.25, leaf_alpha: str | None = None,

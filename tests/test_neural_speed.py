@@ -492,5 +492,6 @@ def test_measure_rss_step_cost_is_training_time_per_step_of_an_interval():
     mod = load_script("measure_rss")
     rows = [{"sim_time": 100.0, "charts/steps_per_s": 50.0, "charts/primitive_steps/agent0": 400.0},
             {"sim_time": 200.0, "charts/steps_per_s": 25.0, "charts/primitive_steps/agent0": 600.0}]
-    assert mod.step_cost(rows, "sim_time") == {"us_per_step_first_10pct": 5000.0, "us_per_step_last_10pct": 20000.0}
+    assert mod.step_cost(rows, "sim_time") == {"us_per_step_first_10pct": 5000.0, "us_per_step_last_10pct": 20000.0,
+                                               "us_per_step_by_interval": [5000.0, 20000.0]}
     assert mod.step_cost(rows[:1], "sim_time") == {}

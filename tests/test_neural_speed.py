@@ -18,6 +18,7 @@ from deepmaxq.learners.neural_config import resolve_device
 from deepmaxq.learners.neural_maxq import BoundedDict, NeuralConfig, NeuralMaxQ, SegmentWriter, StratifiedSampler
 from deepmaxq.values.features import exact_one_hot
 from script_util import load_script
+from state_util import state_diff
 from taxi_util import CORRIDOR_STATES, corridor_hierarchy, corridor_model, train_on_gym, train_on_model
 
 SMALL = dict(hidden=(16,), batch_size=16, learning_starts=50, target_every=25, buffer_size=5000)
@@ -380,6 +381,16 @@ def test_memos_are_bounded(monkeypatch):
             b.evaluate(agent.h.root, s, 0, ())
     for memo in (b._views, b._view_ids, b._ev_cache, *agent.keys._cache):
         assert len(memo) <= 50
+
+
+def test_memos_are_caches_a_tiny_bound_learns_the_same(monkeypatch):
+    """A memo that empties itself every 50 entries changes no choice and no parameter."""
+    ref = taxi()
+    traj = train_on_gym(ref, 900, seed=0)
+    monkeypatch.setattr(neural_maxq, "MEMO_LIMIT", 50)
+    small = taxi()
+    assert train_on_gym(small, 900, seed=0) == traj
+    assert state_diff(ref.backend.values.state_dict(), small.backend.values.state_dict()) is None
 
 
 def test_updates_per_s_counts_optimiser_updates():

@@ -2,7 +2,10 @@
 seed: 0
 env:
   id: trash
-  kwargs: {n_robots: 2, max_steps: 1000}
+  # Episodes cut at 200 steps (a greedy team needs ~50): a long first episode, partners still
+  # wandering, wrote its cost into Root's joint values, which no later visit corrected
+  # (1,000 steps: 16 of 20 unseen seeds pass configs/expectations.yaml; 200: 20 of 20; docs/results.md).
+  kwargs: {n_robots: 2, max_steps: 200}
 learner:
   name: coop
   alpha: 0.5

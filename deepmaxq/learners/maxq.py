@@ -56,7 +56,7 @@ from deepmaxq.values.keys import pack, pack_counts, unpack
 from deepmaxq.values.tabular import TabularValues
 
 
-#: ``TabularBackend(planning=...)``: outcomes kept per (task, slot, key) in the model of the moves
+#: ``TabularBackend(planning=...)``: outcomes kept per (task, slot, depth, key) in the model of the moves
 MODEL_OUTCOMES = 8
 
 #: ``MaxQQ(episode_end=...)``: at the root's own end, are unfinished subtasks interrupted, or ended.
@@ -242,7 +242,7 @@ class TabularBackend(ValueBackend):
     def state_dict(self) -> dict:
         """The tables and the leaf counts (through the key codec, :mod:`deepmaxq.values.keys`)."""
         state = {"values": self.values.state_dict(), "leaf_counts": pack_counts(self.leaf_counts)}
-        if self.planning:  # the model: outcome j of entry e as the row (e, j, s', R~) -> g
+        if self.planning:  # the model: outcome j of entry e as the row (e, j, s', context, R~) -> g
             state["model"] = pack({(e, j, s1, ctx, pseudo): g for e, outcomes in self.model.items()
                                    for j, (s1, ctx, g, pseudo) in enumerate(outcomes)})
             state["model_seen"] = pack_counts([self.model_seen])[0]
@@ -372,7 +372,7 @@ class MaxQQ(Learner):
         self.keys = StateKeys(hierarchy, self.joint_levels, joint_key, cache_keys)
         self.backend = backend
         backend.bind(self.keys)
-        # the backend's end-of-step hook, None where it does nothing (the tabular one): a per-step call saved
+        # the backend's end-of-step hook, None where the backend has none: a per-step call saved
         hook = type(backend).after_observe
         self._after_observe = None if hook is ValueBackend.after_observe else backend.after_observe
         self.training = True

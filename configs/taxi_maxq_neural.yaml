@@ -15,8 +15,10 @@ learner:
   init: 0.0
   epsilon: {start: 1.0, end: 0.05, decay_steps: 100}
 neural: {}
+# 15,000: at 10,000 one of seeds 10-19 (12) still left 2 % of starts stuck; with 15,000 all of
+# seeds 10-29 are optimal (docs/results.md)
 budget:
-  steps: 10000
+  steps: 15000
 eval:
   every: 2000
 checkpoint:

@@ -70,7 +70,8 @@ logging.getLogger("torchrl").setLevel(logging.WARNING)
 
 _DTYPES = {"float32": torch.float32, "float64": torch.float64}  # NeuralConfig.dtype -> torch
 # entries of each per-state memo before it starts afresh: above Taxi's, trash's and the firefighters'
-# state counts (500, 1,984, 2,916 per agent); on AGV 4x more only held more memory (docs/results.md)
+# state counts (500, 1,984, 2,916 per agent; with a joint context a coop robot meets more pairs);
+# 4x more held more memory and ran no faster (docs/results.md)
 MEMO_LIMIT = 1 << 12
 VIEWS_COMPACT_AT = 1 << 13  # views interned before the first compaction of the view table
 VIEWS_GROWTH = 2.0  # the next compaction when the table is this many times what the last one kept

@@ -136,6 +136,8 @@ class TabularBackend(ValueBackend):
         self.model: dict[tuple, list] = {}
         self.model_seen: dict[tuple, int] = {}
         self._entries: list[tuple] = []
+        if self.planning:  # the end-of-step hook only where there is a model to replay
+            self.after_observe = self._plan
         self._moves = frozenset((n.id, q.index) for n in values.h.composites for q in n.slots
                                 if q.resolve is None and self.nodes[q.target].primitive)
 
@@ -227,8 +229,8 @@ class TabularBackend(ValueBackend):
             outcomes[seen % MODEL_OUTCOMES] = outcome
         self.model_seen[entry] = seen + 1
 
-    def after_observe(self) -> None:
-        """``planning`` replayed updates from the model of the moves."""
+    def _plan(self) -> None:
+        """``planning`` replayed updates from the model of the moves (the end-of-step hook)."""
         if not self._entries:
             return
         rng, entries, model = self.rng, self._entries, self.model
@@ -373,8 +375,8 @@ class MaxQQ(Learner):
         self.backend = backend
         backend.bind(self.keys)
         # the backend's end-of-step hook, None where the backend has none: a per-step call saved
-        hook = type(backend).after_observe
-        self._after_observe = None if hook is ValueBackend.after_observe else backend.after_observe
+        hook = backend.after_observe
+        self._after_observe = None if getattr(hook, "__func__", None) is ValueBackend.after_observe else hook
         self.training = True
         self.decisions = [0] * len(self.nodes)  # per node, drives its epsilon
         self.trace: list | None = None  # set to [] to record ("enter"/"exit"/"act", depth, name)

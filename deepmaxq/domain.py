@@ -284,6 +284,52 @@ def run_episode(driver, horizon: float) -> Episode:
     return Episode(ret, n, t, finished, revisited and not finished)
 
 
+class CircleWatch:
+    """Subtask executions of a greedy run that come back to a situation they had been in:
+    the deciding agent's observation again, with the same tasks on its stack, inside one
+    execution of a subtask below the root. For continuing tasks, where the root runs for ever
+    and its revisits are normal, this is what ``Episode.stuck`` is for episodes: a greedy
+    policy that has made no progress since that situation will run round it until the world
+    around it changes. Drive the run through :meth:`step`."""
+
+    def __init__(self):
+        self.circling = 0  # executions that came back to a situation (each counted once)
+        self._now: dict = {}  # agent -> [execution, situations seen in it, counted]
+
+    def step(self, driver) -> tuple[float, bool]:
+        """``driver.step(auto_reset=False)``, watched; a situation counts once a decision was
+        taken in it (not the one in which the horizon cut the run)."""
+        name, obs, _ = driver.situation()
+        members = getattr(driver.agent, "agents", None)
+        index = getattr(driver, "index", None)
+        learner = members[index[name]] if members is not None and index is not None else driver.agent
+        stack = learner.decision_state()
+        units, ended = driver.step(auto_reset=False)
+        if not ended:
+            self._see(name, obs, stack)
+        return units, ended
+
+    def _see(self, name, obs, stack: tuple) -> None:
+        if len(stack) < 2:  # the root alone runs a primitive: no execution below it
+            self._now.pop(name, None)
+            return
+        execution = stack[:-1] + (stack[-1][0],)  # the innermost task, not the child it ran
+        now = self._now.get(name)
+        if now is None or now[0] != execution:
+            self._now[name] = [execution, {obs}, False]
+        elif obs in now[1]:
+            if not now[2]:
+                self.circling += 1
+                now[2] = True
+        else:
+            now[1].add(obs)
+
+    @property
+    def stuck_agents(self) -> int:
+        """Agents whose current execution has come back to a situation it had been in."""
+        return sum(now[2] for now in self._now.values())
+
+
 def format_trace(events: list, indent: int = 0) -> list[str]:
     """A learner's ``trace`` (("enter" | "act" | "exit", depth, name) tuples) as indented
     lines, subtasks by depth; runs of one primitive are folded ("North x3")."""

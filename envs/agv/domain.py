@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from deepmaxq.domain import EVAL_SEED, Domain, format_trace
+from deepmaxq.domain import EVAL_SEED, CircleWatch, Domain, format_trace
 from deepmaxq.envs.agv.bound import capacity_bound
 from deepmaxq.envs.agv.config import AGVConfig
 from deepmaxq.envs.agv.faces import AGVAECEnv
@@ -44,34 +44,39 @@ def make_env(kw: AGVKwargs, horizon: float | None = None, seed: int | None = Non
     return AGVAECEnv(kw.config, horizon=horizon, seed=seed)
 
 
-def _greedy_run(agent, kw: AGVKwargs, horizon: float, seed: int) -> AGVAECEnv:
+def _greedy_run(agent, kw: AGVKwargs, horizon: float, seed: int) -> tuple[AGVAECEnv, CircleWatch]:
     env = make_env(kw, horizon, seed)
     driver = AECDriver(env, agent, clock="sim_time")
     driver.reset()  # the shop's first run draws from the stream the env was seeded with
-    while not driver.step(auto_reset=False)[1]:
+    watch = CircleWatch()
+    while not watch.step(driver)[1]:
         pass
-    return env
+    return env, watch
 
 
 def evaluate(agent, kw: AGVKwargs, cfg) -> dict:
     """Throughput of the greedy policy on a fresh horizon, with the capacity bound (both in
-    assemblies delivered per simulated second)."""
-    sim = _greedy_run(agent, kw, cfg.eval.horizon or 2000.0, EVAL_SEED + cfg.seed).sim
-    bound = capacity_bound(kw.config)
+    assemblies delivered per simulated second); ``circling``: subtask executions that came
+    back to a situation they had been in, ``stuck_agvs``: AGVs in one at the horizon
+    (:class:`~deepmaxq.domain.CircleWatch`: a Nav running round the loop for ever)."""
+    env, watch = _greedy_run(agent, kw, cfg.eval.horizon or 2000.0, EVAL_SEED + cfg.seed)
+    sim, bound = env.sim, capacity_bound(kw.config)
     tp = sim.delivered / sim.time
-    return {"throughput": tp, "capacity_bound": bound, "fraction_of_bound": tp / bound, "delivered": sim.delivered}
+    return {"throughput": tp, "capacity_bound": bound, "fraction_of_bound": tp / bound, "delivered": sim.delivered,
+            "circling": watch.circling, "stuck_agvs": watch.stuck_agents}
 
 
 def trace(agent, kw: AGVKwargs, seed: int, horizon: float = 120.0) -> list[str]:
     """Each AGV's subtasks over the first ``horizon`` simulated seconds of a fresh run."""
     for a in agent.agents:
         a.trace = []
-    sim = _greedy_run(agent, kw, horizon, EVAL_SEED + seed).sim
-    lines = []
+    env, watch = _greedy_run(agent, kw, horizon, EVAL_SEED + seed)
+    sim, lines = env.sim, []
     for k, a in enumerate(agent.agents):
         lines.append(f"Learned policy for AGV {k} (first {horizon:g} s)")
         lines += format_trace(a.trace, indent=1)
-    lines.append(f"delivered {sim.delivered} assemblies in {sim.time:g} s")
+    circles = f" ({watch.stuck_agents} AGVs going round in circles)" if watch.stuck_agents else ""
+    lines.append(f"delivered {sim.delivered} assemblies in {sim.time:g} s{circles}")
     return lines
 
 

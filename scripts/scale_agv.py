@@ -19,8 +19,8 @@ the rules' navigation below them); selfish MAXQ, coop MAXQ tabular with the ``sa
 ``counts`` joint context, and coop MAXQ neural (``counts`` context), all through
 ``deepmaxq.experiments.run.train`` from ``configs/factory8_n16_congestion_coop.yaml`` with
 ``env.kwargs.n_agvs=n`` and ``learner.init_tilde`` that factory's pseudo-reward. Neural MAXQ
-(``neural`` as in ``configs/agv_coop_neural.yaml``), the costly one (one network set per AGV), runs
-``--costly-seeds`` seeds on the fleets in ``--costly-n`` only.
+(``neural`` as in ``configs/agv_coop_neural.yaml``; one network set per AGV, or with ``shared`` one
+for the fleet) is costly: it runs ``--costly-seeds`` seeds on the fleets in ``--costly-n`` only.
 
 Writes ``results.json`` (every run) and ``table.md`` under ``--out``, the throughput figure to
 ``--img`` and the cost figure to ``--cost-img``. ``--replot`` rebuilds them from ``results.json``,
@@ -42,15 +42,17 @@ ROOT = Path(__file__).resolve().parent.parent
 COOP_YAML = ROOT / "configs" / "factory8_n16_congestion_coop.yaml"
 RULES = ("FCFS", "HQF", "NSF")
 DEEP = {"IQL": "iql", "VDN": "vdn", "QMIX": "qmix"}
-TABULAR_ONLY = ["~learner.leaf_alpha", "~learner.init_tilde", "~learner.share_tables"]
+TABULAR_ONLY = ["~learner.leaf_alpha", "~learner.init_tilde"]
+NEURAL = ["mode=neural", "learner.joint_context=counts", *TABULAR_ONLY,
+          "neural.train_every=8", "neural.batch_size=16", "neural.buffer_size=10000"]
 MAXQ = {  # label -> overrides of configs/factory8_n16_congestion_coop.yaml
     "selfish MAXQ": ["learner.name=selfish", "~learner.joint_levels", "~learner.joint_context"],
     "coop MAXQ (same)": [],
     "coop MAXQ (counts)": ["learner.joint_context=counts"],
-    "coop MAXQ neural (counts)": ["mode=neural", "learner.joint_context=counts", *TABULAR_ONLY,
-                                  "neural.train_every=8", "neural.batch_size=16", "neural.buffer_size=10000"],
+    "coop MAXQ neural (counts)": [*NEURAL, "learner.share_tables=false"],  # one network set per AGV
+    "coop MAXQ neural shared (counts)": NEURAL,  # the config's share_tables: one set for the fleet
 }
-COSTLY = {"coop MAXQ neural (counts)"}
+COSTLY = {"coop MAXQ neural (counts)", "coop MAXQ neural shared (counts)"}
 METHODS = (*RULES, *DEEP, *MAXQ)
 PAPER = "paper (fast, 4)"  # the reference row's fleet label
 

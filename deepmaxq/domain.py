@@ -290,39 +290,38 @@ class CircleWatch:
     execution of a subtask below the root. For continuing tasks, where the root runs for ever
     and its revisits are normal, this is what ``Episode.stuck`` is for episodes: a greedy
     policy that has made no progress since that situation will run round it until the world
-    around it changes. Drive the run through :meth:`step`."""
+    around it changes. Drive a team's run on an AEC driver through :meth:`step`. An execution
+    is known by its stack, so two executions of one task in a row under the same parents
+    count as one."""
 
     def __init__(self):
         self.circling = 0  # executions that came back to a situation (each counted once)
-        self._now: dict = {}  # agent -> [execution, situations seen in it, counted]
+        self._now: dict = {}  # agent -> [execution, situations seen in it (until counted), counted]
 
     def step(self, driver) -> tuple[float, bool]:
         """``driver.step(auto_reset=False)``, watched; a situation counts once a decision was
         taken in it (not the one in which the horizon cut the run)."""
         name, obs, _ = driver.situation()
-        members = getattr(driver.agent, "agents", None)
-        index = getattr(driver, "index", None)
-        learner = members[index[name]] if members is not None and index is not None else driver.agent
-        stack = learner.decision_state()
+        learner = driver.agent.agents[driver.index[name]]
         units, ended = driver.step(auto_reset=False)
-        if not ended:
-            self._see(name, obs, stack)
+        if not ended:  # the stack after the step: the tasks ended at obs popped, the choice made in it pushed
+            self._see(name, obs, learner.decision_state())
         return units, ended
 
     def _see(self, name, obs, stack: tuple) -> None:
         if len(stack) < 2:  # the root alone runs a primitive: no execution below it
             self._now.pop(name, None)
             return
-        execution = stack[:-1] + (stack[-1][0],)  # the innermost task, not the child it ran
+        execution = stack[:-1]  # the tasks above the innermost, each with its child: the innermost's child left out
         now = self._now.get(name)
         if now is None or now[0] != execution:
             self._now[name] = [execution, {obs}, False]
-        elif obs in now[1]:
-            if not now[2]:
+        elif not now[2]:
+            if obs in now[1]:
                 self.circling += 1
-                now[2] = True
-        else:
-            now[1].add(obs)
+                now[2], now[1] = True, None
+            else:
+                now[1].add(obs)
 
     @property
     def stuck_agents(self) -> int:

@@ -7,7 +7,8 @@ from deepmaxq.envs.agv import AGVConfig, agv_hierarchy
 
 
 class Scripted:
-    """A driver over a fixed list of (agent, observation, that agent's task stack)."""
+    """A driver over a fixed list of (agent, observation, the task stack its decision there
+    leaves): as on an AEC driver, the stack before a step is the previous decision's."""
 
     def __init__(self, situations):
         self.situations = list(situations)
@@ -17,14 +18,14 @@ class Scripted:
         self.stack = ()
 
     def situation(self):
-        name, obs, self.stack = self.situations[0]
+        name, obs, _ = self.situations[0]
         return name, obs, None
 
     def decision_state(self):
         return self.stack
 
     def step(self, auto_reset=True):
-        self.situations.pop(0)
+        self.stack = self.situations.pop(0)[2]
         return 1.0, not self.situations
 
 
@@ -49,6 +50,12 @@ def test_revisits_at_the_root_in_another_execution_or_by_another_agent_are_not_c
     root_only = ((0, 5),)  # the root runs a primitive (Wait): a continuing task revisits freely
     w = watched([("a", 1, root_only), ("a", 1, root_only), ("a", 1, NAV), ("b", 1, NAV), ("a", 1, OTHER_NAV),
                  ("a", 2, NAV), ("a", 1, NAV), ("b", 9, root_only)])
+    assert (w.circling, w.stuck_agents) == (0, 0)
+
+
+def test_the_first_observation_of_a_new_execution_is_its_own():
+    """Read before the step, the stack would still be the ended Nav's, and obs 2 a circle of it."""
+    w = watched([("a", 1, NAV), ("a", 2, NAV), ("a", 3, NAV), ("a", 2, OTHER_NAV), ("a", 4, OTHER_NAV), ("b", 0, ((0, 5),))])
     assert (w.circling, w.stuck_agents) == (0, 0)
 
 

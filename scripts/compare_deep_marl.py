@@ -213,8 +213,11 @@ def main() -> None:
         elif args.neural_seeds and label == MAXQ_NEURAL:
             n = args.neural_seeds
         job = partial(run_maxq, label) if label in MAXQ_CONFIGS else partial(run_deep, label)
-        with ProcessPoolExecutor(args.workers, mp_context=multiprocessing.get_context("spawn"), initializer=_one_thread) as pool:
-            runs = list(pool.map(job, range(n), [args] * n))  # each run is seeded by its own seed alone
+        if args.workers == 1:  # in this process: a spawned worker pays torch's import again (~5 s a method)
+            runs = [job(seed, args) for seed in range(n)]
+        else:
+            with ProcessPoolExecutor(args.workers, mp_context=multiprocessing.get_context("spawn"), initializer=_one_thread) as pool:
+                runs = list(pool.map(job, range(n), [args] * n))  # each run is seeded by its own seed alone
         for seed, run in enumerate(runs):
             c = run["curve"][-1]
             print(f"{label} seed {seed}: {c[1]:.4f} at {c[0]:.0f} s ({run['wall_s']:.0f} s wall)", flush=True)

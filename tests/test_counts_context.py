@@ -118,3 +118,23 @@ def test_a_one_hot_feature_map_is_refused_for_counts_and_a_counts_map_for_the_ot
         team("counts", mode="neural", features=one_hot)
     with pytest.raises(ConfigError, match="joint_context='multiset'"):
         team("multiset", mode="neural", features=counts)
+    same = derived_features(H, space, joint_levels=1, n_others=3, joint_context="same")
+    with pytest.raises(ConfigError, match="joint_context='same'"):
+        team("same", mode="neural", features=one_hot)
+    with pytest.raises(ConfigError, match="joint_context='multiset'"):
+        team("multiset", mode="neural", features=same)
+
+
+def test_neural_same_context_is_a_one_hot_of_how_many_others_run_the_subtask():
+    """``joint_context="same"`` in neural mode: with the others on OTHERS, in any order, Root's
+    Q node for DM1 is keyed by 2 (two others run DM1), DA3's by 1, every other by 0; the
+    network's context input is a one-hot of that count (0 .. 3)."""
+    space = AGVAECEnv(CONFIG).observation_space("agv_0")
+    fm = derived_features(H, space, joint_levels=1, n_others=3, joint_context="same")
+    t = team("same", mode="neural", features=fm, neural={"hidden": [16], "batch_size": 8})
+    agent, children = t.agents[0], [sl.target for sl in H.nodes[H.root].slots]
+    for order in itertools.permutations(OTHERS):
+        set_others(t, order)
+        ctx = agent._context()
+        assert [agent.keys.qkey("s", 0, ctx, c) for c in children] == [("s", OTHERS.count(v)) for v in VOCAB]
+    np.testing.assert_array_equal(fm.qnodes[(H.root, 0)].context(2), [0, 0, 1, 0])

@@ -23,7 +23,7 @@ from deepmaxq.envs.taxi.hierarchy import N_STATES, taxi_hierarchy
 from deepmaxq.envs.trash.env import TrashWorld
 from deepmaxq.envs.trash.hierarchy import trash_hierarchy
 from deepmaxq.learners.maxq import EpsilonSchedule, MaxQQ
-from deepmaxq.learners.multi import Team, maxq_team
+from deepmaxq.learners.multi import Team, maxq_team, same_subtask
 from deepmaxq.learners.neural_maxq import NeuralConfig, NeuralMaxQ
 from deepmaxq.values.features import context_vocab, exact_one_hot
 from taxi_util import CORRIDOR_STATES, corridor_hierarchy, corridor_model
@@ -157,16 +157,19 @@ def test_corridor_pseudo_reward_c_tilde_equal():
     assert assert_same_values(tab, neu) > 20
 
 
-def test_trash_joint_level_context_equal():
-    """Two cooperative robots, joint Q nodes at Root: keys carry the other's subtask."""
+@pytest.mark.parametrize("joint_context", ["multiset", "same"])
+def test_trash_joint_level_context_equal(joint_context):
+    """Two cooperative robots, joint Q nodes at Root: keys carry the other's subtask
+    (``multiset``), or whether the other runs the Q node's own subtask (``same``)."""
     world = TrashWorld(n_robots=2, seed=0, max_steps=200, layout=TINY_MAP)
     h = trash_hierarchy(world)
     states = [(c, a, b) for c in range(world.n_cells) for a in range(4) for b in range(4)]
-    contexts = [(x,) for x in context_vocab(h, 0)]
+    same = joint_context == "same"
+    contexts = [0, 1] if same else [(x,) for x in context_vocab(h, 0)]
     features = exact_one_hot(h, states, joint_levels=1, contexts=contexts)
     eps = EpsilonSchedule(1.0, 0.1, 150)
     tab_team = maxq_team(h, 2, kind="coop", joint_levels=1, alpha=0.5, gamma=1.0, epsilon=eps,
-                         rng=np.random.default_rng(7))
+                         rng=np.random.default_rng(7), joint_context=joint_context)
     rngs = np.random.default_rng(7).spawn(2)  # as maxq_team spawns them
     agents: list[NeuralMaxQ] = []
 
@@ -175,7 +178,8 @@ def test_trash_joint_level_context_equal():
 
     for j in range(2):
         agents.append(NeuralMaxQ(h, features=features, config=TABULAR_EQUIVALENT, all_goals=True, alpha=0.5, gamma=1.0, epsilon=eps,
-                                 rng=rngs[j], joint_levels=1, context=context_of(j)))
+                                 rng=rngs[j], joint_levels=1, context=context_of(j),
+                                 joint_key=same_subtask if same else None))
     neu_team = Team(agents)
     steps = run_lockstep(world, tab_team, neu_team, episodes=15)
     assert steps > 200

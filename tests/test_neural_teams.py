@@ -291,8 +291,9 @@ def test_config_check_accepts_neural_maxq_learners_only():
     with pytest.raises(ConfigError, match="neural mode runs the MAXQ learners"):
         load_config(CONFIGS / "trash_flat.yaml", ["mode=neural"])
     check_config(load_config(CONFIGS / "agv_coop_neural.yaml", ["learner.share_tables=true"]))  # neural too
-    for option in ("learner.leaf_alpha=mean", "learner.init_tilde=80", "learner.root_average=0.01",
-                   "learner.joint_context=same"):  # tabular-only: refused, never dropped
+    check_config(load_config(CONFIGS / "agv_coop_neural.yaml", ["learner.joint_context=same"]))
+    for option in ("learner.leaf_alpha=mean", "learner.init_tilde=80", "learner.root_average=0.01"):
+        # tabular-only: refused, never dropped
         with pytest.raises(ConfigError, match=f"config key '{option.split('=')[0]}'"):
             load_config(CONFIGS / "agv_coop_neural.yaml", [option])
 

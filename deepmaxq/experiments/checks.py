@@ -36,8 +36,6 @@ def check_config(cfg) -> None:
         for key, unused in TABULAR_ONLY.items():
             if getattr(lc, key, unused) != unused:
                 raise ConfigError(f"config key 'learner.{key}': it is for the tabular mode only")
-        if getattr(lc, "joint_context", None) == "same":
-            raise ConfigError("config key 'learner.joint_context': 'same' is for the tabular mode only")
 
 
 def _check_joint_levels(dom: Domain, kw, levels: int) -> None:

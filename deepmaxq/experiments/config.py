@@ -113,7 +113,7 @@ class CoopConfig(SelfishConfig):
     joint_levels: levels below the root whose completion functions are joint.
     joint_context: how the others' subtasks key a joint completion value: ``multiset``
         (sorted; exact for homogeneous agents), ``ordered`` (the paper's Eq. 2 literally) or
-        ``same`` (how many others run the Q node's own subtask; tabular only) or ``counts``
+        ``same`` (how many others run the Q node's own subtask) or ``counts``
         (one count per subtask: the multiset's information as k numbers, a neural input
         whose width does not grow with the team).
     """

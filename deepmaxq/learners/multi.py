@@ -220,7 +220,7 @@ def maxq_team(
     paper writes Eq. 2; ``"multiset"`` by the sorted tuple. For homogeneous agents whose
     observations never name the others, which agent runs which subtask carries nothing the
     multiset does not, and the table over contexts shrinks (4 AGVs, 9 top-level subtasks:
-    from 9^3 = 729 contexts to 165). ``"same"`` (tabular only) keys the Q node of subtask a
+    from 9^3 = 729 contexts to 165). ``"same"`` keys the Q node of subtask a
     by how many others run a itself (0 .. n-1): a state abstraction of a^-j that keeps the
     interaction the joint values exist for -- two agents after the same part, assembly or
     can -- and pools every context that agrees on it (165 contexts -> 4).
@@ -230,8 +230,8 @@ def maxq_team(
     take the context, e.g. ``deepmaxq.envs.trash.features.trash_features``) with the
     ``neural`` config (a ``NeuralConfig`` or its dict); member j's torch generator is seeded
     from ``(seed, j)``. ``leaf_alpha`` is tabular only (a network regresses V(a, s) on the
-    rewards, which is a mean already); ``init_tilde``, ``root_average``, ``planning`` (each
-    member's own model of its moves, see ``MaxQQ``) and ``joint_context="same"`` are tabular only. ``share_tables`` in neural mode: every agent
+    rewards, which is a mean already); ``init_tilde``, ``root_average`` and ``planning`` (each
+    member's own model of its moves, see ``MaxQQ``) are tabular only. ``share_tables`` in neural mode: every agent
     reads and trains agent 0's backend -- one set of networks, one optimiser, one replay
     buffer that all agents write (each gradient step draws from the pooled experience, as
     parameter-sharing DQN does; one draw per step, not one per agent) -- seeded as member 0.
@@ -243,8 +243,6 @@ def maxq_team(
         raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
     if mode not in ("tabular", "neural"):
         raise ValueError(f"mode must be 'tabular' or 'neural', got {mode!r}")
-    if mode == "neural" and joint_context == "same":
-        raise ConfigError("config key 'learner.joint_context': 'same' is for the tabular mode only")
     if mode == "neural":
         refuse_tabular_only(init_tilde=init_tilde, root_average=root_average, planning=planning or None)
     levels = joint_levels if kind == "coop" else 0
@@ -256,6 +254,7 @@ def maxq_team(
     common = dict(alpha=alpha, gamma=gamma, epsilon=epsilon, joint_levels=levels, episode_end=episode_end,
                   cache_keys=cache_keys, **({} if all_goals is None else {"all_goals": all_goals}))
 
+    joint_key = same_subtask if joint_context == "same" else None
     count_index = [{name: i for i, name in enumerate(subtask_vocab(hierarchy, d))} for d in range(levels)]
 
     def context_of(j: int):
@@ -280,12 +279,11 @@ def maxq_team(
 
             member_seed = int(np.random.SeedSequence((seed, j)).generate_state(1)[0])
             agent = build_neural_maxq(hierarchy, encoder=features, neural=neural, init=init, rng=rngs[j],
-                                      seed=member_seed, context=context,
+                                      seed=member_seed, context=context, joint_key=joint_key,
                                       backend=agents[0].backend if share_tables and agents else None, **common)
         else:
             agent = MaxQQ(hierarchy, rng=rngs[j], init=init, init_tilde=init_tilde, root_average=root_average,
                           leaf_alpha=leaf_alpha, planning=planning,
-                          context=context, values=shared,
-                          joint_key=same_subtask if joint_context == "same" else None, **common)
+                          context=context, values=shared, joint_key=joint_key, **common)
         agents.append(agent)
     return Team(agents, shared=share_tables)

@@ -891,6 +891,7 @@ class NeuralMaxQ(MaxQQ):
         seed: int = 0,
         joint_levels: int = 0,
         context: Callable[[int], Hashable] | None = None,
+        joint_key: Callable[[str, Hashable], Hashable] | None = None,
         episode_end: str = "interrupt",
         all_goals: bool = False,
         cache_keys: bool = True,
@@ -899,8 +900,8 @@ class NeuralMaxQ(MaxQQ):
         if backend is None:
             backend = NeuralBackend(hierarchy, features, config, alpha=alpha, seed=seed)
         super().__init__(hierarchy, gamma=gamma, epsilon=epsilon, rng=rng, joint_levels=joint_levels,
-                         context=context, episode_end=episode_end, all_goals=all_goals, cache_keys=cache_keys,
-                         backend=backend)
+                         context=context, joint_key=joint_key, episode_end=episode_end, all_goals=all_goals,
+                         cache_keys=cache_keys, backend=backend)
 
     @property
     def cfg(self) -> NeuralConfig:
@@ -972,6 +973,7 @@ def build_neural_maxq(
     seed: int,
     joint_levels: int = 0,
     context: Callable[[int], Hashable] | None = None,
+    joint_key: Callable[[str, Hashable], Hashable] | None = None,
     context_encoder: Encoder | None = None,
     init: float | None = None,
     episode_end: str = "interrupt",
@@ -1005,6 +1007,7 @@ def build_neural_maxq(
         seed=seed,
         joint_levels=joint_levels,
         context=context,
+        joint_key=joint_key,
         episode_end=episode_end,
         all_goals=all_goals,
         cache_keys=cache_keys,

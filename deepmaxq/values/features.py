@@ -391,9 +391,12 @@ def joint_context_encoders(hierarchy: Hierarchy, joint_levels: int, n_others: in
                            joint_context: str = "multiset") -> list[Encoder]:
     """At each joint depth, the encoder of ``deepmaxq.learners.multi``'s context there: a
     one-hot of the subtask each of the ``n_others`` other agents runs (a tuple, ordered or
-    sorted), or with ``joint_context="counts"`` the per-subtask counts (:class:`Counts`)."""
+    sorted), with ``joint_context="counts"`` the per-subtask counts (:class:`Counts`), with
+    ``"same"`` a one-hot of how many others run the Q node's own subtask."""
     if joint_context == "counts":
         return [Counts(len(subtask_vocab(hierarchy, d)), n_others) for d in range(joint_levels)]
+    if joint_context == "same":  # how many of the others run the Q node's own subtask: 0 .. n_others
+        return [Values(range(n_others + 1)) for _ in range(joint_levels)]
     return [Values(context_vocab(hierarchy, d), n=n_others) for d in range(joint_levels)]
 
 
@@ -420,19 +423,30 @@ def derived_features(hierarchy: Hierarchy, observation_space, *, joint_levels: i
     )
 
 
+def _context_form(x) -> str:
+    """What a context encoder (or a ``joint_context`` name) takes: per-subtask counts, one
+    count of the others running the Q node's own subtask (``same``), or subtask names."""
+    if isinstance(x, str):
+        return x if x in ("counts", "same") else "names"
+    if isinstance(x, Counts):
+        return "counts"
+    return "same" if isinstance(x, Values) and all(isinstance(v, int) for v in x.vocab) else "names"
+
+
 def check_joint_features(hierarchy: Hierarchy, features: FeatureMap, joint_levels: int,
                          joint_context: str = "multiset") -> None:
     """ConfigError where an encoder cannot take the keys its Q node will get: at the joint
     levels the key is ``(key, others' subtasks)``, which a factored :class:`OneHot` cannot
     encode; elsewhere it is the plain key, which a :class:`Joint` encoder cannot. A
-    ``"counts"`` context (a count vector) needs a :class:`Counts` context encoder, and the
-    other contexts (tuples of subtask names) one that is not."""
+    ``"counts"`` context (a count vector) needs a :class:`Counts` context encoder, ``"same"``
+    (one int) a :class:`Values` over ints, and the other contexts (tuples of subtask names)
+    one over names."""
     features.check(hierarchy)
     joint = joint_nodes(hierarchy, joint_levels)
     for n in hierarchy.composites:
         for s in n.slots:
             enc = features.qnodes[(n.id, s.index)]
-            if isinstance(enc, Joint) and isinstance(enc.context, Counts) != (joint_context == "counts"):
+            if isinstance(enc, Joint) and _context_form(enc.context) != _context_form(joint_context):
                 raise ConfigError(
                     f"feature map does not fit joint_context={joint_context!r}: Q node {n.name}/{s.label} encodes "
                     f"its context with {enc.context!r}; build it with "

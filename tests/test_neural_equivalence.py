@@ -25,7 +25,7 @@ from deepmaxq.envs.trash.hierarchy import trash_hierarchy
 from deepmaxq.learners.maxq import EpsilonSchedule, MaxQQ
 from deepmaxq.learners.multi import Team, maxq_team, same_subtask
 from deepmaxq.learners.neural_maxq import NeuralConfig, NeuralMaxQ
-from deepmaxq.values.features import context_vocab, exact_one_hot
+from deepmaxq.values.features import context_vocab, exact_one_hot, joint_context_encoders, traced_one_hot
 from taxi_util import CORRIDOR_STATES, corridor_hierarchy, corridor_model
 
 TABULAR_EQUIVALENT = NeuralConfig(
@@ -157,16 +157,22 @@ def test_corridor_pseudo_reward_c_tilde_equal():
     assert assert_same_values(tab, neu) > 20
 
 
-@pytest.mark.parametrize("joint_context", ["multiset", "same"])
-def test_trash_joint_level_context_equal(joint_context):
+@pytest.mark.parametrize("joint_context,inputs", [("multiset", "exact"), ("same", "crossed")])
+def test_trash_joint_level_context_equal(joint_context, inputs):
     """Two cooperative robots, joint Q nodes at Root: keys carry the other's subtask
-    (``multiset``), or whether the other runs the Q node's own subtask (``same``)."""
+    (``multiset``), or whether the other runs the Q node's own subtask (``same``). Inputs:
+    one-hots of the enumerated keys, or the crossed one-hots derived from the observation's
+    cardinalities (``neural.features: crossed``): both make a linear layer a table."""
     world = TrashWorld(n_robots=2, seed=0, max_steps=200, layout=TINY_MAP)
     h = trash_hierarchy(world)
-    states = [(c, a, b) for c in range(world.n_cells) for a in range(4) for b in range(4)]
     same = joint_context == "same"
-    contexts = [0, 1] if same else [(x,) for x in context_vocab(h, 0)]
-    features = exact_one_hot(h, states, joint_levels=1, contexts=contexts)
+    if inputs == "crossed":
+        features = traced_one_hot(h, (world.n_cells, 4, 4), joint_levels=1, crossed=True,
+                                  context=joint_context_encoders(h, 1, 1, joint_context))
+    else:
+        states = [(c, a, b) for c in range(world.n_cells) for a in range(4) for b in range(4)]
+        contexts = [0, 1] if same else [(x,) for x in context_vocab(h, 0)]
+        features = exact_one_hot(h, states, joint_levels=1, contexts=contexts)
     eps = EpsilonSchedule(1.0, 0.1, 150)
     tab_team = maxq_team(h, 2, kind="coop", joint_levels=1, alpha=0.5, gamma=1.0, epsilon=eps,
                          rng=np.random.default_rng(7), joint_context=joint_context)

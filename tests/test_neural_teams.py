@@ -22,7 +22,8 @@ from deepmaxq.experiments import checkpoint, run
 from deepmaxq.experiments.config import load_config
 from deepmaxq.learners.maxq import EpsilonSchedule
 from deepmaxq.learners.multi import maxq_team
-from deepmaxq.values.features import Joint, OneHot, Values, context_vocab, exact_one_hot, traced_cardinalities
+from deepmaxq.values.features import (Crossed, Joint, OneHot, Values, check_joint_features, context_vocab, exact_one_hot,
+                                      joint_context_encoders, traced_cardinalities, traced_one_hot)
 from test_neural_equivalence import TABULAR_EQUIVALENT, assert_same_values, run_lockstep
 from test_resume import CONFIGS, _rows, _same_state
 
@@ -89,6 +90,32 @@ def test_trash_features_cardinalities():
     assert isinstance(fm.qnodes[(nav.id, 0)], OneHot) and fm.qnodes[(nav.id, 0)].cards == (world.n_cells,)
     selfish = trash_features(h, world)
     assert isinstance(selfish.qnodes[(root.id, 0)], OneHot)  # no joint level: no context input
+
+
+def test_crossed_features_one_input_per_whole_key_and_context():
+    """``neural.features: crossed``: a Q node's key and context light one input of their
+    own, a different one for every combination (a linear layer over it is a table); widths
+    are the products; a map that does not fit the joint level or the context is refused."""
+    h = trash_hierarchy()
+    vocab = context_vocab(h, 0)
+    fm = traced_one_hot(h, (124, 4, 4), joint_levels=1, crossed=True, context=joint_context_encoders(h, 1, 1))
+    root, nav = h.by_name["Root"], h.by_name["Nav(T1)"]
+    by_label = {s.label: fm.qnodes[(root.id, s.index)] for s in root.slots}
+    nav_t1, pick = by_label["NavT1"], by_label["Pick"]
+    assert (nav_t1.dim, pick.dim, fm.qnodes[(nav.id, 0)].dim) == (16 * len(vocab), 124 * 16 * len(vocab), 124)
+    hot = {int(np.flatnonzero(nav_t1(((a, b), (c,))))[0]) for a in range(4) for b in range(4) for c in vocab}
+    assert hot == set(range(nav_t1.dim))  # a bijection from (key, context) to inputs
+    assert all(nav_t1(((1, 2), (c,))).sum() == 1.0 for c in vocab)
+    check_joint_features(h, fm, 1)
+    with pytest.raises(ConfigError, match="joint_levels=0"):
+        check_joint_features(h, fm, 0)
+    with pytest.raises(ConfigError, match="joint_context='same'"):
+        check_joint_features(h, fm, 1, "same")
+    with pytest.raises(ConfigError, match="at most"):
+        Crossed(OneHot((1 << 12, 1 << 11)))
+    with pytest.raises(ConfigError, match="neural.features"):  # Taxi gives its own encoders
+        run.build_agent(load_config(CONFIGS / "taxi_maxq_neural.yaml", ["neural.features=crossed"]),
+                        np.random.default_rng(0))
 
 
 # ============================================================================ team equivalence

@@ -24,6 +24,12 @@ class NeuralConfig:
     the one-hot of a single variable that is a table, whose untried keys stay exactly at
     ``output_init`` (``configs/trash_coop_neural.yaml`` uses it: trash's Nav sees the cell
     alone, so its Q nodes become exact tables)."""
+    features: str = "factored"
+    """How derived features (a domain without a ``features`` function) encode a Q node's key:
+    ``factored`` -- a one-hot block per component, the context beside them (additive under a
+    linear layer); ``crossed`` -- one one-hot of the whole key and context
+    (:class:`~deepmaxq.values.features.Crossed`): under a linear layer an exact table, widths
+    the product of the cardinalities."""
     leaf_hidden: tuple[int, ...] | None = ()
     """Hidden widths of each primitive's MLP for V(a, s); None = same as ``hidden``.
     Default linear: V(a, s) is an expected one-step reward over a small abstracted key."""
@@ -118,6 +124,8 @@ class NeuralConfig:
                 bad(f"{f.name} must be finite, got {v}")
         if self.activation not in ("relu", "tanh"):
             bad(f"activation must be relu or tanh, got {self.activation!r}")
+        if self.features not in ("factored", "crossed"):
+            bad(f"features must be factored or crossed, got {self.features!r}")
         if self.dtype not in ("float32", "float64"):
             bad(f"dtype must be float32 or float64, got {self.dtype!r}")
         if self.optimizer not in ("adam", "sgd"):

@@ -19,6 +19,8 @@ Encoders here:
 * :class:`Counts` -- the others' subtasks as per-subtask counts, scaled by the number of
   others (``joint_context="counts"``): k inputs whatever the team's size.
 * :class:`Joint` -- ``(key, context) -> [base(key), context(context)]``.
+* :class:`Crossed` -- one-hot of the whole key (with the context at a joint level): a
+  linear layer over it is an exact table, interactions of the components included.
 
 Builders: :func:`traced_one_hot` (cardinalities traced through the abstractions for a
 MultiDiscrete observation: trash, AGV), :func:`factored_one_hot` (cardinalities per Q node / primitive, e.g.
@@ -172,6 +174,42 @@ class Joint(Encoder):
         return f"Joint({self.base!r}, {self.context!r})"
 
 
+class Crossed(Encoder):
+    """One-hot of the whole key: one input per combination of its components' values (at a
+    joint level crossed with the context's), so a linear layer over it is a table of the Q
+    node's values, interactions included, where :class:`OneHot` / :class:`Joint` are additive
+    over the components. Width: the product of the cardinalities (at most ``MAX_CROSSED``)."""
+
+    def __init__(self, base: OneHot, context: Values | None = None):
+        self.base, self.context = base, context
+        self.radices = [*(base.cards or (1,)), *([len(context.vocab)] * context.n if context else [])]
+        self.offsets = np.concatenate([[0], np.cumsum(self.radices)[:-1]]).astype(int)
+        self.dim = int(np.prod(self.radices, dtype=object))
+        if self.dim > MAX_CROSSED:
+            raise ConfigError(f"a crossed one-hot of {self!r} has {self.dim} inputs (at most {MAX_CROSSED}); "
+                              "use neural.features: factored")
+        self.nnz = 1
+
+    def __call__(self, qkey) -> np.ndarray:
+        parts = [self.base(qkey)] if self.context is None else [self.base(qkey[0]), self.context(qkey[1])]
+        digits = np.flatnonzero(np.concatenate(parts)) - self.offsets  # one hot entry per block, in order
+        out = np.zeros(self.dim)
+        out[np.ravel_multi_index(digits, self.radices)] = 1.0
+        return out
+
+    def __repr__(self) -> str:
+        return f"Crossed({self.base!r}" + (f" x {self.context!r})" if self.context else ")")
+
+
+MAX_CROSSED = 1 << 22  # inputs of one crossed Q node: 4M weights per output of a linear layer
+
+
+def context_encoder(enc: Encoder) -> Encoder | None:
+    """The encoder of the others' subtasks inside a joint-level Q node's encoder; None for a
+    plain one (and for a :class:`KeyIndex`, whose enumerated keys may hold a context)."""
+    return enc.context if isinstance(enc, (Joint, Crossed)) else None
+
+
 @dataclass
 class FeatureMap:
     """One encoder per Q node and per primitive of a compiled hierarchy.
@@ -235,8 +273,10 @@ def factored_one_hot(
     *,
     joint_levels: int = 0,
     context: Sequence[Encoder] | Encoder | None = None,
+    crossed: bool = False,
 ) -> FeatureMap:
-    """Factored one-hot encoders from a table of cardinalities.
+    """Factored one-hot encoders from a table of cardinalities (``crossed``: one-hot of each
+    Q node's whole key instead, :class:`Crossed`; primitives keep factored one-hots).
 
     ``cardinalities`` is keyed by ``"Task/slot label"`` for Q nodes (the *task* name, so
     ``"Navigate/North"`` covers every ``Navigate(t)``; a compiled name such as
@@ -256,7 +296,14 @@ def factored_one_hot(
             if cards is None:
                 raise ConfigError(f"no cardinalities for Q node {n.task}/{s.label}")
             enc: Encoder = OneHot(cards)
-            fm.qnodes[(n.id, s.index)] = Joint(enc, per_depth[hierarchy.depth[n.id]]) if n.id in joint else enc
+            ctx = per_depth[hierarchy.depth[n.id]] if n.id in joint else None
+            if crossed:
+                if ctx is not None and not isinstance(ctx, Values):
+                    raise ConfigError(f"a crossed one-hot takes a context of subtask names or a count, not {ctx!r}")
+                enc = Crossed(enc, ctx)
+            elif ctx is not None:
+                enc = Joint(enc, ctx)
+            fm.qnodes[(n.id, s.index)] = enc
     for n in hierarchy.primitives:
         if n.name not in cardinalities:
             raise ConfigError(f"no cardinalities for primitive {n.name}")
@@ -315,9 +362,11 @@ def infer_factored(
     *,
     joint_levels: int = 0,
     context: Encoder | None = None,
+    crossed: bool = False,
 ) -> FeatureMap:
     """Factored one-hot with each component's cardinality = 1 + its largest value seen
-    over ``states`` (the generic default for a new discrete domain)."""
+    over ``states`` (the generic default for a new discrete domain); ``crossed`` as for
+    :func:`factored_one_hot`."""
     qkeys, lkeys = enumerate_keys(hierarchy, list(states))
 
     def cards(keys) -> tuple:
@@ -335,7 +384,7 @@ def infer_factored(
             table[f"{n.name}/{s.label}"] = cards(qkeys[(n.id, s.index)])
     for n in hierarchy.primitives:
         table[n.name] = cards(lkeys[n.id])
-    return factored_one_hot(hierarchy, table, joint_levels=joint_levels, context=context)
+    return factored_one_hot(hierarchy, table, joint_levels=joint_levels, context=context, crossed=crossed)
 
 
 class _Tag(int):
@@ -374,17 +423,19 @@ def traced_one_hot(
     *,
     joint_levels: int = 0,
     context: Sequence[Encoder] | Encoder | None = None,
+    crossed: bool = False,
 ) -> FeatureMap:
     """Factored one-hot features whose cardinalities are read off the hierarchy's own
     abstractions (:func:`traced_cardinalities`) for observations with ``nvec`` values per
-    entry (a MultiDiscrete space), so they follow any change of an abstraction."""
+    entry (a MultiDiscrete space), so they follow any change of an abstraction; ``crossed``
+    as for :func:`factored_one_hot`."""
     table: dict[str, tuple] = {}
     for n in hierarchy.composites:
         for s in n.slots:
             table[f"{n.name}/{s.label}"] = traced_cardinalities(s.key, nvec)
     for n in hierarchy.primitives:
         table[n.name] = traced_cardinalities(n.key, nvec)
-    return factored_one_hot(hierarchy, table, joint_levels=joint_levels, context=context)
+    return factored_one_hot(hierarchy, table, joint_levels=joint_levels, context=context, crossed=crossed)
 
 
 def joint_context_encoders(hierarchy: Hierarchy, joint_levels: int, n_others: int,
@@ -401,22 +452,23 @@ def joint_context_encoders(hierarchy: Hierarchy, joint_levels: int, n_others: in
 
 
 def derived_features(hierarchy: Hierarchy, observation_space, *, joint_levels: int = 0, n_others: int = 0,
-                     joint_context: str = "multiset") -> FeatureMap:
+                     joint_context: str = "multiset", crossed: bool = False) -> FeatureMap:
     """The feature map neural mode uses when a domain gives none: factored one-hots of every
     Q node's and primitive's key, with the cardinalities traced through the hierarchy's
     abstractions for a ``MultiDiscrete`` observation space (:func:`traced_one_hot`) or read
     off the enumerated states of a ``Discrete`` one (:func:`infer_factored`); at the joint
     levels the others' subtasks join each Q node's input (:func:`joint_context_encoders`, in
-    the form ``joint_context`` gives them)."""
+    the form ``joint_context`` gives them). ``crossed``: each Q node's whole key (and
+    context) as one one-hot (:class:`Crossed`)."""
     from gymnasium import spaces
 
     context = joint_context_encoders(hierarchy, joint_levels, n_others, joint_context) if joint_levels else None
     if isinstance(observation_space, spaces.MultiDiscrete):
         return traced_one_hot(hierarchy, [int(n) for n in observation_space.nvec.ravel()],
-                              joint_levels=joint_levels, context=context)
+                              joint_levels=joint_levels, context=context, crossed=crossed)
     if isinstance(observation_space, spaces.Discrete):
         states = range(int(observation_space.start), int(observation_space.start + observation_space.n))
-        return infer_factored(hierarchy, states, joint_levels=joint_levels, context=context)
+        return infer_factored(hierarchy, states, joint_levels=joint_levels, context=context, crossed=crossed)
     raise ConfigError(
         f"neural mode derives features for Discrete or MultiDiscrete observations, not {type(observation_space).__name__}; "
         "give the domain a features= function (see docs/api.md, 'Train neural')"
@@ -446,13 +498,15 @@ def check_joint_features(hierarchy: Hierarchy, features: FeatureMap, joint_level
     for n in hierarchy.composites:
         for s in n.slots:
             enc = features.qnodes[(n.id, s.index)]
-            if isinstance(enc, Joint) and _context_form(enc.context) != _context_form(joint_context):
+            ctx = context_encoder(enc)
+            if ctx is not None and _context_form(ctx) != _context_form(joint_context):
                 raise ConfigError(
                     f"feature map does not fit joint_context={joint_context!r}: Q node {n.name}/{s.label} encodes "
-                    f"its context with {enc.context!r}; build it with "
+                    f"its context with {ctx!r}; build it with "
                     f"joint_context_encoders(..., joint_context={joint_context!r}), or use derived_features"
                 )
-            if (n.id in joint and isinstance(enc, OneHot)) or (n.id not in joint and isinstance(enc, Joint)):
+            plain = isinstance(enc, (OneHot, Crossed)) and ctx is None
+            if (n.id in joint and plain) or (n.id not in joint and ctx is not None):
                 want = "a Joint encoder (key, others' subtasks)" if n.id in joint else "a plain encoder"
                 raise ConfigError(
                     f"feature map does not fit joint_levels={joint_levels}: Q node {n.name}/{s.label} needs {want}; "

@@ -20,7 +20,6 @@ import pytest
 import torch
 
 from deepmaxq.envs.trash import NORTH, WEST, TrashParallelEnv, TrashWorld, trash_hierarchy
-from deepmaxq.errors import ConfigError
 from deepmaxq.experiments.drivers import ParallelDriver
 from deepmaxq.learners.maxq import EpsilonSchedule, MaxQQ
 from deepmaxq.learners.multi import Team, maxq_team
@@ -229,8 +228,7 @@ def test_same_context_keys_each_q_node_by_how_many_others_run_its_subtask():
     trained = train(team_of("coop", joint_context="same"), 0, 1500)
     keys = [k for t in trained.agents[0].values.C[ROOT] for k in t]
     assert keys and all(isinstance(k[1], int) and 0 <= k[1] <= 1 for k in keys)
-    with pytest.raises(ConfigError, match="joint_context"):
-        team_of("coop", joint_context="same", mode="neural")
+    # neural mode keys the same way (tests/test_counts_context.py, tests/test_neural_equivalence.py)
 
 
 # --------------------------------------------------------------------------- selfish

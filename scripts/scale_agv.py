@@ -43,16 +43,17 @@ COOP_YAML = ROOT / "configs" / "factory8_n16_congestion_coop.yaml"
 RULES = ("FCFS", "HQF", "NSF")
 DEEP = {"IQL": "iql", "VDN": "vdn", "QMIX": "qmix"}
 TABULAR_ONLY = ["~learner.leaf_alpha", "~learner.init_tilde"]
-NEURAL = ["mode=neural", "learner.joint_context=counts", *TABULAR_ONLY,
-          "neural.train_every=8", "neural.batch_size=16", "neural.buffer_size=10000"]
+NEURAL_SAME = ["mode=neural", *TABULAR_ONLY, "neural.train_every=8", "neural.batch_size=16", "neural.buffer_size=10000"]
+NEURAL = [*NEURAL_SAME, "learner.joint_context=counts"]
 MAXQ = {  # label -> overrides of configs/factory8_n16_congestion_coop.yaml
     "selfish MAXQ": ["learner.name=selfish", "~learner.joint_levels", "~learner.joint_context"],
     "coop MAXQ (same)": [],
     "coop MAXQ (counts)": ["learner.joint_context=counts"],
     "coop MAXQ neural (counts)": [*NEURAL, "learner.share_tables=false"],  # one network set per AGV
     "coop MAXQ neural shared (counts)": NEURAL,  # the config's share_tables: one set for the fleet
+    "coop MAXQ neural shared (same)": NEURAL_SAME,  # and the config's joint context
 }
-COSTLY = {"coop MAXQ neural (counts)", "coop MAXQ neural shared (counts)"}
+COSTLY = {label for label in MAXQ if "neural" in label}
 METHODS = (*RULES, *DEEP, *MAXQ)
 PAPER = "paper (fast, 4)"  # the reference row's fleet label
 

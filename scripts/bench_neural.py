@@ -32,7 +32,7 @@ hidden units): ``torch.tanh``, numpy's ``tanh`` (what deepmaxq's eager CPU tanh 
 ``configs/trash_coop_neural.yaml`` and ``configs/agv_coop_neural.yaml`` trained through the
 experiments layer's driver, in two
 worker processes (this checkout, and ``OLD``: an old checkout's tree, imported instead of
-this one), stepped in interleaved windows, each timing its own CPU time: CPU seconds per
+this one; each trains its own checkout's version of the config), stepped in interleaved windows, each timing its own CPU time: CPU seconds per
 1,000 primitive steps (Taxi, trash) and per 1,000 simulated seconds (AGV), medians, and the
 speed-up (old / new).
 """
@@ -392,7 +392,10 @@ def teams(args) -> None:
     print("| config | unit | old | new | speed-up (old / new) |")
     print("|---|---|---|---|---|")
     for name, config, per, unit, warmup, window in cases:
-        ws = {"old": Worker(old, ROOT / "configs" / config), "new": Worker(ROOT, ROOT / "configs" / config)}
+        # each checkout trains its own version of the config: today's may use options the old
+        # code lacks (agv_coop_neural.yaml: share_tables in neural mode), and "before" is what a
+        # user of the old checkout ran
+        ws = {"old": Worker(old, old / "configs" / config), "new": Worker(ROOT, ROOT / "configs" / config)}
         for w in ws.values():
             w.run(warmup)
         cost: dict[str, list[float]] = {"old": [], "new": []}

@@ -45,13 +45,15 @@ DEEP = {"IQL": "iql", "VDN": "vdn", "QMIX": "qmix"}
 TABULAR_ONLY = ["~learner.leaf_alpha", "~learner.init_tilde"]
 NEURAL_SAME = ["mode=neural", *TABULAR_ONLY, "neural.train_every=8", "neural.batch_size=16", "neural.buffer_size=10000"]
 NEURAL = [*NEURAL_SAME, "learner.joint_context=counts"]
+# the linear Q nodes of configs/agv_coop_neural.yaml (each Nav an exact table over the cells)
+LINEAR = ["neural.hidden=[]", "neural.lr=0.1", "neural.lr_end=0.01", "neural.lr_decay_steps=60000", "neural.target_every=0"]
 MAXQ = {  # label -> overrides of configs/factory8_n16_congestion_coop.yaml
     "selfish MAXQ": ["learner.name=selfish", "~learner.joint_levels", "~learner.joint_context"],
     "coop MAXQ (same)": [],
     "coop MAXQ (counts)": ["learner.joint_context=counts"],
     "coop MAXQ neural (counts)": [*NEURAL, "learner.share_tables=false"],  # one network set per AGV
     "coop MAXQ neural shared (counts)": NEURAL,  # the config's share_tables: one set for the fleet
-    "coop MAXQ neural shared (same)": NEURAL_SAME,  # and the config's joint context
+    "coop MAXQ neural shared linear (same)": [*NEURAL_SAME, *LINEAR],  # the config's joint context
 }
 COSTLY = {label for label in MAXQ if "neural" in label}
 METHODS = (*RULES, *DEEP, *MAXQ)

@@ -113,9 +113,8 @@ def test_crossed_features_one_input_per_whole_key_and_context():
         check_joint_features(h, fm, 1, "same")
     with pytest.raises(ConfigError, match="at most"):
         Crossed(OneHot((1 << 12, 1 << 11)))
-    with pytest.raises(ConfigError, match="neural.features"):  # Taxi gives its own encoders
-        run.build_agent(load_config(CONFIGS / "taxi_maxq_neural.yaml", ["neural.features=crossed"]),
-                        np.random.default_rng(0))
+    with pytest.raises(ConfigError, match="neural.features"):  # Taxi gives its own encoders: refused at load
+        load_config(CONFIGS / "taxi_maxq_neural.yaml", ["neural.features=crossed"])
 
 
 # ============================================================================ team equivalence

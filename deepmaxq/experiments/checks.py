@@ -29,8 +29,10 @@ def check_config(cfg) -> None:
         raise ConfigError(f"config key 'learner.rule': {lc.rule!r} is not a rule of {dom.name} (allowed: {', '.join(dom.rules)})")
     from deepmaxq.learners.neural_config import neural_config
 
-    neural_config(cfg.neural)  # checked in tabular mode too: a typo there is not silently ignored
+    ncfg = neural_config(cfg.neural)  # checked in tabular mode too: a typo there is not silently ignored
     if cfg.mode == "neural":
+        if ncfg.features == "crossed" and dom.features:
+            raise ConfigError(f"config key 'neural.features': {dom.name} gives its own feature encoders")
         if lc.name not in ("maxq", "coop", "selfish"):
             raise ConfigError(f"config key 'mode': neural mode runs the MAXQ learners (maxq, coop, selfish), not {lc.name}")
         for key, unused in TABULAR_ONLY.items():

@@ -63,12 +63,9 @@ def build_agent(cfg: RunConfig, rng: np.random.Generator):
     if cfg.mode == "neural":
         from deepmaxq.learners.neural_config import neural_config
 
-        crossed = neural_config(cfg.neural).features == "crossed"
-        if crossed and dom.features:
-            raise ConfigError(f"config key 'neural.features': {dom.name} gives its own feature encoders")
         features = dom.features(hierarchy, kw, levels) if dom.features else derived_features(
             hierarchy, obs_space, joint_levels=levels, n_others=n - 1,
-            joint_context=joint_context, crossed=crossed)
+            joint_context=joint_context, crossed=neural_config(cfg.neural).features == "crossed")
     if lc.name in ("coop", "selfish"):
         extra = dict(mode="neural", features=features, neural=cfg.neural, seed=cfg.seed) if cfg.mode == "neural" else {}
         return maxq_team(

@@ -12,6 +12,7 @@ learner:
   leaf_alpha: mean
   gamma: 1.0
   joint_levels: 1
+  joint_init: init  # deliveries pay >= 0, so no value is below init and the capped marginal is init: the paper's tables, without storing marginals
   epsilon: {start: 1.0, end: 0.05, decay_steps: 300}
 # 120,000 s, the same budget for every slow learner: coop with shared tables still improves
 # after half of it (docs/results.md).

@@ -20,6 +20,7 @@ learner:
   leaf_alpha: mean
   gamma: 1.0
   joint_levels: 1
+  joint_init: init  # deliveries pay >= 0, so no value is below init and the capped marginal is init: the paper's tables, without storing marginals
   share_tables: true
   joint_context: same
   init_tilde: pseudo_reward

@@ -11,6 +11,9 @@ learner:
   alpha: 0.5
   gamma: 1.0
   joint_levels: 1
+  # The paper's tables, not the default marginal start: 20 of 20 unseen seeds pass
+  # configs/expectations.yaml with them, 17 of 20 with the marginal (a start or two stuck; docs/results.md).
+  joint_init: init
   epsilon: {start: 1.0, end: 0.0, decay_steps: 200}
 budget:
   steps: 100000

@@ -1,7 +1,8 @@
 # Two robots, trash collection, cooperative multi-agent MAXQ in neural mode: each robot's
 # Q nodes are linear layers over factored one-hot features (envs/trash/features.py); Root's
-# (joint) Q nodes also see a one-hot of the other robot's current subtask. Same as
-# `deepmaxq train configs/trash_coop.yaml mode=neural` with the neural section below.
+# (joint) Q nodes also see a one-hot of the other robot's current subtask. configs/trash_coop.yaml's
+# learner in neural mode, with 1,000-step episodes (200 did worse here: docs/results.md) and the
+# neural section below.
 seed: 0
 mode: neural
 env:

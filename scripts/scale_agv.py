@@ -42,13 +42,13 @@ ROOT = Path(__file__).resolve().parent.parent
 COOP_YAML = ROOT / "configs" / "factory8_n16_congestion_coop.yaml"
 RULES = ("FCFS", "HQF", "NSF")
 DEEP = {"IQL": "iql", "VDN": "vdn", "QMIX": "qmix"}
-TABULAR_ONLY = ["~learner.leaf_alpha", "~learner.init_tilde"]
+TABULAR_ONLY = ["~learner.leaf_alpha", "~learner.init_tilde", "~learner.joint_init"]
 NEURAL_SAME = ["mode=neural", *TABULAR_ONLY, "neural.train_every=8", "neural.batch_size=16", "neural.buffer_size=10000"]
 NEURAL = [*NEURAL_SAME, "learner.joint_context=counts"]
 # the linear Q nodes of configs/agv_coop_neural.yaml (each Nav an exact table over the cells)
 LINEAR = ["neural.hidden=[]", "neural.lr=0.1", "neural.lr_end=0.01", "neural.lr_decay_steps=60000", "neural.target_every=0"]
 MAXQ = {  # label -> overrides of configs/factory8_n16_congestion_coop.yaml
-    "selfish MAXQ": ["learner.name=selfish", "~learner.joint_levels", "~learner.joint_context"],
+    "selfish MAXQ": ["learner.name=selfish", "~learner.joint_levels", "~learner.joint_context", "~learner.joint_init"],
     "coop MAXQ (same)": [],
     "coop MAXQ (counts)": ["learner.joint_context=counts"],
     "coop MAXQ neural (counts)": [*NEURAL, "learner.share_tables=false"],  # one network set per AGV

@@ -161,13 +161,14 @@ if __name__ == "__main__":  # python tests/couriers.py: the defaults' figures of
     ap.add_argument("--kinds", nargs="+", default=["selfish", "coop"])
     ap.add_argument("--seeds", type=int, nargs=2, default=(0, 5), metavar=("FIRST", "END"))
     ap.add_argument("--joint-context", default="multiset", help="maxq_team's joint_context")
+    ap.add_argument("--joint-init", default=None, help="maxq_team's joint_init (marginal: the default; init)")
     ap.add_argument("--steps", type=int, default=100_000)
     ap.add_argument("--planning", type=int, default=0, help="maxq_team's planning (replays per step)")
     args = ap.parse_args()
     print(f"exact optimum: {optimal_steps():.2f} steps")
     for kind in args.kinds:
         for seed in range(*args.seeds):
-            team = maxq_team(couriers_hierarchy(), 2, kind=kind, joint_context=args.joint_context,
+            team = maxq_team(couriers_hierarchy(), 2, kind=kind, joint_context=args.joint_context, joint_init=args.joint_init,
                              planning=args.planning, rng=np.random.default_rng(seed))
             train(team, args.steps, seed)
             steps, finished = greedy_steps(team)

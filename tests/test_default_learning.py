@@ -19,16 +19,15 @@ def test_the_exact_optimum_is_what_value_iteration_says():
 
 
 # Selfish couriers see each other's cell and learn the division of labour within 10 % of the
-# optimum from every start; coop keys Root by the other's subtask as well, so each value has
-# fewer samples at this budget: 12-25 % above, and two seeds leave one of the 256 starts
-# unfinished (docs/results.md). Its bounds are a regression guard, not the goal.
-@pytest.mark.parametrize("kind, within, finishing", [("selfish", 0.10, 1.0),
-                                                     pytest.param("coop", 0.25, 0.99, marks=pytest.mark.slow)])
-def test_default_team_learns_the_couriers_task_near_its_optimum(kind, within, finishing):
+# optimum from every start. Coop keys Root by the other's subtask as well; with the paper's
+# tables (joint_init="init") each context's values start optimistic and apart, 12-25 % above
+# at this budget; with the default marginal start within 10 % (docs/results.md).
+@pytest.mark.parametrize("kind", ["selfish", "coop"])
+def test_default_team_learns_the_couriers_task_near_its_optimum(kind):
     best = optimal_steps()
     for seed in SEEDS:
         team = maxq_team(couriers_hierarchy(), 2, kind=kind, rng=np.random.default_rng(seed))
         train(team, STEPS, seed)
         steps, finished = greedy_steps(team)
-        assert finished >= finishing, (kind, seed, finished)
-        assert steps <= (1 + within) * best, (kind, seed, steps, best)
+        assert finished == 1.0, (kind, seed, finished)
+        assert steps <= 1.1 * best, (kind, seed, steps, best)

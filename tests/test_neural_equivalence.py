@@ -175,7 +175,8 @@ def test_trash_joint_level_context_equal(joint_context, inputs):
         features = exact_one_hot(h, states, joint_levels=1, contexts=contexts)
     eps = EpsilonSchedule(1.0, 0.1, 150)
     tab_team = maxq_team(h, 2, kind="coop", joint_levels=1, alpha=0.5, gamma=1.0, epsilon=eps,
-                         rng=np.random.default_rng(7), joint_context=joint_context)
+                         rng=np.random.default_rng(7), joint_context=joint_context,
+                         joint_init="init")  # an untrained one-hot row holds init, as the paper's tables do
     rngs = np.random.default_rng(7).spawn(2)  # as maxq_team spawns them
     agents: list[NeuralMaxQ] = []
 

@@ -131,7 +131,8 @@ def test_coop_neural_team_equals_tabular_team_on_the_real_trash_map():
     features = exact_one_hot(h, states, joint_levels=1, contexts=contexts)
     common = dict(kind="coop", joint_levels=1, alpha=0.5, gamma=1.0, epsilon=EpsilonSchedule(1.0, 0.1, 150),
                   all_goals=True)  # the sibling samples of all-goals updating reach both backends alike
-    tab = maxq_team(h, 2, rng=np.random.default_rng(5), **common)
+    # the paper's tables: a joint entry never updated holds init, as an untrained one-hot row does
+    tab = maxq_team(h, 2, rng=np.random.default_rng(5), joint_init="init", **common)
     neu = maxq_team(h, 2, rng=np.random.default_rng(5), mode="neural", features=features, neural=TABULAR_EQUIVALENT,
                     **common)
     steps = run_lockstep(world, tab, neu, episodes=6)
@@ -312,13 +313,14 @@ def test_neural_coop_agv_run(tmp_path):
 def test_config_check_accepts_neural_maxq_learners_only():
     from deepmaxq.experiments.checks import check_config
 
-    for name in ("trash_coop.yaml", "trash_selfish.yaml", "agv_coop_neural.yaml"):
+    for name in ("trash_selfish.yaml", "agv_coop_neural.yaml"):
         check_config(load_config(CONFIGS / name, ["mode=neural"]))  # no error
+    check_config(load_config(CONFIGS / "trash_coop.yaml", ["mode=neural", "~learner.joint_init"]))
     with pytest.raises(ConfigError, match="neural mode runs the MAXQ learners"):
         load_config(CONFIGS / "trash_flat.yaml", ["mode=neural"])
     check_config(load_config(CONFIGS / "agv_coop_neural.yaml", ["learner.share_tables=true"]))  # neural too
     check_config(load_config(CONFIGS / "agv_coop_neural.yaml", ["learner.joint_context=same"]))
-    for option in ("learner.leaf_alpha=mean", "learner.init_tilde=80", "learner.root_average=0.01"):
+    for option in ("learner.leaf_alpha=mean", "learner.init_tilde=80", "learner.root_average=0.01", "learner.joint_init=init"):
         # tabular-only: refused, never dropped
         with pytest.raises(ConfigError, match=f"config key '{option.split('=')[0]}'"):
             load_config(CONFIGS / "agv_coop_neural.yaml", [option])

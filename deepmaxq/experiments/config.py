@@ -116,11 +116,14 @@ class CoopConfig(SelfishConfig):
         ``same`` (how many others run the Q node's own subtask) or ``counts``
         (one count per subtask: the multiset's information as k numbers, a neural input
         whose width does not grow with the team).
+    joint_init: what a joint entry never updated holds: ``marginal`` (default) its Q node's
+        value over every context seen, ``init`` the paper's tables (see ``MaxQQ``). Tabular only.
     """
 
     name: Literal["coop"]  # type: ignore[assignment]
     joint_levels: int = Field(1, ge=0, le=2)
     joint_context: Literal["multiset", "ordered", "same", "counts"] = "multiset"
+    joint_init: Literal["marginal", "init"] | None = None
 
 
 class FlatQConfig(_LearnerConfig):
@@ -143,7 +146,7 @@ LearnerConfig = Annotated[
 ]
 
 #: Options only the tabular mode has, with the value that means "not used".
-TABULAR_ONLY = {"leaf_alpha": None, "init_tilde": None, "root_average": None, "planning": 0}
+TABULAR_ONLY = {"leaf_alpha": None, "init_tilde": None, "root_average": None, "planning": 0, "joint_init": None}
 
 
 class BudgetConfig(_Strict):

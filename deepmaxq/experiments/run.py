@@ -75,6 +75,7 @@ def build_agent(cfg: RunConfig, rng: np.random.Generator):
             joint_levels=levels,
             share_tables=lc.share_tables,
             joint_context=joint_context,
+            joint_init=getattr(lc, "joint_init", None),
             leaf_alpha=lc.leaf_alpha,
             init_tilde=lc.init_tilde,
             root_average=lc.root_average,

@@ -158,6 +158,9 @@ class TabularBackend(ValueBackend):
         if average and vals.avg is not None and nid == self.root:
             C = Ct = vals.avg  # the greedy policy reads the averaged root values (TabularValues)
         keys, nodes, V = self.keys, self.nodes, vals.V
+        # a joint entry never updated reads its marginal (TabularValues' joint_init)
+        Cm = vals.Cm[nid] if vals.marginal and depth < keys.joint_levels else None
+        Ctm = vals.Ctm[nid] if Cm is not None else None
         best = None
         best_q = -math.inf
         for slot, child, key in keys.children(nid, s):
@@ -166,10 +169,18 @@ class TabularBackend(ValueBackend):
                 v = V[child].get(keys.leaf(child, s), init)
             else:
                 v = self.evaluate(child, s, depth + 1, ctx)
-            q = v + Ct[slot].get(k, ct_init)
+            if Cm is None:
+                q = v + Ct[slot].get(k, ct_init)
+                if q > best_q:
+                    best_q = q
+                    best = (slot, child, k, v, C[slot].get(k, init))
+                continue
+            ct = Ct[slot].get(k)
+            q = v + (min(Ctm[slot].get(key, ct_init), ct_init) if ct is None else ct)
             if q > best_q:
                 best_q = q
-                best = (slot, child, k, v, C[slot].get(k, init))
+                c = C[slot].get(k)
+                best = (slot, child, k, v, min(Cm[slot].get(key, init), init) if c is None else c)
         return best
 
     # ----------------------------------------------------------------- samples
@@ -203,12 +214,33 @@ class TabularBackend(ValueBackend):
                 return
             slot1, _, k1, v1, c1 = best
             tgt_c = v1 + c1
-            tgt_ct = v1 + vals.Ct[nid][slot1].get(k1, vals.ct_init[nid])
+            ct1 = vals.Ct[nid][slot1].get(k1)
+            if ct1 is None:
+                ct1 = vals.ct_init[nid]
+                if vals.marginal and depth < self.keys.joint_levels:
+                    ct1 = min(vals.Ctm[nid][slot1].get(k1[0], ct1), ct1)
+            tgt_ct = v1 + ct1
         C = vals.C[nid][slot]
         Ct = vals.Ct[nid][slot]
         separate = Ct is not C
         alpha, init, ct_init = self.alpha, vals.init, vals.ct_init[nid]
         averaged = vals.avg is not None and nid == self.root
+        if vals.marginal and depth < self.keys.joint_levels:
+            # the marginal takes the sample too; a new joint entry starts from it, capped at
+            # init (as it stood before this sample)
+            Cm, Ctm = vals.Cm[nid][slot], vals.Ctm[nid][slot]
+            for key, g in visited:
+                base = key[0]  # StateKeys.qkey: (key, others)
+                m = Cm.get(base, init)
+                C[key] = (1.0 - alpha) * C.get(key, min(m, init)) + alpha * g * tgt_c
+                Cm[base] = (1.0 - alpha) * m + alpha * g * tgt_c
+                if separate:
+                    mt = Ctm.get(base, ct_init)
+                    Ct[key] = (1.0 - alpha) * Ct.get(key, min(mt, ct_init)) + alpha * g * tgt_ct
+                    Ctm[base] = (1.0 - alpha) * mt + alpha * g * tgt_ct
+                if averaged:
+                    vals.update_average(slot, key)
+            return
         for key, g in visited:
             C[key] = (1.0 - alpha) * C.get(key, init) + alpha * g * tgt_c
             if separate:
@@ -296,6 +328,10 @@ class MaxQQ(Learner):
         for ever.
     rng: the run's ``numpy.random.Generator`` (all exploration and planning draws come from it).
     joint_levels: stack depths whose Q nodes are joint (0 = single agent / selfish).
+    joint_init: ``"marginal"`` (default): a joint entry never updated reads -- and its first
+        update starts from -- the marginal of its Q node over the others' subtasks, learned
+        from every joint sample, where that is below ``init`` (see :class:`TabularValues`);
+        ``"init"``: ``init`` always, the paper's tables.
     context: ``context(depth) -> hashable`` — the other agents' subtasks at that depth.
     joint_key: ``joint_key(child_name, others) -> hashable`` — what of the others' subtasks
         ``others`` (``context(depth)``) the Q node of child ``child_name`` keys its joint
@@ -316,8 +352,8 @@ class MaxQQ(Learner):
     values: the :class:`TabularValues` to learn into (e.g. shared by a team); default new ones.
     backend: another value backend (e.g. :class:`~deepmaxq.learners.neural_maxq.NeuralBackend`);
         default a :class:`TabularBackend` over ``values``. The tabular options (``alpha``,
-        ``init``, ``init_tilde``, ``root_average``, ``leaf_alpha``, ``planning``, ``values``) are then the
-        backend's own and must be left at their defaults here.
+        ``init``, ``init_tilde``, ``root_average``, ``leaf_alpha``, ``planning``, ``joint_init``,
+        ``values``) are then the backend's own and must be left at their defaults here.
     """
 
     def __init__(
@@ -334,6 +370,7 @@ class MaxQQ(Learner):
         leaf_alpha: str | None = None,
         planning: int = 0,
         joint_levels: int = 0,
+        joint_init: str = "marginal",
         context: Callable[[int], Hashable] | None = None,
         joint_key: Callable[[str, Hashable], Hashable] | None = None,
         episode_end: str = "interrupt",
@@ -349,12 +386,14 @@ class MaxQQ(Learner):
             if leaf_alpha not in (None, "mean"):
                 raise ValueError(f"leaf_alpha must be None or 'mean', got {leaf_alpha!r}")
             if values is None:
-                values = TabularValues(hierarchy, init, init_tilde, root_average)
+                values = TabularValues(hierarchy, init, init_tilde, root_average, joint_init)
+            elif values.joint_init != joint_init:
+                raise ValueError(f"joint_init={joint_init!r}, but the values given keep {values.joint_init!r}")
             backend = TabularBackend(values, alpha=alpha, leaf_alpha=leaf_alpha, planning=planning, rng=rng)
-        elif (alpha, init, init_tilde, root_average, leaf_alpha, planning, values) != (
-                0.25, 0.0, None, None, None, 0, None):
-            raise ValueError("alpha, init, init_tilde, root_average, leaf_alpha, planning and values are the "
-                             "tabular backend's options: with backend=..., give the backend its own")
+        elif (alpha, init, init_tilde, root_average, leaf_alpha, planning, joint_init, values) != (
+                0.25, 0.0, None, None, None, 0, "marginal", None):
+            raise ValueError("alpha, init, init_tilde, root_average, leaf_alpha, planning, joint_init and values are "
+                             "the tabular backend's options: with backend=..., give the backend its own")
         if episode_end not in EPISODE_ENDS:
             raise ValueError(f"episode_end must be one of {EPISODE_ENDS}, got {episode_end!r}")
         self.episode_end = episode_end

@@ -206,6 +206,7 @@ def maxq_team(
     all_goals: bool | None = None,
     cache_keys: bool = True,
     joint_context: str = "multiset",
+    joint_init: str | None = None,
     leaf_alpha: str | None = None,
     planning: int = 0,
     mode: str = "tabular",
@@ -224,6 +225,8 @@ def maxq_team(
     by how many others run a itself (0 .. n-1): a state abstraction of a^-j that keeps the
     interaction the joint values exist for -- two agents after the same part, assembly or
     can -- and pools every context that agrees on it (165 contexts -> 4).
+    ``joint_init`` (tabular): ``"marginal"`` (None: the default) or ``"init"`` (the paper's
+    tables): what a joint entry never updated holds (see ``MaxQQ``).
 
     ``mode="neural"``: members are :class:`~deepmaxq.learners.neural_maxq.NeuralMaxQ` over
     ``features`` (a :class:`~deepmaxq.values.features.FeatureMap` whose joint-level encoders
@@ -244,12 +247,14 @@ def maxq_team(
     if mode not in ("tabular", "neural"):
         raise ValueError(f"mode must be 'tabular' or 'neural', got {mode!r}")
     if mode == "neural":
-        refuse_tabular_only(init_tilde=init_tilde, root_average=root_average, planning=planning or None)
+        refuse_tabular_only(init_tilde=init_tilde, root_average=root_average, planning=planning or None,
+                            joint_init=joint_init)
     levels = joint_levels if kind == "coop" else 0
     if mode == "neural" and isinstance(features, FeatureMap):
         check_joint_features(hierarchy, features, levels, joint_context)
     rngs = (rng if rng is not None else np.random.default_rng(0)).spawn(n_agents)
-    shared = TabularValues(hierarchy, init, init_tilde, root_average) if share_tables else None
+    joint_init = joint_init or "marginal"
+    shared = TabularValues(hierarchy, init, init_tilde, root_average, joint_init) if share_tables else None
     agents: list[MaxQQ] = []
     common = dict(alpha=alpha, gamma=gamma, epsilon=epsilon, joint_levels=levels, episode_end=episode_end,
                   cache_keys=cache_keys, **({} if all_goals is None else {"all_goals": all_goals}))
@@ -283,7 +288,7 @@ def maxq_team(
                                       backend=agents[0].backend if share_tables and agents else None, **common)
         else:
             agent = MaxQQ(hierarchy, rng=rngs[j], init=init, init_tilde=init_tilde, root_average=root_average,
-                          leaf_alpha=leaf_alpha, planning=planning,
+                          leaf_alpha=leaf_alpha, planning=planning, joint_init=joint_init,
                           context=context, values=shared, joint_key=joint_key, **common)
         agents.append(agent)
     return Team(agents, shared=share_tables)

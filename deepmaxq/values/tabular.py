@@ -15,6 +15,9 @@ from deepmaxq.values.keys import pack, unpack
 
 #: ``init_tilde`` that derives C~'s start from the pseudo-rewards each task pays.
 INIT_FROM_PSEUDO = "pseudo_reward"
+#: ``joint_init``: what a joint entry never updated holds -- the marginal over the others'
+#: subtasks capped at ``init``, or ``init`` (the paper's tables, one independent entry per context).
+JOINT_INITS = ("marginal", "init")
 
 
 class TabularValues:
@@ -32,10 +35,22 @@ class TabularValues:
     ``root_average`` (a rate in (0, 1], default None: off): ``avg[slot]`` keeps, per entry of
     the root's C~, an exponential average of its values over its updates (Polyak-Ruppert
     averaging of a constant-step iterate), which the greedy policy reads at the root.
+
+    ``joint_init="marginal"`` (default): ``Cm[i][slot]`` / ``Ctm[i][slot]`` keep, per key
+    *without* the others' subtasks, the same update applied to every joint sample of that key
+    whatever the others ran: C(i, s, a), the marginal of C^j(i, s, a, a^-j) over the contexts
+    seen. A joint entry never updated reads min(marginal, ``init``), and its first update
+    starts from it. Optimism is for what the agent chooses; the others' subtasks are not its
+    choice, so a context never seen is valued by the less optimistic of the two: with costs
+    (init 0 above every value) what the agent knows of (s, a), not an init that sends the
+    greedy policy after every (s, a, context) in turn; with rewards (init 0 below every
+    value) ``init``, a joint entry as the paper's. ``"init"``: ``init`` always, the paper's tables.
     """
 
     def __init__(self, hierarchy: Hierarchy, init: float = 0.0, init_tilde: float | str | None = None,
-                 root_average: float | None = None):
+                 root_average: float | None = None, joint_init: str = "marginal"):
+        if joint_init not in JOINT_INITS:
+            raise ValueError(f"joint_init must be one of {JOINT_INITS}, got {joint_init!r}")
         if isinstance(init_tilde, str) and init_tilde != INIT_FROM_PSEUDO:
             raise ValueError(f"init_tilde must be a number, None or {INIT_FROM_PSEUDO!r}, got {init_tilde!r}")
         if root_average is not None and not 0.0 < root_average <= 1.0:
@@ -52,18 +67,35 @@ class TabularValues:
         self.C: list[list[dict]] = [[] for _ in range(n)]
         self.Ct: list[list[dict]] = [[] for _ in range(n)]
         self.V: list[dict] = [{} for _ in range(n)]
+        self.joint_init = joint_init
+        self.marginal = joint_init == "marginal"
+        self.Cm: list[list[dict]] = [[] for _ in range(n)]
+        self.Ctm: list[list[dict]] = [[] for _ in range(n)]
         for node in hierarchy.composites:
             self.C[node.id] = [{} for _ in node.slots]
             self.Ct[node.id] = [{} for _ in node.slots] if node.has_pseudo_reward else self.C[node.id]
+            self.Cm[node.id] = [{} for _ in node.slots]
+            self.Ctm[node.id] = [{} for _ in node.slots] if node.has_pseudo_reward else self.Cm[node.id]
             if node.has_pseudo_reward:
                 self.ct_init[node.id] = tilde
 
     # ----------------------------------------------------------------- reading
     def completion(self, node: int, slot: int, key: Hashable) -> float:
-        return self.C[node][slot].get(key, self.init)
+        """C at a Q-node key; a joint key ``(key, others)`` never updated reads its marginal,
+        capped at init (the marginal tables hold entries of joint Q nodes only)."""
+        v = self.C[node][slot].get(key)
+        if v is None:
+            m = self.Cm[node][slot]
+            return min(m.get(key[0], self.init), self.init) if self.marginal and m else self.init
+        return v
 
     def completion_tilde(self, node: int, slot: int, key: Hashable) -> float:
-        return self.Ct[node][slot].get(key, self.ct_init[node])
+        v = self.Ct[node][slot].get(key)
+        if v is None:
+            m = self.Ctm[node][slot]
+            init = self.ct_init[node]
+            return min(m.get(key[0], init), init) if self.marginal and m else init
+        return v
 
     def leaf(self, node: int, key: Hashable) -> float:
         return self.V[node].get(key, self.init)
@@ -82,16 +114,22 @@ class TabularValues:
 
     # ----------------------------------------------------------------- counting
     def counts(self) -> dict[str, int]:
-        """Values stored per Q node (``"Parent/child"``) and per primitive (``"V(a)"``)."""
+        """Values stored per Q node (``"Parent/child"``, ``"Parent/child~"`` for C~,
+        ``"... marginal"`` for the joint entries' marginals) and per primitive (``"V(a)"``)."""
         out: dict[str, int] = {}
         for node in self.h.nodes:
             if node.primitive:
                 out[f"V({node.name})"] = len(self.V[node.id])
                 continue
             for slot in node.slots:
-                out[f"{node.name}/{slot.label}"] = len(self.C[node.id][slot.index])
+                name, i = f"{node.name}/{slot.label}", slot.index
+                out[name] = len(self.C[node.id][i])
                 if node.has_pseudo_reward:
-                    out[f"{node.name}/{slot.label}~"] = len(self.Ct[node.id][slot.index])
+                    out[f"{name}~"] = len(self.Ct[node.id][i])
+                if self.Cm[node.id][i]:  # written at joint depths only
+                    out[f"{name} marginal"] = len(self.Cm[node.id][i])
+                    if node.has_pseudo_reward:
+                        out[f"{name}~ marginal"] = len(self.Ctm[node.id][i])
         return out
 
     def num_values(self) -> int:
@@ -109,6 +147,9 @@ class TabularValues:
         }
         if self.avg is not None:
             state["avg"] = [dump(t) for t in self.avg]
+        if self.marginal:
+            state["Cm"] = [[dump(t) for t in self.Cm[n.id]] for n in self.h.composites]
+            state["Ctm"] = [[dump(t) for t in self.Ctm[n.id]] if n.has_pseudo_reward else [] for n in self.h.composites]
         if self.tilde_from_pseudo:
             state["ct_init"] = list(self.ct_init)
         return state
@@ -123,5 +164,9 @@ class TabularValues:
             self.V[n.id] = load(rows)
         if self.avg is not None:
             self.avg = [load(t) for t in state["avg"]]
+        if self.marginal:
+            for n, tables, tilde in zip(self.h.composites, state["Cm"], state["Ctm"]):
+                self.Cm[n.id] = [load(t) for t in tables]
+                self.Ctm[n.id] = [load(t) for t in tilde] if n.has_pseudo_reward else self.Cm[n.id]
         if "ct_init" in state:
             self.ct_init = [float(x) for x in state["ct_init"]]

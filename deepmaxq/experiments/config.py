@@ -117,7 +117,8 @@ class CoopConfig(SelfishConfig):
         (one count per subtask: the multiset's information as k numbers, a neural input
         whose width does not grow with the team).
     joint_init: what a joint entry never updated holds: ``marginal`` (default) its Q node's
-        value over every context seen, ``init`` the paper's tables (see ``MaxQQ``). Tabular only.
+        value over every context seen, capped at ``init``; ``init`` the paper's tables (see
+        ``MaxQQ``). Tabular only.
     """
 
     name: Literal["coop"]  # type: ignore[assignment]

@@ -53,7 +53,7 @@ from deepmaxq.hierarchy import Hierarchy
 from deepmaxq.learners.backend import StateKeys, ValueBackend
 from deepmaxq.learners.base import Learner, hashable
 from deepmaxq.values.keys import pack, pack_counts, unpack
-from deepmaxq.values.tabular import TabularValues
+from deepmaxq.values.tabular import TabularValues, read_joint
 
 
 #: ``TabularBackend(planning=...)``: outcomes kept per (task, slot, depth, key) in the model of the moves
@@ -169,18 +169,10 @@ class TabularBackend(ValueBackend):
                 v = V[child].get(keys.leaf(child, s), init)
             else:
                 v = self.evaluate(child, s, depth + 1, ctx)
-            if Cm is None:
-                q = v + Ct[slot].get(k, ct_init)
-                if q > best_q:
-                    best_q = q
-                    best = (slot, child, k, v, C[slot].get(k, init))
-                continue
-            ct = Ct[slot].get(k)
-            q = v + (min(Ctm[slot].get(key, ct_init), ct_init) if ct is None else ct)
+            q = v + (Ct[slot].get(k, ct_init) if Cm is None else read_joint(Ct[slot], Ctm[slot], k, ct_init))
             if q > best_q:
                 best_q = q
-                c = C[slot].get(k)
-                best = (slot, child, k, v, min(Cm[slot].get(key, init), init) if c is None else c)
+                best = (slot, child, k, v, C[slot].get(k, init) if Cm is None else read_joint(C[slot], Cm[slot], k, init))
         return best
 
     # ----------------------------------------------------------------- samples
@@ -205,6 +197,7 @@ class TabularBackend(ValueBackend):
 
     def _update(self, nid: int, slot: int, depth: int, visited, s1, ctx_end, pseudo: float | None) -> None:
         vals = self.values
+        joint = vals.marginal and depth < self.keys.joint_levels  # joint entries start from the marginal
         if pseudo is not None:
             tgt_c, tgt_ct = 0.0, pseudo
             vals.saw_pseudo_reward(nid, pseudo)
@@ -214,37 +207,27 @@ class TabularBackend(ValueBackend):
                 return
             slot1, _, k1, v1, c1 = best
             tgt_c = v1 + c1
-            ct1 = vals.Ct[nid][slot1].get(k1)
-            if ct1 is None:
-                ct1 = vals.ct_init[nid]
-                if vals.marginal and depth < self.keys.joint_levels:
-                    ct1 = min(vals.Ctm[nid][slot1].get(k1[0], ct1), ct1)
-            tgt_ct = v1 + ct1
+            tgt_ct = v1 + read_joint(vals.Ct[nid][slot1], vals.Ctm[nid][slot1] if joint else None, k1, vals.ct_init[nid])
         C = vals.C[nid][slot]
         Ct = vals.Ct[nid][slot]
         separate = Ct is not C
         alpha, init, ct_init = self.alpha, vals.init, vals.ct_init[nid]
         averaged = vals.avg is not None and nid == self.root
-        if vals.marginal and depth < self.keys.joint_levels:
-            # the marginal takes the sample too; a new joint entry starts from it, capped at
-            # init (as it stood before this sample)
-            Cm, Ctm = vals.Cm[nid][slot], vals.Ctm[nid][slot]
-            for key, g in visited:
+        Cm, Ctm = vals.Cm[nid][slot], vals.Ctm[nid][slot]
+        for key, g in visited:
+            c0, ct0 = init, ct_init
+            if joint:  # the marginal takes the sample too; a new entry starts from it (before it), capped at init
                 base = key[0]  # StateKeys.qkey: (key, others)
                 m = Cm.get(base, init)
-                C[key] = (1.0 - alpha) * C.get(key, min(m, init)) + alpha * g * tgt_c
+                c0 = min(m, init)
                 Cm[base] = (1.0 - alpha) * m + alpha * g * tgt_c
                 if separate:
                     mt = Ctm.get(base, ct_init)
-                    Ct[key] = (1.0 - alpha) * Ct.get(key, min(mt, ct_init)) + alpha * g * tgt_ct
+                    ct0 = min(mt, ct_init)
                     Ctm[base] = (1.0 - alpha) * mt + alpha * g * tgt_ct
-                if averaged:
-                    vals.update_average(slot, key)
-            return
-        for key, g in visited:
-            C[key] = (1.0 - alpha) * C.get(key, init) + alpha * g * tgt_c
+            C[key] = (1.0 - alpha) * C.get(key, c0) + alpha * g * tgt_c
             if separate:
-                Ct[key] = (1.0 - alpha) * Ct.get(key, ct_init) + alpha * g * tgt_ct
+                Ct[key] = (1.0 - alpha) * Ct.get(key, ct0) + alpha * g * tgt_ct
             if averaged:
                 vals.update_average(slot, key)
 

@@ -20,6 +20,15 @@ INIT_FROM_PSEUDO = "pseudo_reward"
 JOINT_INITS = ("marginal", "init")
 
 
+def read_joint(table: dict, marginal: dict | None, key, init: float) -> float:
+    """``table[key]``; for a joint key ``(base, others)`` never updated, ``marginal[base]`` capped
+    at ``init`` (``marginal`` None: ``init``, the paper's tables)."""
+    v = table.get(key)
+    if v is not None:
+        return v
+    return init if marginal is None else min(marginal.get(key[0], init), init)
+
+
 class TabularValues:
     """``C[i][slot]``, ``Ct[i][slot]`` (C~) and ``V[a]`` as dicts over abstract keys.
 
@@ -80,22 +89,17 @@ class TabularValues:
                 self.ct_init[node.id] = tilde
 
     # ----------------------------------------------------------------- reading
+    def _marginal(self, tables: list, node: int, slot: int) -> dict | None:
+        """The marginal table of a joint Q node (only joint ones are ever written), else None."""
+        m = tables[node][slot]
+        return m if self.marginal and m else None
+
     def completion(self, node: int, slot: int, key: Hashable) -> float:
-        """C at a Q-node key; a joint key ``(key, others)`` never updated reads its marginal,
-        capped at init (the marginal tables hold entries of joint Q nodes only)."""
-        v = self.C[node][slot].get(key)
-        if v is None:
-            m = self.Cm[node][slot]
-            return min(m.get(key[0], self.init), self.init) if self.marginal and m else self.init
-        return v
+        """C at a Q-node key; a joint key never updated reads its marginal (:func:`read_joint`)."""
+        return read_joint(self.C[node][slot], self._marginal(self.Cm, node, slot), key, self.init)
 
     def completion_tilde(self, node: int, slot: int, key: Hashable) -> float:
-        v = self.Ct[node][slot].get(key)
-        if v is None:
-            m = self.Ctm[node][slot]
-            init = self.ct_init[node]
-            return min(m.get(key[0], init), init) if self.marginal and m else init
-        return v
+        return read_joint(self.Ct[node][slot], self._marginal(self.Ctm, node, slot), key, self.ct_init[node])
 
     def leaf(self, node: int, key: Hashable) -> float:
         return self.V[node].get(key, self.init)

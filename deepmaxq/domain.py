@@ -34,6 +34,8 @@ from deepmaxq.errors import ConfigError
 #: First seed of the fixed evaluation episodes (episode i resets with ``EVAL_SEED + i``): apart
 #: from any training seed, the same for every run, so runs are compared on the same episodes.
 EVAL_SEED = 1_000_003
+#: Episodes of the default evaluation when ``eval.episodes`` is None.
+DEFAULT_EPISODES = 100
 
 ENTRY_POINT_GROUP = "deepmaxq.domains"
 
@@ -229,7 +231,7 @@ def _import(path: str) -> Any:
 
 
 def evaluate_episodes(domain: Domain, agent, kw: Any, cfg) -> dict:
-    """The default greedy evaluation: ``cfg.eval.episodes`` episodes, episode i reset with seed
+    """The default greedy evaluation: ``cfg.eval.episodes`` episodes (None: 100), episode i reset with seed
     ``cfg.eval.seed + i`` (independent, reproducible noise per episode), each run to its end or
     ``cfg.eval.horizon`` budget units (default 1,000). ``mean_return`` is the undiscounted
     return (the mean over agents of their rewards, for several agents); ``finished`` the share
@@ -241,7 +243,7 @@ def evaluate_episodes(domain: Domain, agent, kw: Any, cfg) -> dict:
     driver = make_driver(env, agent, domain)
     horizon = cfg.eval.horizon or 1000.0
     episodes = []
-    for i in range(cfg.eval.episodes):
+    for i in range(cfg.eval.episodes or DEFAULT_EPISODES):
         driver.reset(seed=cfg.eval.seed + i)
         episodes.append(run_episode(driver, horizon))
     _close(env)

@@ -80,3 +80,50 @@ def test_an_untrained_greedy_agent_is_reported_stuck_not_silently_cut():
     team.training = False
     ev = dom.greedy_evaluation(team, dom.parse_kwargs({}), cfg)
     assert ev["finished"] + ev["stuck"] == 1.0 and ev["stuck"] > 0.5
+
+
+def _agv_cfg(episodes, learner):
+    data = {"env": {"id": "agv", "kwargs": {"regime": "slow"}}, "learner": learner, "budget": {"sim_time": 600},
+            "eval": {"horizon": 600}}
+    if episodes is not None:
+        data["eval"]["episodes"] = episodes
+    return load_config(data=data)
+
+
+def test_agv_evaluation_averages_independent_arrival_streams_and_says_how_many():
+    from deepmaxq.envs.agv.domain import STREAM_STRIDE, eval_streams
+    from deepmaxq.envs.agv.rules import evaluate_rule
+
+    dom = get_domain("agv")
+    one = _agv_cfg(None, {"name": "rule", "rule": "nsf"})
+    three = _agv_cfg(3, {"name": "rule", "rule": "nsf"})
+    # stream 0 is the single stream of every earlier AGV figure; the others are apart from every seed's
+    assert eval_streams(one) == [EVAL_SEED]
+    assert eval_streams(three) == [EVAL_SEED + k * STREAM_STRIDE for k in range(3)]
+    kw = dom.parse_kwargs(one.env.kwargs)
+    single = dom.rules["nsf"](kw, one)
+    assert single["eval_episodes"] == 1 and single["throughput"] == evaluate_rule(kw.config, "nsf", 600, EVAL_SEED)["throughput"]
+    ev = dom.rules["nsf"](kw, three)
+    each = [evaluate_rule(kw.config, "nsf", 600, s)["throughput"] for s in eval_streams(three)]
+    assert len(set(each)) > 1, "the streams must differ"
+    assert ev["eval_episodes"] == 3 and np.isclose(ev["throughput"], np.mean(each))
+    assert np.isclose(ev["throughput_min"], min(each)) and np.isclose(ev["throughput_std"], np.std(each))
+    assert np.isclose(ev["fraction_of_bound"], ev["throughput"] / ev["capacity_bound"])
+
+
+def test_agv_greedy_evaluation_runs_each_stream_and_is_reproducible():
+    """A (greedy, untrained) team: one run per stream, the watch's counts summed, the same figures again."""
+    from deepmaxq.experiments.run import build_agent
+
+    dom = get_domain("agv")
+    cfg = _agv_cfg(2, {"name": "coop", "joint_init": "init"})
+    kw = dom.parse_kwargs(cfg.env.kwargs)
+    agent = build_agent(cfg, np.random.default_rng(0))
+    agent.training = False
+    ev = dom.greedy_evaluation(agent, kw, cfg)
+    assert ev["eval_episodes"] == 2 and {"throughput_std", "throughput_min", "circling", "stuck_agvs"} <= set(ev)
+    fresh = build_agent(cfg, np.random.default_rng(0))
+    fresh.training = False
+    assert ev == dom.greedy_evaluation(fresh, kw, cfg)  # reproducible
+    single = dom.greedy_evaluation(fresh, kw, _agv_cfg(None, {"name": "coop", "joint_init": "init"}))
+    assert single["eval_episodes"] == 1 and "throughput_std" not in single

@@ -166,13 +166,15 @@ class BudgetConfig(_Strict):
 class EvalConfig(_Strict):
     """Greedy evaluation: every ``every`` budget units during training, and at the end.
 
-    The default evaluation (a domain may have its own) runs ``episodes`` episodes, episode i
-    reset with seed ``seed + i``, each for at most ``horizon`` budget units (default 1,000);
-    ``polled``: re-choose from the root at every step (Dietterich's polled execution)."""
+    The default evaluation (a domain may have its own) runs ``episodes`` episodes (None: 100),
+    episode i reset with seed ``seed + i``, each for at most ``horizon`` budget units (default
+    1,000); a domain's own evaluation says what ``episodes`` counts there and its None (AGV:
+    independent runs on their own arrival streams, default 1). ``polled``: re-choose from the
+    root at every step (Dietterich's polled execution)."""
 
     every: float = Field(5000, gt=0)
     horizon: float | None = Field(None, gt=0.0)
-    episodes: Count = Field(100, ge=1)
+    episodes: Count | None = Field(None, ge=1)
     seed: Count = Field(EVAL_SEED, ge=0)
     polled: bool = False
 

@@ -3,13 +3,15 @@
 ``env.kwargs`` are the :class:`~deepmaxq.envs.agv.config.AGVConfig` fields plus ``root_state``
 (``paper`` or ``full``: what Root's Q nodes key by, see ``agv_hierarchy``). The budget counts
 simulated seconds. Evaluation: the greedy fleet's throughput over ``eval.horizon`` simulated
-seconds (default 2,000) of a fresh shop, on the arrival stream ``EVAL_SEED + seed``, with the
-capacity bound. Fixed rules (FCFS, HQF, NSF) run as ``learner: {name: rule, rule: ...}``.
+seconds (default 2,000) of a fresh shop, with the capacity bound: the mean over
+``eval.episodes`` runs (default 1), run k on its own arrival stream (:func:`eval_streams`). Fixed rules (FCFS, HQF, NSF) run as ``learner: {name: rule, rule: ...}``.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+
+import numpy as np
 
 from deepmaxq.domain import EVAL_SEED, CircleWatch, Domain, format_trace
 from deepmaxq.envs.agv.bound import capacity_bound
@@ -54,16 +56,42 @@ def _greedy_run(agent, kw: AGVKwargs, horizon: float, seed: int) -> tuple[AGVAEC
     return env, watch
 
 
+#: Seed distance between a run's evaluation streams: apart from every training seed's stream 0.
+STREAM_STRIDE = 1_000_033
+
+
+def eval_streams(cfg) -> list[int]:
+    """The arrival-stream seeds a run is scored on: ``eval.seed + seed + k * STREAM_STRIDE`` for
+    k < ``eval.episodes`` (default 1). Stream 0 is the one every AGV figure before multi-stream
+    evaluation used; a learner and a rule scored with one config share them, run for run."""
+    return [cfg.eval.seed + cfg.seed + k * STREAM_STRIDE for k in range(cfg.eval.episodes or 1)]
+
+
+def _mean_runs(runs: list[dict], bound: float) -> dict:
+    """Each run's figures averaged (``circling``, ``stuck_agvs``: summed), with the spread of the
+    throughput over the runs, its worst run and how many runs it averaged."""
+    tp = np.array([r["throughput"] for r in runs])
+    out = {k: float(np.mean([r[k] for r in runs])) for k in runs[0] if k not in ("circling", "stuck_agvs")}
+    out.update({k: int(sum(r[k] for r in runs)) for k in ("circling", "stuck_agvs") if k in runs[0]})
+    out.update({"capacity_bound": bound, "fraction_of_bound": out["throughput"] / bound, "eval_episodes": len(runs)})
+    if len(runs) > 1:
+        out.update({"throughput_std": float(tp.std()), "throughput_min": float(tp.min())})
+    return out
+
+
 def evaluate(agent, kw: AGVKwargs, cfg) -> dict:
-    """Throughput of the greedy policy on a fresh horizon, with the capacity bound (both in
-    assemblies delivered per simulated second); ``circling``: subtask executions that came
-    back to a situation they had been in, ``stuck_agvs``: AGVs in one at the horizon
-    (:class:`~deepmaxq.domain.CircleWatch`: a Nav running round the loop for ever)."""
-    env, watch = _greedy_run(agent, kw, cfg.eval.horizon or 2000.0, EVAL_SEED + cfg.seed)
-    sim, bound = env.sim, capacity_bound(kw.config)
-    tp = sim.delivered / sim.time
-    return {"throughput": tp, "capacity_bound": bound, "fraction_of_bound": tp / bound, "delivered": sim.delivered,
-            "circling": watch.circling, "stuck_agvs": watch.stuck_agents}
+    """Throughput of the greedy policy over fresh horizons (assemblies delivered per simulated
+    second; the mean over :func:`eval_streams`), with the capacity bound; ``circling``: subtask
+    executions that came back to a situation they had been in, ``stuck_agvs``: AGVs in one at
+    the horizon (:class:`~deepmaxq.domain.CircleWatch`: a Nav running round the loop for ever),
+    both summed over the runs."""
+    runs = []
+    for seed in eval_streams(cfg):
+        env, watch = _greedy_run(agent, kw, cfg.eval.horizon or 2000.0, seed)
+        sim = env.sim
+        runs.append({"throughput": sim.delivered / sim.time, "delivered": sim.delivered,
+                     "circling": watch.circling, "stuck_agvs": watch.stuck_agents})
+    return _mean_runs(runs, capacity_bound(kw.config))
 
 
 def trace(agent, kw: AGVKwargs, seed: int, horizon: float = 120.0) -> list[str]:
@@ -82,9 +110,15 @@ def trace(agent, kw: AGVKwargs, seed: int, horizon: float = 120.0) -> list[str]:
 
 def _rule(name: str):
     def run(kw: AGVKwargs, cfg) -> dict:
-        res = evaluate_rule(kw.config, name, cfg.budget.sim_time, EVAL_SEED + cfg.seed)
-        res["fraction_of_bound"] = res["throughput"] / res["capacity_bound"]
-        return res
+        runs = [evaluate_rule(kw.config, name, cfg.budget.sim_time, seed) for seed in eval_streams(cfg)]
+        if len(runs) == 1:
+            res = runs[0]
+            res.update({"fraction_of_bound": res["throughput"] / res["capacity_bound"], "eval_episodes": 1})
+            return res
+        numbers = [{k: v for k, v in r.items() if isinstance(v, (int, float)) and k not in ("seed", "capacity_bound")}
+                   for r in runs]
+        return {"rule": name, "regime": kw.config.regime, "seeds": eval_streams(cfg),
+                **_mean_runs(numbers, runs[0]["capacity_bound"])}
 
     return run
 

@@ -86,6 +86,13 @@ agv_slow_selfish.yaml:
   seeds: 20
   expect: {throughput: {at_least: agv_slow_nsf.yaml}}
   why: "the same bar with each policy (and NSF) scored as the mean of 5 arrival streams: one stream can catch a learned fleet in a blocked-machine cycle"
+"agv_slow_3agv_coop, 5 evaluation streams":
+  config: agv_slow_3agv_coop.yaml
+  overrides: [eval.episodes=5]
+  seeds: 10
+  expect: {throughput: {at_least: agv_slow_nsf.yaml}}
+  why: "the agv_slow_3agv_coop bar, each policy (and NSF) scored as the mean of 5 arrival streams"
+  rule_overrides: [env.kwargs.n_agvs=3]
 # Factories no shipped config uses (issue 19): the slow coop recipe unchanged, only env.kwargs,
 # against the best of the three rules on the mean of 5 seeds. Fixed before any run; each moves
 # a number the recipe could have been fitted to (pseudo-reward, fleet, mix, travel):

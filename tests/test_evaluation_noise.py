@@ -127,3 +127,15 @@ def test_agv_greedy_evaluation_runs_each_stream_and_is_reproducible():
     assert ev == dom.greedy_evaluation(fresh, kw, cfg)  # reproducible
     single = dom.greedy_evaluation(fresh, kw, _agv_cfg(None, {"name": "coop", "joint_init": "init"}))
     assert single["eval_episodes"] == 1 and "throughput_std" not in single
+
+
+def test_one_agv_stream_reports_its_run_as_it_is():
+    """With one stream the figures are the run's own (``delivered`` an integer, as before streams)."""
+    from deepmaxq.experiments.run import build_agent
+
+    dom = get_domain("agv")
+    cfg = _agv_cfg(None, {"name": "coop", "joint_init": "init"})
+    agent = build_agent(cfg, np.random.default_rng(0))
+    agent.training = False
+    ev = dom.greedy_evaluation(agent, dom.parse_kwargs(cfg.env.kwargs), cfg)
+    assert isinstance(ev["delivered"], int) and ev["eval_episodes"] == 1

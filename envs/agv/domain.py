@@ -4,7 +4,8 @@
 (``paper`` or ``full``: what Root's Q nodes key by, see ``agv_hierarchy``). The budget counts
 simulated seconds. Evaluation: the greedy fleet's throughput over ``eval.horizon`` simulated
 seconds (default 2,000) of a fresh shop, with the capacity bound: the mean over
-``eval.episodes`` runs (default 1), run k on its own arrival stream (:func:`eval_streams`). Fixed rules (FCFS, HQF, NSF) run as ``learner: {name: rule, rule: ...}``.
+``eval.episodes`` runs (default 1), run k on its own arrival stream (:func:`eval_streams`).
+Fixed rules (FCFS, HQF, NSF) run as ``learner: {name: rule, rule: ...}``, on the same streams.
 """
 
 from __future__ import annotations
@@ -68,14 +69,17 @@ def eval_streams(cfg) -> list[int]:
 
 
 def _mean_runs(runs: list[dict], bound: float) -> dict:
-    """Each run's figures averaged (``circling``, ``stuck_agvs``: summed), with the spread of the
-    throughput over the runs, its worst run and how many runs it averaged."""
-    tp = np.array([r["throughput"] for r in runs])
-    out = {k: float(np.mean([r[k] for r in runs])) for k in runs[0] if k not in ("circling", "stuck_agvs")}
-    out.update({k: int(sum(r[k] for r in runs)) for k in ("circling", "stuck_agvs") if k in runs[0]})
-    out.update({"capacity_bound": bound, "fraction_of_bound": out["throughput"] / bound, "eval_episodes": len(runs)})
-    if len(runs) > 1:
+    """Each run's figures averaged (``circling``, ``stuck_agvs``: summed; one run: as it is), with
+    how many runs it averaged and, for several, the throughput's spread and its worst run."""
+    summed = ("circling", "stuck_agvs")
+    if len(runs) == 1:
+        out = dict(runs[0])
+    else:
+        tp = np.array([r["throughput"] for r in runs])
+        out = {k: float(np.mean([r[k] for r in runs])) for k in runs[0] if k not in summed}
+        out.update({k: int(sum(r[k] for r in runs)) for k in summed if k in runs[0]})
         out.update({"throughput_std": float(tp.std()), "throughput_min": float(tp.min())})
+    out.update({"capacity_bound": bound, "fraction_of_bound": out["throughput"] / bound, "eval_episodes": len(runs)})
     return out
 
 

@@ -213,21 +213,18 @@ class TabularBackend(ValueBackend):
         separate = Ct is not C
         alpha, init, ct_init = self.alpha, vals.init, vals.ct_init[nid]
         averaged = vals.avg is not None and nid == self.root
-        Cm, Ctm = vals.Cm[nid][slot], vals.Ctm[nid][slot]
+        Cm, Ctm = (vals.Cm[nid][slot], vals.Ctm[nid][slot]) if joint else (None, None)
         for key, g in visited:
-            c0, ct0 = init, ct_init
-            if joint:  # the marginal takes the sample too; a new entry starts from it (before it), capped at init
+            c = read_joint(C, Cm, key, init)  # a new joint entry starts from its marginal, before the sample
+            ct = read_joint(Ct, Ctm, key, ct_init) if separate else 0.0
+            if joint:  # the marginal takes every joint sample of its key
                 base = key[0]  # StateKeys.qkey: (key, others)
-                m = Cm.get(base, init)
-                c0 = min(m, init)
-                Cm[base] = (1.0 - alpha) * m + alpha * g * tgt_c
+                Cm[base] = (1.0 - alpha) * Cm.get(base, init) + alpha * g * tgt_c
                 if separate:
-                    mt = Ctm.get(base, ct_init)
-                    ct0 = min(mt, ct_init)
-                    Ctm[base] = (1.0 - alpha) * mt + alpha * g * tgt_ct
-            C[key] = (1.0 - alpha) * C.get(key, c0) + alpha * g * tgt_c
+                    Ctm[base] = (1.0 - alpha) * Ctm.get(base, ct_init) + alpha * g * tgt_ct
+            C[key] = (1.0 - alpha) * c + alpha * g * tgt_c
             if separate:
-                Ct[key] = (1.0 - alpha) * Ct.get(key, ct0) + alpha * g * tgt_ct
+                Ct[key] = (1.0 - alpha) * ct + alpha * g * tgt_ct
             if averaged:
                 vals.update_average(slot, key)
 

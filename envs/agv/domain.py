@@ -69,14 +69,15 @@ def eval_streams(cfg) -> list[int]:
 
 
 def _mean_runs(runs: list[dict], bound: float) -> dict:
-    """Each run's figures averaged (``circling``, ``stuck_agvs``: summed; one run: as it is), with
+    """Each run's numbers averaged (``circling``, ``stuck_agvs``: summed; one run: as it is), with
     how many runs it averaged and, for several, the throughput's spread and its worst run."""
     summed = ("circling", "stuck_agvs")
     if len(runs) == 1:
         out = dict(runs[0])
     else:
         tp = np.array([r["throughput"] for r in runs])
-        out = {k: float(np.mean([r[k] for r in runs])) for k in runs[0] if k not in summed}
+        out = {k: float(np.mean([r[k] for r in runs])) for k, v in runs[0].items()
+               if k not in (*summed, "seed") and isinstance(v, (int, float))}
         out.update({k: int(sum(r[k] for r in runs)) for k in summed if k in runs[0]})
         out.update({"throughput_std": float(tp.std()), "throughput_min": float(tp.min())})
     out.update({"capacity_bound": bound, "fraction_of_bound": out["throughput"] / bound, "eval_episodes": len(runs)})
@@ -114,15 +115,12 @@ def trace(agent, kw: AGVKwargs, seed: int, horizon: float = 120.0) -> list[str]:
 
 def _rule(name: str):
     def run(kw: AGVKwargs, cfg) -> dict:
-        runs = [evaluate_rule(kw.config, name, cfg.budget.sim_time, seed) for seed in eval_streams(cfg)]
-        if len(runs) == 1:
-            res = runs[0]
-            res.update({"fraction_of_bound": res["throughput"] / res["capacity_bound"], "eval_episodes": 1})
-            return res
-        numbers = [{k: v for k, v in r.items() if isinstance(v, (int, float)) and k not in ("seed", "capacity_bound")}
-                   for r in runs]
-        return {"rule": name, "regime": kw.config.regime, "seeds": eval_streams(cfg),
-                **_mean_runs(numbers, runs[0]["capacity_bound"])}
+        streams = eval_streams(cfg)
+        runs = [evaluate_rule(kw.config, name, cfg.budget.sim_time, seed) for seed in streams]
+        res = _mean_runs(runs, runs[0]["capacity_bound"])
+        if len(runs) > 1:  # what is not a number of one run: said once
+            res.update({"rule": name, "regime": kw.config.regime, "seeds": streams})
+        return res
 
     return run
 

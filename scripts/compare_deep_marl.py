@@ -62,6 +62,7 @@ def run_deep(label: str, seed: int, args) -> dict:
         explore_time=args.explore_time,
         lr=args.lr,
         target_tau=args.target_tau,
+        frames_per_batch=args.frames_per_batch,
         seed=seed,
     )
     res = train(cfg, AGVConfig(regime="fast", n_agvs=4, buffer_capacity=3))
@@ -169,6 +170,8 @@ def main() -> None:
     ap.add_argument("--explore-time", type=float, default=3000.0, help="deep baselines: epsilon decays over this")
     ap.add_argument("--lr", type=float, default=DeepMARLConfig.lr, help="deep baselines: Adam learning rate")
     ap.add_argument("--target-tau", type=float, default=DeepMARLConfig.target_tau, help="deep baselines: SoftUpdate rate")
+    ap.add_argument("--frames-per-batch", type=int, default=DeepMARLConfig.frames_per_batch,
+                    help="deep baselines: decision epochs collected between updates (and evaluation checks)")
     ap.add_argument(
         "--methods", nargs="+", default=["IQL-subtask", "VDN-subtask", MAXQ, MAXQ_NEURAL, "IQL-primitive", "VDN-primitive"],
         help=f"any of {list(DEEP) + list(MAXQ_CONFIGS)}"
@@ -185,6 +188,7 @@ def main() -> None:
     if args.quick:
         args.seeds, args.prim_seeds, args.sim_time, args.eval_every, args.eval_horizon = 1, 1, 60.0, 30.0, 30.0
         args.explore_time = 30.0
+        args.frames_per_batch = 8  # a batch of 64 subtask epochs spans more than one 30 s evaluation interval
         args.neural_seeds = 1
         args.methods = list(DEEP) + list(MAXQ_CONFIGS)
         args.img = str(Path(args.out) / "agv_deep_marl.png")

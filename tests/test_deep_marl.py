@@ -37,9 +37,12 @@ def test_face_passes_check_env_specs(actions):
 def test_face_rejects_illegal_action_and_own_reward():
     env = AGVTorchRLEnv(AGVConfig(n_agvs=2), "subtask", seed=0)
     td = env.reset()
-    # At time 0 nothing has arrived: only Wait is legal; DM1 must be refused.
-    assert td["agents", "action_mask"][td["agents", "acting"]].tolist() == [[False] * 8 + [True]]
-    td["agents", "action"] = torch.zeros(2, dtype=torch.int64)
+    # At time 0 nothing has arrived, so Wait is every AGV's only action and no epoch: the first
+    # epoch is the first AGV with a choice, once a part is in the warehouse.
+    legal = td["agents", "action_mask"][td["agents", "acting"]][0]
+    assert float(td["time"]) > 0 and legal[SUBTASK_WAIT] and legal.sum() > 1
+    illegal = int((~legal).nonzero()[0])
+    td["agents", "action"] = torch.full((2,), illegal, dtype=torch.int64)
     with pytest.raises(EnvError, match="illegal"):
         env.step(td)
     with pytest.raises(EnvError, match="team"):
@@ -62,12 +65,25 @@ def _fcfs_policy(env):
 
 
 def test_subtask_face_runs_the_rules_navigation_exactly():
-    """Choosing FCFS's subtask at every epoch gives FCFS's own run: same deliveries, to the unit."""
+    """Choosing FCFS's subtask at every epoch gives FCFS's own run: same deliveries, to the unit;
+    every epoch offers a choice."""
     cfg = AGVConfig()
     env = AGVTorchRLEnv(cfg, "subtask", horizon=400.0, seed=11)
+    deliveries = []  # the simulated time of every delivery, read off the simulator as it steps
+    sim_step = env.sim.step
+
+    def logging_step(actions):
+        before = env.sim.delivered
+        out = sim_step(actions)
+        deliveries.extend([env.sim.time] * (env.sim.delivered - before))
+        return out
+
+    env.sim.step = logging_step
     td = env.rollout(10**6, _fcfs_policy(env), break_when_any_done=True)
     ref = evaluate_rule(cfg, "fcfs", 400.0, 11)
     assert env.sim.delivered == ref["delivered"] > 30
+    # An epoch is a choice: Waits with nothing else legal ran without one (FCFS waits there too).
+    assert (td["agents", "action_mask"][td["agents", "acting"]].sum(-1) > 1).all()
     # Every epoch's reward is its deliveries discounted to the epoch start: with beta = 0 they add up.
     env0 = AGVTorchRLEnv(AGVConfig(beta=0.0), "subtask", horizon=400.0, seed=11)
     td0 = env0.rollout(10**6, _fcfs_policy(env0), break_when_any_done=True)
@@ -75,11 +91,8 @@ def test_subtask_face_runs_the_rules_navigation_exactly():
     # With beta > 0: sum over epochs of exp(-beta t_start) * reward = sum over deliveries of exp(-beta t_d).
     t_start = td["time"][:, 0].double()
     disc_total = (torch.exp(-cfg.beta * t_start) * td["next", "reward"][:, 0].double()).sum().item()
-    got = td["next", "reward"][:, 0] > 0
-    t_end = td["next", "time"][got, 0].double()
-    n_at = (td["next", "reward"][got, 0].double() / torch.exp(-cfg.beta * (t_end - t_start[got]))).round()
-    assert n_at.sum().item() == env.sim.delivered
-    assert disc_total == pytest.approx((n_at * torch.exp(-cfg.beta * t_end)).sum().item(), rel=1e-5)
+    assert len(deliveries) == env.sim.delivered
+    assert disc_total == pytest.approx(sum(math.exp(-cfg.beta * t) for t in deliveries), rel=1e-5)
 
 
 def _linear_net(env, seed=0):
@@ -274,7 +287,7 @@ def test_agent_transitions_discount_epoch_rewards_from_each_decision():
 @pytest.mark.parametrize("actions", ["primitive", "subtask"])
 @pytest.mark.parametrize("eps", [0.0, 1.0])
 def test_masked_actions_are_never_chosen(actions, eps):
-    env = AGVTorchRLEnv(AGVConfig(), actions, horizon=40.0 if actions == "primitive" else 120.0, seed=5)
+    env = AGVTorchRLEnv(AGVConfig(), actions, horizon=40.0 if actions == "primitive" else 200.0, seed=5)
     net = _linear_net(env, seed=2)
     fav = 3  # LOAD2 / DM2: legal only while a part 2 waits (and, for DM2, D2 has a free slot)
     with torch.no_grad():  # the greedy choice is the favoured action whenever it is legal

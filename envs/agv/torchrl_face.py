@@ -33,8 +33,10 @@ here is not "every agent acts" but "the one agent whose action just ended acts":
   the chosen trip along the guide path and loads / unloads). A subtask is legal when its request
   is *serviceable* in the rules' sense (unclaimed item, and for DMi a free unclaimed slot at Di);
   choosing it claims the request, so every load and unload the trip arrives for is legal. Only
-  an idle AGV decides; the primitive decisions inside a trip are taken by the rules' navigation
-  and are not epochs.
+  an idle AGV with a choice decides: the primitive decisions inside a trip are taken by the
+  rules' navigation, and an idle AGV whose only legal action is Wait waits, and neither is an
+  epoch (with a large fleet most AGVs are idle most of the time: one epoch per idle AGV per
+  second of Wait made 32 AGVs ~70x the CPU of 8).
 
 Deliveries happen only when an unload ends, which is an AGV's decision instant, so the epoch
 reward is exact. Only ``reward="team"`` is supported (the epoch reward is the team's).
@@ -158,8 +160,11 @@ class AGVTorchRLEnv(EnvBase):
         self._ongoing = [self._wait] * n
         self._t_epoch = 0.0
         self._delivered = self.sim.delivered
-        self._epoch(ds[0])
-        out = self._output(0.0, 0.0, False)
+        _, ds = self._advance(ds, 0.0)  # nothing is delivered before the first choice
+        self._t_epoch = self.sim.time
+        if not self.sim.done:
+            self._epoch(ds[0])
+        out = self._output(0.0, 0.0, self.sim.done)
         del out["reward"]  # TorchRL: no reward at reset
         return out
 
@@ -172,21 +177,11 @@ class AGVTorchRLEnv(EnvBase):
             raise EnvError(f"AGVTorchRLEnv: action {what} of agv_{j} is illegal now (mask {self._legal.astype(int).tolist()})")
         self._ongoing[j] = a
         t0 = self._t_epoch
-        reward = 0.0
         if self.executor is None:
             ds = self.sim.step({j: a})
         else:
             ds = self.sim.step({j: self._start_subtask(j, a)})
-        while True:
-            new, self._delivered = self.sim.delivered - self._delivered, self.sim.delivered
-            if new:  # deliveries happen when an unload ends: at the instant this sim step stopped
-                reward += new * math.exp(-self._beta * (self.sim.time - t0))
-            if self.sim.done:
-                break
-            d = ds[0]
-            if self.executor is None or self.executor.plan[d.agent] < 0:
-                break  # an idle AGV decides: the next epoch
-            ds = self.sim.step({d.agent: self.executor.decide(d.agent, d.obs[0], d.obs[1])})
+        reward, ds = self._advance(ds, t0)
         tau = self.sim.time - t0
         self._t_epoch = self.sim.time
         if not self.sim.done:
@@ -194,6 +189,32 @@ class AGVTorchRLEnv(EnvBase):
         return self._output(reward, tau, self.sim.done)
 
     # ------------------------------------------------------------------ internals
+    def _advance(self, ds: list, t0: float) -> tuple[float, list]:
+        """Run the simulator on from decisions ``ds`` to the next epoch: the trips' own moves
+        (the rules' execution) and, with subtask actions, the Waits of idle AGVs that have
+        nothing else to choose, which are no choice; returns the reward since ``t0``
+        (discounted to it) and the decisions where it stopped."""
+        reward = 0.0
+        while True:
+            new, self._delivered = self.sim.delivered - self._delivered, self.sim.delivered
+            if new:  # deliveries happen when an unload ends: at the instant this sim step stopped
+                reward += new * math.exp(-self._beta * (self.sim.time - t0))
+            if self.sim.done:
+                return reward, ds
+            d = ds[0]
+            if self.executor is None:
+                return reward, ds
+            if self.executor.plan[d.agent] >= 0:
+                ds = self.sim.step({d.agent: self.executor.decide(d.agent, d.obs[0], d.obs[1])})
+                continue
+            mask = self.subtask_mask()
+            if mask.sum() > 1:
+                return reward, ds  # an idle AGV with a choice decides: the next epoch
+            # Wait is its only action: it waits without an epoch (its features: this decision's)
+            self._feat[d.agent] = self.encoder(d.obs, mask, d.agent)
+            self._ongoing[d.agent] = self._subtask_wait
+            ds = self.sim.step({d.agent: WAIT})
+
     def _no_mask(self) -> np.ndarray:
         m = np.zeros(self.n_act, dtype=bool)
         m[self._wait] = True

@@ -30,6 +30,10 @@ def test_hashable_turns_arrays_and_lists_into_python_tuples():
     assert h == (1, 2) and all(type(x) is int for x in h)
     assert hashable(np.int64(4)) == 4 and type(hashable(np.int64(4))) is int
     assert hashable(np.array(7)) == 7
+    f = hashable(np.array([0.5, 1.0], dtype=np.float32))
+    assert f == (0.5, 1.0) and all(type(x) is float for x in f)
+    m = hashable(np.array([[1, 2], [3, 4]], dtype=np.int8))
+    assert m == ((1, 2), (3, 4)) and type(m[1][0]) is int
     assert hashable([1, [2, np.int32(3)]]) == (1, (2, 3))
     assert hashable((1, 2)) == (1, 2) and hashable(5) == 5
 

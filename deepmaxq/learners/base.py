@@ -17,6 +17,8 @@ def hashable(obs: Any) -> Any:
     list becomes a tuple of python scalars (nested lists: nested tuples), a numpy scalar a
     python one; anything else is returned as it is."""
     if isinstance(obs, np.ndarray):
+        if obs.ndim == 1:  # the common case, at every step: tolist() already gives python scalars
+            return tuple(obs.tolist())
         return obs.item() if obs.ndim == 0 else _tuples(obs.tolist())
     if isinstance(obs, list):
         return _tuples(obs)

@@ -173,7 +173,7 @@ def main() -> None:
     ap.add_argument("--frames-per-batch", type=int, default=DeepMARLConfig.frames_per_batch,
                     help="deep baselines: decision epochs collected between updates (and evaluation checks)")
     ap.add_argument(
-        "--methods", nargs="+", default=["IQL-subtask", "VDN-subtask", MAXQ, MAXQ_NEURAL, "IQL-primitive", "VDN-primitive"],
+        "--methods", nargs="+", default=["IQL-subtask", "VDN-subtask", "QMIX-subtask", MAXQ, MAXQ_NEURAL, "IQL-primitive", "VDN-primitive"],
         help=f"any of {list(DEEP) + list(MAXQ_CONFIGS)}"
     )
     ap.add_argument("--neural-seeds", type=int, default=3, help="seeds for the neural coop MAXQ runs (~75 s CPU per 1,000 simulated s)")

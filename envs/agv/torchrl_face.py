@@ -160,10 +160,7 @@ class AGVTorchRLEnv(EnvBase):
         self._ongoing = [self._wait] * n
         self._t_epoch = 0.0
         self._delivered = self.sim.delivered
-        _, ds = self._advance(ds, 0.0)  # nothing is delivered before the first choice
-        self._t_epoch = self.sim.time
-        if not self.sim.done:
-            self._epoch(ds[0])
+        self._advance(ds, 0.0)  # nothing is delivered before the first choice
         out = self._output(0.0, 0.0, self.sim.done)
         del out["reward"]  # TorchRL: no reward at reset
         return out
@@ -181,50 +178,51 @@ class AGVTorchRLEnv(EnvBase):
             ds = self.sim.step({j: a})
         else:
             ds = self.sim.step({j: self._start_subtask(j, a)})
-        reward, ds = self._advance(ds, t0)
-        tau = self.sim.time - t0
-        self._t_epoch = self.sim.time
-        if not self.sim.done:
-            self._epoch(ds[0])
-        return self._output(reward, tau, self.sim.done)
+        reward = self._advance(ds, t0)
+        return self._output(reward, self.sim.time - t0, self.sim.done)
 
     # ------------------------------------------------------------------ internals
-    def _advance(self, ds: list, t0: float) -> tuple[float, list]:
-        """Run the simulator on from decisions ``ds`` to the next epoch: the trips' own moves
-        (the rules' execution) and, with subtask actions, the Waits of idle AGVs that have
-        nothing else to choose, which are no choice; returns the reward since ``t0``
-        (discounted to it) and the decisions where it stopped."""
+    def _advance(self, ds: list, t0: float) -> float:
+        """Run the simulator on from decisions ``ds`` to the next epoch and start it (unless the
+        horizon came first): the trips' own moves (the rules' execution) and, with subtask
+        actions, the Waits of idle AGVs that have nothing else to choose, which are no choice.
+        Returns the reward since ``t0``, discounted to it."""
         reward = 0.0
         while True:
             new, self._delivered = self.sim.delivered - self._delivered, self.sim.delivered
             if new:  # deliveries happen when an unload ends: at the instant this sim step stopped
                 reward += new * math.exp(-self._beta * (self.sim.time - t0))
             if self.sim.done:
-                return reward, ds
+                break
             d = ds[0]
             if self.executor is None:
-                return reward, ds
+                legal = d.mask.astype(bool)
+                break
             if self.executor.plan[d.agent] >= 0:
                 ds = self.sim.step({d.agent: self.executor.decide(d.agent, d.obs[0], d.obs[1])})
                 continue
-            mask = self.subtask_mask()
-            if mask.sum() > 1:
-                return reward, ds  # an idle AGV with a choice decides: the next epoch
+            legal = self.subtask_mask()
+            if legal.sum() > 1:
+                break  # an idle AGV with a choice decides: the next epoch
             # Wait is its only action: it waits without an epoch (its features: this decision's)
-            self._feat[d.agent] = self.encoder(d.obs, mask, d.agent)
+            self._feat[d.agent] = self.encoder(d.obs, legal, d.agent)
             self._ongoing[d.agent] = self._subtask_wait
             ds = self.sim.step({d.agent: WAIT})
+        self._t_epoch = self.sim.time
+        if not self.sim.done:
+            self._epoch(ds[0], legal)
+        return reward
 
     def _no_mask(self) -> np.ndarray:
         m = np.zeros(self.n_act, dtype=bool)
         m[self._wait] = True
         return m
 
-    def _epoch(self, d: Decision) -> None:
+    def _epoch(self, d: Decision, legal: np.ndarray) -> None:
         """Agent ``d.agent`` decides: record its features and legal actions."""
         j = d.agent
         self._acting = j
-        self._legal = d.mask.astype(bool) if self.executor is None else self.subtask_mask()
+        self._legal = legal
         self._feat[j] = self.encoder(d.obs, self._legal, j)
 
     def subtask_mask(self) -> np.ndarray:

@@ -303,7 +303,7 @@ class CircleWatch:
     def step(self, driver) -> tuple[float, bool]:
         """``driver.step(auto_reset=False)``, watched; a situation counts once a decision was
         taken in it (not the one in which the horizon cut the run)."""
-        name, obs, _ = driver.situation()
+        name, obs = driver.turn()  # not the team's decision state: O(n) per step, and only the decider's is needed
         learner = driver.agent.agents[driver.index[name]]
         units, ended = driver.step(auto_reset=False)
         if not ended:  # the stack after the step: the tasks ended at obs popped, the choice made in it pushed

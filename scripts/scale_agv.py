@@ -209,6 +209,7 @@ def plot(results: dict, path: Path, cost_path: Path) -> None:
     _finish(fig, ax, fleets, path)
 
     fig, ax = plt.subplots(figsize=(8.5, 5))
+    linear = "linear in n from the smallest fleet (dotted)"
     for label in MAXQ:
         pts = [(int(n), results["runs"][n].get(label, [])) for n in fleets]
         pts = [(n, r) for n, r in pts if r]
@@ -217,6 +218,9 @@ def plot(results: dict, path: Path, cost_path: Path) -> None:
         x = [p[0] for p in pts]
         y = [statistics.mean(r["cpu_per_1000"] for r in p[1]) / 1000.0 for p in pts]
         (line,) = ax.plot(x, y, marker="o", label=label)
+        # linear growth from the smallest fleet: a point above its line grew faster than n
+        ax.plot(x, [y[0] * n / x[0] for n in x], ls=":", lw=1, color=line.get_color(), label=linear)
+        linear = None  # one legend entry for all the reference lines
         if "neural" not in label:  # the tabular value count beside each point
             for xi, yi, (_, r) in zip(x, y, pts):
                 ax.annotate(f"{statistics.mean(v['size'] for v in r):,.0f}", (xi, yi), fontsize=7,

@@ -17,9 +17,9 @@ class Scripted:
         self.index = {"a": 0, "b": 1}
         self.stack = ()
 
-    def situation(self):
+    def turn(self):
         name, obs, _ = self.situations[0]
-        return name, obs, None
+        return name, obs
 
     def decision_state(self):
         return self.stack

@@ -52,7 +52,7 @@ def root_completions(agent, obs) -> list[float]:
 
 def set_others(t, order) -> None:
     for a, name in zip(t.agents[1:], order):
-        a.started[0] = name
+        a.announce(0, name)
 
 
 def test_count_context_is_the_others_per_subtask_counts_in_any_order():
@@ -65,7 +65,7 @@ def test_count_context_is_the_others_per_subtask_counts_in_any_order():
     assert keys == {expected} and sum(expected) == 3
     set_others(t, ("DM1", "DA3", "DA3"))  # another multiset, another key
     assert t.agents[0].context(0) != expected
-    t.agents[3].started[0] = None  # an agent that has not started a subtask is not counted
+    t.agents[3].announce(0, None)  # an agent that has not started a subtask is not counted
     assert sum(t.agents[0].context(0)) == 2
 
 
@@ -138,3 +138,35 @@ def test_neural_same_context_is_a_one_hot_of_how_many_others_run_the_subtask():
         ctx = agent._context()
         assert [agent.keys.qkey("s", 0, ctx, c) for c in children] == [("s", OTHERS.count(v)) for v in VOCAB]
     np.testing.assert_array_equal(fm.qnodes[(H.root, 0)].context(2), [0, 0, 1, 0])
+
+
+def naive_context(t, j: int, kind: str) -> tuple:
+    """Agent j's context read afresh from every other agent's ``started`` (what the board keeps)."""
+    others = [a.started[0] for k, a in enumerate(t.agents) if k != j]
+    if kind == "counts":
+        return tuple(others.count(v) for v in VOCAB)
+    names = [s or "" for s in others]
+    return tuple(names) if kind == "ordered" else tuple(sorted(names))
+
+
+@pytest.mark.parametrize("kind", ["ordered", "multiset", "same", "counts"])
+def test_the_board_gives_each_agent_the_others_subtasks_as_read_afresh(kind):
+    """The team's board (updated at each start) against a rebuild from all agents, at every
+    turn of a learning run of 6 AGVs, after a reset, and after an episode state is restored."""
+    t = team(kind, n=6)
+    env = AGVAECEnv(AGVConfig(n_agvs=6), horizon=300.0, seed=1)
+    driver = AECDriver(env, t, clock="sim_time")
+    driver.reset()
+    saved, turns = None, 0
+    while not driver.step(auto_reset=False)[1]:
+        turns += 1
+        assert all(a.context(0) == naive_context(t, j, kind) for j, a in enumerate(t.agents))
+        if turns == 200:
+            saved = t.episode_state()
+    assert turns > 400 and saved is not None
+    t.reset()
+    assert all(a.context(0) == naive_context(t, j, kind) for j, a in enumerate(t.agents))
+    assert all(s is None for a in t.agents for s in a.started)
+    t.set_episode_state(saved)
+    assert any(a.started[0] for a in t.agents)
+    assert all(a.context(0) == naive_context(t, j, kind) for j, a in enumerate(t.agents))

@@ -152,7 +152,7 @@ def test_coop_reads_the_entry_of_the_other_agents_subtask():
     C[ROOT_SLOTS["NavT2"]][((0, 0), ("Nav(T2)",))] = -10.0
     me.training = False
     for theirs, mine in (("Nav(T1)", "Nav(T2)"), ("Nav(T2)", "Nav(T1)")):
-        other.started[0] = theirs
+        other.announce(0, theirs)
         me.reset()
         me.act(s)
         assert me.current_subtask(0) == mine
@@ -186,7 +186,7 @@ def test_coop_update_keys_the_start_and_bootstraps_from_the_end_subtask():
         me.values.C[NAV_T1][NAV_SLOTS["West"]][(cell,)] = 10.0
     C[ROOT_SLOTS["Pick"]][((t1, 0, 0), ("Put",))] = 50.0
     C[ROOT_SLOTS["Pick"]][((t1, 0, 0), ("Nav(T2)",))] = 20.0
-    other.started[0] = "Nav(T2)"
+    other.announce(0, "Nav(T2)")
 
     world = TrashWorld(n_robots=2, layout=LINE)
     obs, _ = world.reset(start=(start, WORLD.dump, 0, 0))
@@ -197,7 +197,7 @@ def test_coop_update_keys_the_start_and_bootstraps_from_the_end_subtask():
         obs, r, term, trunc, info = world.step([a, NORTH])
         steps += 1
         if obs[0][0] == t1:
-            other.started[0] = "Put"  # the other robot started Put while I navigated
+            other.announce(0, "Put")  # the other robot started Put while I navigated
         me.observe(r, obs[0], term, trunc, events=info["events"][0])
         if me.current_subtask(0) is None:
             break
@@ -219,7 +219,7 @@ def test_same_context_keys_each_q_node_by_how_many_others_run_its_subtask():
     C[ROOT_SLOTS["NavT1"]][((0, 0), 0)] = 10.0
     me.training = False
     for theirs, mine in (("Nav(T1)", "Nav(T2)"), ("Nav(T2)", "Nav(T1)"), ("Put", "Nav(T1)")):
-        other.started[0] = theirs
+        other.announce(0, theirs)
         me.reset()
         me.act(s)
         assert me.current_subtask(0) == mine, theirs

@@ -221,10 +221,14 @@ class AECDriver(_Driver):
         self.agent.reset()
         self.acted = set()
 
+    def turn(self) -> tuple:
+        """The deciding agent and its observation."""
+        name = self.env.agent_selection
+        return name, hashable(self.env.observe(name))
+
     def situation(self):
         """The deciding agent, its observation and the team's decision state."""
-        name = self.env.agent_selection
-        return name, hashable(self.env.observe(name)), self.agent.decision_state()
+        return *self.turn(), self.agent.decision_state()
 
     def _now(self) -> float:
         env = self.env

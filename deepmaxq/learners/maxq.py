@@ -399,6 +399,8 @@ class MaxQQ(Learner):
         self.training = True
         self.decisions = [0] * len(self.nodes)  # per node, drives its epsilon
         self.trace: list | None = None  # set to [] to record ("enter"/"exit"/"act", depth, name)
+        # tell(depth, subtask): hears every announce (a team's board of what its agents started)
+        self.tell: Callable[[int, str | None], None] | None = None
         self.reset()
 
     # ================================================================= the backend's state
@@ -498,14 +500,27 @@ class MaxQQ(Learner):
         self._last = None  # (primitive node, state, context) awaiting observe()
         # The subtask last started at each joint depth: what this agent tells the others.
         self.started: list[str | None] = [None] * self.joint_levels
+        for depth in range(self.joint_levels):
+            self.announce(depth, None)
+
+    def announce(self, depth: int, subtask: str | None) -> None:
+        """This agent now runs ``subtask`` (None: nothing yet) at joint depth ``depth``: its
+        ``started`` entry, and what ``tell`` (if set) passes on to the others."""
+        self.started[depth] = subtask
+        if self.tell is not None:
+            self.tell(depth, subtask)
 
     def episode_state(self) -> tuple:
-        """The in-episode state (stack and trajectory), to set aside around an evaluation."""
+        """The in-episode state (stack and the trajectory its frames still need), to set aside
+        around an evaluation or keep in a checkpoint."""
+        self._trim()  # a continuing task keeps up to 4,096 steps it will never read again
         frames = [(f.node, f.slot, f.child, f.child_start) for f in self.stack]
         return frames, list(self.traj_s), list(self.traj_g), list(self.traj_c), self.offset, self._last, list(self.started)
 
     def set_episode_state(self, state: tuple) -> None:
-        frames, self.traj_s, self.traj_g, self.traj_c, self.offset, self._last, self.started = state
+        frames, self.traj_s, self.traj_g, self.traj_c, self.offset, self._last, started = state
+        for depth, subtask in enumerate(started):
+            self.announce(depth, subtask)
         self.stack = []
         for node, slot, child, start in frames:
             f = Frame(node)
@@ -575,8 +590,8 @@ class MaxQQ(Learner):
             if frame.slot < 0:
                 frame.slot, frame.child = self._choose(frame, obs, depth, ctx)
                 frame.child_start = t_now
-                if depth < len(self.started):
-                    self.started[depth] = self.nodes[frame.child].name
+                if depth < self.joint_levels:
+                    self.announce(depth, self.nodes[frame.child].name)
             child = self.nodes[frame.child]
             if self.trace is not None:
                 self.trace.append(("act" if child.primitive else "enter", depth + 1, child.name))

@@ -24,6 +24,8 @@ situation that costs no extra message.
 
 from __future__ import annotations
 
+from bisect import bisect_left, insort
+from functools import partial
 from typing import Any, Mapping, Sequence
 
 import numpy as np
@@ -43,6 +45,56 @@ JOINT_CONTEXTS = ("multiset", "ordered", "same", "counts")
 def same_subtask(child: str, others: tuple) -> int:
     """``joint_context="same"``: how many of the others run ``child`` itself."""
     return others.count(child)
+
+
+class Board:
+    """What a team's agents have told each other, the paper's one message: the subtask each last
+    started at each joint level ("" before its first). An agent's context (``joint_context``) is
+    the team's entries without its own, kept as the sorted multiset (and for ``counts`` the
+    per-subtask counts) updated at each start: building it at every act and observe copies one
+    list instead of reading all n agents, which made a step's cost grow with the fleet."""
+
+    def __init__(self, n_agents: int, joint_context: str, vocabs: Sequence[Sequence[str]]):
+        self.kind = joint_context
+        self.entry = [[""] * n_agents for _ in vocabs]  # [depth][agent]
+        self.sorted = [[""] * n_agents for _ in vocabs]
+        self.index = [{name: i for i, name in enumerate(v)} for v in vocabs]
+        self.counts = [[0] * len(v) for v in vocabs]  # [depth][subtask]: how many agents run it
+
+    def tell(self, j: int, depth: int, subtask: str | None) -> None:
+        """Agent j started ``subtask`` at joint depth ``depth`` (None: it reset)."""
+        new, old = subtask or "", self.entry[depth][j]
+        if new == old:
+            return
+        self.entry[depth][j] = new
+        names = self.sorted[depth]
+        del names[bisect_left(names, old)]
+        insort(names, new)
+        if self.kind == "counts":
+            counts, index = self.counts[depth], self.index[depth]
+            if old:
+                counts[index[old]] -= 1
+            if new:
+                counts[index[new]] += 1
+
+    def context(self, j: int, depth: int) -> tuple:
+        """Agent j's view of the others at ``depth``: their subtasks in agent order
+        (``ordered``), as a sorted tuple (``multiset``, ``same``), or counted per subtask
+        (``counts``; an agent that started nothing is not counted)."""
+        own = self.entry[depth][j]
+        if self.kind == "counts":
+            counts = self.counts[depth]
+            if not own:
+                return tuple(counts)
+            counts = counts.copy()
+            counts[self.index[depth][own]] -= 1
+            return tuple(counts)
+        if self.kind == "ordered":
+            entry = self.entry[depth]
+            return tuple(entry[:j] + entry[j + 1:])
+        names = self.sorted[depth]
+        i = bisect_left(names, own)
+        return tuple(names[:i] + names[i + 1:])
 
 
 class Team(Learner):
@@ -260,25 +312,10 @@ def maxq_team(
                   cache_keys=cache_keys, **({} if all_goals is None else {"all_goals": all_goals}))
 
     joint_key = same_subtask if joint_context == "same" else None
-    count_index = [{name: i for i, name in enumerate(subtask_vocab(hierarchy, d))} for d in range(levels)]
 
-    def context_of(j: int):
-        """What agent j knows of the others: the subtask each last started at each joint level."""
-
-        def context(depth: int) -> tuple:
-            if joint_context == "counts":
-                index, counts = count_index[depth], [0] * len(count_index[depth])
-                for k, a in enumerate(agents):
-                    if k != j and a.started[depth]:
-                        counts[index[a.started[depth]]] += 1
-                return tuple(counts)
-            others = tuple(a.started[depth] or "" for k, a in enumerate(agents) if k != j)
-            return others if joint_context == "ordered" else tuple(sorted(others))
-
-        return context
-
+    board = Board(n_agents, joint_context, [subtask_vocab(hierarchy, d) for d in range(levels)])
     for j in range(n_agents):
-        context = context_of(j) if levels else None
+        context = partial(board.context, j) if levels else None
         if mode == "neural":
             from deepmaxq.learners.neural_maxq import build_neural_maxq
 
@@ -290,5 +327,6 @@ def maxq_team(
             agent = MaxQQ(hierarchy, rng=rngs[j], init=init, init_tilde=init_tilde, root_average=root_average,
                           leaf_alpha=leaf_alpha, planning=planning, joint_init=joint_init,
                           context=context, values=shared, joint_key=joint_key, **common)
+        agent.tell = partial(board.tell, j)  # the board's entries start as "", as the agent's started
         agents.append(agent)
     return Team(agents, shared=share_tables)

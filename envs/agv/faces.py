@@ -95,20 +95,26 @@ class AGVAECEnv(AECEnv):
         self.truncations = {a: False for a in self.agents}
         self.infos = {a: {} for a in self.agents}
         self._mark = (0.0, 0)
+        self._paid: list[str] = []  # the agents _take paid at the last step
         self._take(ds)
 
     def _take(self, ds: list[Decision]) -> None:
-        for a in self.agents:
+        # Only deciding AGVs are paid (each its reward since its own last decision), so a step
+        # touches them and the last step's paid ones: O(len(ds)), not O(n_agvs) as a loop over
+        # every agent (and pettingzoo's _accumulate_rewards) would be.
+        for a in self._paid:
             self.rewards[a] = 0.0
+        self._paid = list(dict.fromkeys(self.possible_agents[d.agent] for d in ds))
         for d in ds:
             a = self.possible_agents[d.agent]
             self.rewards[a] = float(d.reward)
             self.infos[a] = _info(d, self.sim)
+        for a in self._paid:
+            self._cumulative_rewards[a] += self.rewards[a]
         if self.sim.done:
             for a in self.agents:
                 self.truncations[a] = True
         self.agent_selection = self.possible_agents[ds[0].agent]
-        self._accumulate_rewards()
 
     def step(self, action: Any) -> None:
         """The selected AGV's action; the simulator runs until the next AGV's action ends (EnvError if illegal)."""
@@ -150,6 +156,7 @@ class AGVAECEnv(AECEnv):
         self.agent_selection = state["agent_selection"]
         self.rewards = dict(state["rewards"])
         self._cumulative_rewards = dict(state["cumulative"])
+        self._paid = [a for a, r in self.rewards.items() if r]
         self.terminations = dict(state["terminations"])
         self.truncations = dict(state["truncations"])
         self.infos = {a: {**i, "action_mask": np.asarray(i["action_mask"], dtype=np.int8), "events": frozenset(i["events"])}

@@ -23,7 +23,8 @@ the rules' navigation below them); selfish MAXQ, coop MAXQ tabular with the ``sa
 for the fleet) is costly: it runs ``--costly-seeds`` seeds on the fleets in ``--costly-n`` only.
 
 Writes ``results.json`` (every run) and ``table.md`` under ``--out``, the throughput figure to
-``--img`` and the cost figure to ``--cost-img``. ``--replot`` rebuilds them from ``results.json``,
+``--img`` and the cost figure to ``--cost-img`` (default: both under ``--out``; the docs' figures
+are written by naming them). ``--replot`` rebuilds them from ``results.json``,
 with ``--with`` the rows of other runs' ``results.json`` added (e.g. a fleet run on its own; a
 method already there gains the seeds it lacks). ``paired.md``: each coop MAXQ learner against the
 best rule, the best deep baseline and selfish MAXQ, paired by seed.
@@ -245,8 +246,9 @@ def main() -> None:
     ap.add_argument("--eval-horizon", type=float, default=5000.0, help="greedy evaluation, simulated s from an empty shop")
     ap.add_argument("--methods", nargs="+", default=list(METHODS), help=f"any of {list(METHODS)}")
     ap.add_argument("--out", default="runs/scale_agv")
-    ap.add_argument("--img", default="docs/img/agv_scale_throughput.png")
-    ap.add_argument("--cost-img", default="docs/img/agv_scale_cost.png")
+    # figures go beside the run unless asked for elsewhere: a partial run must not overwrite docs/img
+    ap.add_argument("--img", default=None, help="throughput figure (default: OUT/throughput.png)")
+    ap.add_argument("--cost-img", default=None, help="cost figure (default: OUT/cost.png)")
     ap.add_argument("--replot", action="store_true", help="only rebuild table and figures from --out's results.json")
     ap.add_argument("--with", dest="extra", nargs="*", default=[],
                     help="--replot: add these results.json files' rows (and a method's seeds it lacks)")
@@ -255,7 +257,8 @@ def main() -> None:
     if args.quick:
         args.n, args.costly_n, args.seeds, args.costly_seeds = [2, 3], [2], 1, 1
         args.sim_time, args.eval_horizon = 200.0, 200.0
-        args.img, args.cost_img = str(Path(args.out) / "throughput.png"), str(Path(args.out) / "cost.png")
+    args.img = args.img or str(Path(args.out) / "throughput.png")
+    args.cost_img = args.cost_img or str(Path(args.out) / "cost.png")
     import torch
 
     torch.set_num_threads(1)

@@ -45,6 +45,44 @@ def test_aec_turns_follow_the_simulator_and_truncate_at_the_horizon():
     assert env.state().shape == (2 * 4 + 12,)
 
 
+def test_aec_rewards_are_each_deciders_reward_and_accumulate_as_pettingzoo_does():
+    """Only deciding AGVs are paid: after every step ``rewards`` holds each one's reward since
+    its last decision and 0 for every other, and ``_cumulative_rewards`` is what pettingzoo's
+    accumulation over every agent gives (the acting agent's reset to 0, then each reward
+    added). Six AGVs, 2,000 s, some deliveries."""
+    env = AGVAECEnv(AGVConfig(n_agvs=6), horizon=2000.0, seed=2)
+    env.reset(seed=2)
+    rng = np.random.default_rng(1)
+    cumulative = dict(env._cumulative_rewards)
+    paid = sum(env.rewards.values())
+    for agent in env.agent_iter(100_000):
+        obs, rew, term, trunc, info = env.last()
+        if trunc:
+            env.step(None)
+            continue
+        sim_step, deciders = env.sim.step, []
+
+        def spy(actions, _step=sim_step):
+            ds = _step(actions)
+            deciders.extend(ds)
+            return ds
+
+        env.sim.step = spy
+        legal = np.flatnonzero(info["action_mask"])  # the last legal action half the time: some deliveries
+        env.step(int(legal[-1] if rng.random() < 0.5 else rng.choice(legal)))
+        env.sim.step = sim_step
+        expected = {a: 0.0 for a in env.agents}
+        for d in deciders:
+            expected[env.possible_agents[d.agent]] = float(d.reward)
+        assert env.rewards == expected
+        cumulative[agent] = 0.0
+        for a, r in expected.items():
+            cumulative[a] += r
+        assert env._cumulative_rewards == pytest.approx(cumulative)
+        paid += sum(expected.values())
+    assert env.sim.delivered > 0 and paid > 0
+
+
 def test_gymnasium_check_env():
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # "no spec, cannot test other render modes"

@@ -50,8 +50,8 @@ def same_subtask(child: str, others: tuple) -> int:
 class Board:
     """What a team's agents have told each other, the paper's one message: the subtask each last
     started at each joint level ("" before its first). An agent's context (``joint_context``) is
-    the team's entries without its own, kept as the sorted multiset (and for ``counts`` the
-    per-subtask counts) updated at each start: building it at every act and observe copies one
+    the team's entries without its own, kept as what that context reads (the entries in agent
+    order; the sorted multiset; or the per-subtask counts) and updated at each start: building it at every act and observe copies one
     list instead of reading all n agents, which made a step's cost grow with the fleet."""
 
     def __init__(self, n_agents: int, joint_context: str, vocabs: Sequence[Sequence[str]]):
@@ -67,15 +67,16 @@ class Board:
         if new == old:
             return
         self.entry[depth][j] = new
-        names = self.sorted[depth]
-        del names[bisect_left(names, old)]
-        insort(names, new)
         if self.kind == "counts":
             counts, index = self.counts[depth], self.index[depth]
             if old:
                 counts[index[old]] -= 1
             if new:
                 counts[index[new]] += 1
+        elif self.kind != "ordered":  # multiset, same: the sorted entries
+            names = self.sorted[depth]
+            del names[bisect_left(names, old)]
+            insort(names, new)
 
     def context(self, j: int, depth: int) -> tuple:
         """Agent j's view of the others at ``depth``: their subtasks in agent order

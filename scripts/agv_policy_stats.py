@@ -1,6 +1,6 @@
 """Where a learned AGV team's time goes: its top-level choices, and the trips that came to nothing.
 
-    python scripts/agv_policy_stats.py RUN_DIR [--horizon 5000] [--top 12]
+    python scripts/agv_policy_stats.py RUN_DIR [--horizon 5000] [--top 12] [--rule nsf]
 
 Runs the run's greedy team on its own evaluation stream (the arrivals `deepmaxq eval` scores
 it on, from an empty shop) and prints the throughput; the most frequent top-level choices by
@@ -8,8 +8,11 @@ where the AGV stood and what it carried; and, per top-level subtask, how often i
 ended on its success event (the AGV's own Unload), and ended without it -- the part or
 assembly it went for was taken by another AGV or the drop-off buffer filled first, so the
 trip was wasted; and the primitive moves of the navigations that reached their target
-against the shortest paths' (detours). Every delivered assembly is one DAi success, which the
-tests check.
+against the shortest paths' (detours); and each machine's time busy, blocked (idle with a part
+waiting, because its output buffer is full: the cycle docs/results.md found behind the slow
+factory's weak seeds) and starved (idle, its input buffer empty). ``--rule nsf`` (or fcfs,
+hqf) prints the machines' times of that rule on the same arrival stream beside them. Every
+delivered assembly is one DAi success, which the tests check.
 """
 
 from __future__ import annotations
@@ -20,7 +23,8 @@ from pathlib import Path
 
 from deepmaxq.domain import EVAL_SEED
 from deepmaxq.envs.agv.domain import make_env, parse_kwargs
-from deepmaxq.envs.agv.sim import OBS_LOAD, OBS_LOC, load_name
+from deepmaxq.envs.agv.rules import RULES, RuleDriver
+from deepmaxq.envs.agv.sim import OBS_LOAD, OBS_LOC, AGVSim, load_name
 from deepmaxq.experiments.drivers import AECDriver
 from deepmaxq.experiments.run import load
 
@@ -64,7 +68,51 @@ def _instrument(agent, layout, choices: Counter, started: Counter, succeeded: Co
     agent.act, agent.observe = counting_act, counting_observe
 
 
-def policy_stats(run_dir: str | Path, horizon: float = 5000.0) -> dict:
+MACHINE_STATES = ("busy", "blocked", "starved")
+
+
+class MachineTally:
+    """Seconds each machine spends busy, blocked (idle with a part in its input buffer: the
+    machine starts whenever its output has room, so its output is full) and starved (idle,
+    input empty), from the shop's state read at every decision and counted until the next
+    one (decisions come at every move, so a change is placed to within one move)."""
+
+    def __init__(self, sim: AGVSim):
+        self.sim = sim
+        self.seconds = [[0.0] * len(MACHINE_STATES) for _ in sim.busy]
+        self._at, self._state = sim.time, self._read()
+
+    def _read(self) -> list[int]:
+        return [0 if busy else 1 if waiting else 2 for busy, waiting in zip(self.sim.busy, self.sim.in_items)]
+
+    def sample(self) -> None:
+        """After a step: the last state read lasted until now."""
+        now = self.sim.time
+        for row, k in zip(self.seconds, self._state):
+            row[k] += now - self._at
+        self._at, self._state = now, self._read()
+
+    def fractions(self) -> list[dict[str, float]]:
+        """Per machine, the share of the time so far in each state (they sum to 1)."""
+        total = self._at or 1.0
+        return [{name: x / total for name, x in zip(MACHINE_STATES, row)} for row in self.seconds]
+
+
+def rule_machines(config, rule: str, horizon: float, seed: int) -> tuple[float, list[dict[str, float]]]:
+    """A dispatching rule's throughput and :class:`MachineTally` fractions on stream ``seed``,
+    driven move by move (``macro=False``) so that its decisions come as often as a learner's."""
+    sim = AGVSim(config, seed, horizon=horizon)
+    ds = sim.reset()
+    rule_driver = RuleDriver(sim, rule, macro=False)
+    tally = MachineTally(sim)
+    while not sim.done:
+        d = ds[0]
+        ds = sim.step({d.agent: rule_driver.act(d)})
+        tally.sample()
+    return sim.delivered / sim.time, tally.fractions()
+
+
+def policy_stats(run_dir: str | Path, horizon: float = 5000.0, rule: str | None = None) -> dict:
     """The counts this script prints, for the greedy team of an AGV run directory."""
     team = load(run_dir)
     cfg = team.config
@@ -76,10 +124,15 @@ def policy_stats(run_dir: str | Path, horizon: float = 5000.0) -> dict:
         _instrument(agent, env.sim.layout, **counts)
     driver = AECDriver(env, team, clock="sim_time")
     driver.reset()
+    tally = MachineTally(env.sim)
     while not driver.step(auto_reset=False)[1]:
-        pass
+        tally.sample()
     sim = env.sim
-    return {"throughput": sim.delivered / sim.time, "delivered": sim.delivered, "sim_time": sim.time, **counts}
+    out = {"throughput": sim.delivered / sim.time, "delivered": sim.delivered, "sim_time": sim.time,
+           "machines": tally.fractions(), **counts}
+    if rule is not None:
+        out["rule_throughput"], out["rule_machines"] = rule_machines(sim.config, rule, horizon, EVAL_SEED + cfg.seed)
+    return out
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -87,8 +140,9 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("run_dir")
     ap.add_argument("--horizon", type=float, default=5000.0, help="simulated seconds from an empty shop")
     ap.add_argument("--top", type=int, default=12, help="how many (location, load, choice) rows to print")
+    ap.add_argument("--rule", choices=RULES, help="also a rule's machine times, same stream")
     args = ap.parse_args(argv)
-    st = policy_stats(args.run_dir, args.horizon)
+    st = policy_stats(args.run_dir, args.horizon, args.rule)
     print(f"throughput {st['throughput']:.4f} ({st['delivered']} assemblies in {st['sim_time']:g} s)")
     print("\n| at | carrying | chose | times |\n|---|---|---|---|")
     for (at, carrying, name), n in st["choices"].most_common(args.top):
@@ -103,6 +157,15 @@ def main(argv: list[str] | None = None) -> None:
     made, shortest = st["moves"]["made"], st["moves"]["shortest"]
     print(f"navigations that arrived: {made} moves, shortest paths {shortest} "
           f"({(made - shortest) / max(shortest, 1):.1%} detour)")
+    rule = f" | {args.rule.upper()} busy / blocked / starved" if args.rule else ""
+    print(f"\n| machine | busy | blocked (output full) | starved (input empty){rule} |\n|---|---|---|---|{'---|' if rule else ''}")
+    for i, fr in enumerate(st["machines"], 1):
+        row = f"| {i} | " + " | ".join(f"{fr[k]:.1%}" for k in MACHINE_STATES)
+        if rule:
+            row += " | " + " / ".join(f"{st['rule_machines'][i - 1][k]:.1%}" for k in MACHINE_STATES)
+        print(row + " |")
+    if rule:
+        print(f"{args.rule.upper()} on the same stream: throughput {st['rule_throughput']:.4f}")
 
 
 if __name__ == "__main__":

@@ -6,6 +6,9 @@ from pathlib import Path
 
 from script_util import load_script
 
+from deepmaxq.envs.agv.config import AGVConfig
+from deepmaxq.envs.agv.rules import RuleDriver
+from deepmaxq.envs.agv.sim import AGVSim
 from deepmaxq.experiments.config import load_config
 from deepmaxq.experiments.run import train
 
@@ -29,6 +32,35 @@ def test_every_delivery_is_one_da_success_and_every_start_is_counted(tmp_path, c
             assert ended == 0
         else:  # at most one trip per AGV still running when the horizon ends
             assert n - cfg.env.kwargs["n_agvs"] <= ended <= n, name
-    mod.main([str(tmp_path / "run"), "--horizon", "1000", "--top", "3"])
+    for fr in st["machines"]:  # every second of every machine is busy, blocked or starved
+        assert abs(sum(fr.values()) - 1.0) < 1e-9 and min(fr.values()) >= 0.0
+    mod.main([str(tmp_path / "run"), "--horizon", "1000", "--top", "3", "--rule", "nsf"])
     out = capsys.readouterr().out
     assert out.startswith("throughput ") and "DA trips ended unfinished:" in out and "% detour" in out
+    assert "| machine | busy | blocked (output full) | starved (input empty) | NSF busy / blocked / starved |" in out
+
+
+def test_machine_tally_blocked_means_a_full_output_and_times_add_up():
+    """The tally's three states, read off the shop at every move of a rule run: blocked only
+    with the output buffer full, busy exactly while a job runs, and the seconds add up to the
+    horizon."""
+    mod = load_script("agv_policy_stats")
+    config = AGVConfig(regime="slow")
+    sim = AGVSim(config, 3, horizon=3000.0)
+    ds = sim.reset()
+    rule = RuleDriver(sim, "nsf", macro=False)
+    tally = mod.MachineTally(sim)
+    cap, seen = config.buffer_capacity, set()
+    while not sim.done:
+        d = ds[0]
+        ds = sim.step({d.agent: rule.act(d)})
+        tally.sample()
+        for i, k in enumerate(tally._state):
+            seen.add(k)
+            full = sim.out_items[i] + sim.out_res[i] >= cap
+            assert (k == 0) == sim.busy[i] and (k != 1 or full) and (k != 2 or sim.in_items[i] == 0)
+    assert seen == {0, 1, 2}  # NSF's slow shop has all three
+    for row in tally.seconds:
+        assert abs(sum(row) - sim.time) < 1e-6
+    tp, fractions = mod.rule_machines(config, "nsf", 3000.0, 3)
+    assert tp == sim.delivered / sim.time and fractions == tally.fractions()

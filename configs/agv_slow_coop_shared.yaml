@@ -1,5 +1,5 @@
-# Cooperative MAXQ, slow travel, four learner choices not in the paper (issue 9; what each one
-# measured: docs/results.md):
+# Cooperative MAXQ, slow travel, five learner choices not in the paper (issues 9 and 19; what each
+# one measured: docs/results.md):
 # - learner.share_tables: one table set for all four AGVs (they are homogeneous and their
 #   observations never name the others, so one agent's experience is valid for all).
 # - learner.joint_context: same: Root's joint values for subtask a keyed by how many of the
@@ -9,6 +9,11 @@
 #   read off the task, so another factory gets its own), so untried routes get tried.
 # - learner.root_average: the greedy (evaluated) policy reads, at Root, a per-entry exponential
 #   average of C instead of its noisy last value; learning itself is unchanged.
+# - learner.epsilon.decay_steps: 3000 (per task node's own decisions): Root decides about 4,000
+#   times per AGV in the budget, so its exploration is still about 0.27 at the end (with 300 it
+#   is below 0.06 after the first third). A fleet that stopped exploring kept whichever set of
+#   machines it had settled on serving, right or wrong; the Nav nodes decide 7,000-32,000 times
+#   and still reach 0.05-0.13, and every DMi / DAi has one child to run at a time.
 seed: 0
 env:
   id: agv
@@ -25,7 +30,7 @@ learner:
   joint_context: same
   init_tilde: pseudo_reward
   root_average: 0.003
-  epsilon: {start: 1.0, end: 0.05, decay_steps: 300}
+  epsilon: {start: 1.0, end: 0.05, decay_steps: 3000}
 # Every slow learner gets the same budget (see configs/agv_slow_coop.yaml).
 budget:
   sim_time: 120000

@@ -25,7 +25,8 @@ ROOT = Path(__file__).resolve().parent.parent
 
 # The slow coop configs' learner choices that are not about the others (configs/agv_slow_coop_shared.yaml),
 # given to selfish too, so that coop vs selfish compares the joint values alone.
-SELFISH_CHOICES = ["learner.share_tables=true", "learner.init_tilde=80", "learner.root_average=0.003"]
+SELFISH_CHOICES = ["learner.share_tables=true", "learner.init_tilde=80", "learner.root_average=0.003",
+                   "learner.epsilon.decay_steps=3000"]
 # figure -> [(label, config, extra overrides)]
 FIGURES = {
     "fig8_fast": [("coop", "agv_coop", []), ("selfish", "agv_selfish", []), ("single", "agv_single", [])],

@@ -9,8 +9,9 @@ ended on its success event (the AGV's own Unload), and ended without it -- the p
 assembly it went for was taken by another AGV or the drop-off buffer filled first, so the
 trip was wasted; and the primitive moves of the navigations that reached their target
 against the shortest paths' (detours); and each machine's time busy, blocked (idle with a part
-waiting, because its output buffer is full: the cycle docs/results.md found behind the slow
-factory's weak seeds) and starved (idle, its input buffer empty). ``--rule nsf`` (or fcfs,
+waiting, because its output buffer is full) and starved (idle, its input buffer empty): which
+machines a fleet serves is what separates the slow factory's strong and weak seeds
+(docs/results.md). ``--rule nsf`` (or fcfs,
 hqf) prints the machines' times of that rule on the same arrival stream beside them. Every
 delivered assembly is one DAi success, which the tests check.
 """

@@ -11,9 +11,9 @@ trip was wasted; and the primitive moves of the navigations that reached their t
 against the shortest paths' (detours); and each machine's time busy, blocked (idle with a part
 waiting, because its output buffer is full) and starved (idle, its input buffer empty): which
 machines a fleet serves is what separates the slow factory's strong and weak seeds
-(docs/results.md). ``--rule nsf`` (or fcfs,
-hqf) prints the machines' times of that rule on the same arrival stream beside them. Every
-delivered assembly is one DAi success, which the tests check.
+(docs/results.md). ``--rule nsf`` (or fcfs, hqf) prints the machines' times of that rule on the
+same arrival stream beside them. Every delivered assembly is one DAi success, which the tests
+check.
 """
 
 from __future__ import annotations
@@ -158,14 +158,16 @@ def main(argv: list[str] | None = None) -> None:
     made, shortest = st["moves"]["made"], st["moves"]["shortest"]
     print(f"navigations that arrived: {made} moves, shortest paths {shortest} "
           f"({(made - shortest) / max(shortest, 1):.1%} detour)")
-    rule = f" | {args.rule.upper()} busy / blocked / starved" if args.rule else ""
-    print(f"\n| machine | busy | blocked (output full) | starved (input empty){rule} |\n|---|---|---|---|{'---|' if rule else ''}")
+    head = ["machine", "busy", "blocked (output full)", "starved (input empty)"]
+    if args.rule:
+        head.append(f"{args.rule.upper()} busy / blocked / starved")
+    print(f"\n| {' | '.join(head)} |\n|{'---|' * len(head)}")
     for i, fr in enumerate(st["machines"], 1):
         row = f"| {i} | " + " | ".join(f"{fr[k]:.1%}" for k in MACHINE_STATES)
-        if rule:
+        if args.rule:
             row += " | " + " / ".join(f"{st['rule_machines'][i - 1][k]:.1%}" for k in MACHINE_STATES)
         print(row + " |")
-    if rule:
+    if args.rule:
         print(f"{args.rule.upper()} on the same stream: throughput {st['rule_throughput']:.4f}")
 
 

@@ -51,8 +51,9 @@ class Board:
     """What a team's agents have told each other, the paper's one message: the subtask each last
     started at each joint level ("" before its first). An agent's context (``joint_context``) is
     the team's entries without its own, kept as what that context reads (the entries in agent
-    order; the sorted multiset; or the per-subtask counts) and updated at each start: building it at every act and observe copies one
-    list instead of reading all n agents, which made a step's cost grow with the fleet."""
+    order; the sorted multiset; or the per-subtask counts) and updated at each start: building it
+    at every act and observe copies one list instead of reading all n agents, which made a
+    step's cost grow with the fleet."""
 
     def __init__(self, n_agents: int, joint_context: str, vocabs: Sequence[Sequence[str]]):
         self.kind = joint_context

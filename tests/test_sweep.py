@@ -6,14 +6,20 @@
   exactly once when started again;
 * ``compare`` writes compare.md / compare.csv with the right numbers, and plots;
 * the Ray backend (local instance, 2 CPUs) gives the process pool's summaries (skipped when
-  Ray is not installed: ``pip install 'deepmaxq[ray]'``).
+  Ray is not installed: ``pip install 'deepmaxq[ray]'``);
+* a sweep killed with SIGTERM takes its worker processes with it.
 """
 
 from __future__ import annotations
 
 import csv
 import json
+import os
 import shutil
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -208,3 +214,55 @@ def test_run_saved_before_a_defaulted_key_existed_still_counts_as_finished(pool_
     saved.write_text(saved.read_text().replace("learner:\n", "learner:\n  retired_key: 1\n", 1))
     with pytest.raises(sw.RunDirError, match="different config"):
         sw.sweep(CONFIGS, 2, TINY, out=out, workers=1, progress=False, log=lambda m: None)
+
+
+def _children(pid: int) -> list[int]:
+    """Live processes whose parent is ``pid`` (read from /proc)."""
+    kids = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid and fields[0] != "Z":
+            kids.append(int(stat.parent.name))
+    return kids
+
+
+def _alive(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads the worker processes from /proc")
+def test_killed_sweep_stops_its_workers(tmp_path):
+    # runs far too long to finish, four of them for two workers: two queued behind the two running
+    cmd = [sys.executable, "-c", "import sys; from deepmaxq.cli import main; sys.exit(main())", "sweep",
+           str(CONFIGS[0]), "--seeds", "4", "--workers", "2", "--out", str(tmp_path / "sw"),
+           "budget.steps=100000000", "eval.every=100000000", "logger.tensorboard=false"]
+    parent = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    workers: list[int] = []
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and len(workers) < 2:
+            time.sleep(0.5)
+            workers = [k for k in _children(parent.pid) if b"spawn_main" in Path(f"/proc/{k}/cmdline").read_bytes()]
+        assert len(workers) == 2, "the sweep never started its two workers"
+        while time.monotonic() < deadline and len(list((tmp_path / "sw").glob("*/config.yaml"))) < 2:
+            time.sleep(0.5)  # both runs under way (a run writes its config.yaml first)
+        parent.send_signal(signal.SIGTERM)
+        assert parent.wait(timeout=30) == 128 + signal.SIGTERM
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and any(_alive(w) for w in workers):
+            time.sleep(0.2)
+        assert not any(_alive(w) for w in workers), "workers still running after the sweep was killed"
+        assert not list((tmp_path / "sw").glob("*/summary.json"))  # nothing counted as finished
+    finally:
+        for pid in [parent.pid, *workers]:
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+        parent.wait()

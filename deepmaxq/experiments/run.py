@@ -425,7 +425,9 @@ def _train(cfg: RunConfig, run_dir: Path, progress: bool | None, resumed: dict |
 
 def _write_summary(run_dir: Path, cfg: RunConfig, body: dict) -> dict:
     summary = {"env": cfg.env.id, "learner": cfg.learner.name, "mode": cfg.mode, "seed": cfg.seed, **body}
-    (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    tmp = run_dir / "summary.json.tmp"  # then renamed: a kill never leaves half a summary, which would count as finished
+    tmp.write_text(json.dumps(summary, indent=2) + "\n")
+    os.replace(tmp, run_dir / "summary.json")
     return summary
 
 

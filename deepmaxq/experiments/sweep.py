@@ -247,21 +247,52 @@ def _run_process(jobs, workers, on_done, on_fail):
 
     pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"), initializer=_worker_init)
     try:
-        futures = {pool.submit(run_job, job): job for job in jobs}
-        for fut in as_completed(futures):
-            try:
-                on_done(*fut.result())
-            except BrokenProcessPool:  # a worker was killed (Ctrl-C, kill, out of memory)
-                raise SweepError(
-                    "a worker process died (interrupted, killed or out of memory); "
-                    "run the same sweep again to finish the runs that did not"
-                ) from None
-            except Exception as e:  # a run's own error: report it, go on with the others
-                on_fail(futures[fut], e)
+        with _sigterm_raises():
+            futures = {pool.submit(run_job, job): job for job in jobs}
+            for fut in as_completed(futures):
+                try:
+                    on_done(*fut.result())
+                except BrokenProcessPool:  # a worker was killed (Ctrl-C, kill, out of memory)
+                    raise SweepError(
+                        "a worker process died (interrupted, killed or out of memory); "
+                        "run the same sweep again to finish the runs that did not"
+                    ) from None
+                except Exception as e:  # a run's own error: report it, go on with the others
+                    on_fail(futures[fut], e)
     except BaseException:
-        pool.shutdown(wait=False, cancel_futures=True)
+        _stop_workers(pool)
         raise
     pool.shutdown()
+
+
+@contextmanager
+def _sigterm_raises():
+    """SIGTERM (a plain ``kill``) raises SystemExit in this process while the pool runs, so the
+    sweep stops its workers on the way out; by default it would die at once and leave them."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum, frame):
+        raise SystemExit(128 + signum)
+
+    old = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
+def _stop_workers(pool) -> None:
+    """End the pool's workers now and drop the runs not started. Left alone, a worker finishes
+    its run and then the ones already queued to it, orphaned once the sweep is gone. A killed
+    run has no summary.json, so the next sweep runs it again."""
+    for proc in list((pool._processes or {}).values()):  # CPython keeps its workers there
+        proc.kill()
+    pool.shutdown(wait=False, cancel_futures=True)
 
 
 def ray_available() -> bool:

@@ -28,9 +28,9 @@ trash_single.yaml:
   expect: {finished: {min: 1.0}}
   why: "every start finishes"
 trash_coop_neural.yaml:
-  seeds: 3
+  seeds: 10
   expect: {finished: {min: 1.0}, steps_to_goal: {max: 60}}
-  why: "within 1.2x of the best two-robot figure (3 seeds: 200k neural steps take ~10 min)"
+  why: "within 1.2x of the best two-robot figure"
 agv_coop.yaml:
   seeds: 10
   expect: {fraction_of_bound: {min: 0.95}}

@@ -1,8 +1,8 @@
-# Two robots, trash collection, cooperative multi-agent MAXQ in neural mode: each robot's
-# Q nodes are linear layers over factored one-hot features (envs/trash/features.py); Root's
-# (joint) Q nodes also see a one-hot of the other robot's current subtask. configs/trash_coop.yaml's
-# learner in neural mode, with 1,000-step episodes (200 did worse here: docs/results.md) and the
-# neural section below.
+# Two robots, trash collection, cooperative multi-agent MAXQ in neural mode: each robot's Q nodes
+# are linear layers over a one-hot of the node's whole key (neural.features below; the keys:
+# envs/trash/features.py); Root's (joint) Q nodes see the other robot's current subtask too.
+# configs/trash_coop.yaml's learner in neural mode, with 1,000-step episodes (200 did worse
+# here: docs/results.md) and the neural section below.
 seed: 0
 mode: neural
 env:
@@ -17,10 +17,14 @@ learner:
 neural:
   # A gradient step every 4 primitive steps, for speed (docs/results.md).
   train_every: 4
-  # Linear Q nodes (no hidden layer) over the factored one-hot keys. Nav(t)'s key is the cell
+  # Linear Q nodes (no hidden layer) over one-hot keys. Nav(t)'s key is the cell
   # alone, so its Q nodes are exact tables: an untried (cell, move) keeps the optimistic init 0
   # -- the only exploration left once epsilon reaches 0 (hidden layers compared: docs/results.md).
   hidden: []
+  # One input per whole key (with the other's subtask at Root): each linear Q node is a table,
+  # interactions included. Over factored blocks (additive in the two statuses and the other's
+  # subtask) 4 of seeds 0-9 ended above 60 steps, the robots racing for one can; crossed, none.
+  features: crossed
   lr: 0.05  # Adam; one-hot rows move ~lr per step, and Nav values reach -30
   # ... annealed to 0.005 over 30k gradient steps (120k primitive steps): at a constant rate
   # the greedy policy kept flipping (docs/results.md).

@@ -259,7 +259,8 @@ SMALL = [
     "neural.hidden=[16]", "neural.batch_size=16", "neural.learning_starts=100", "neural.buffer_size=2000",
     "neural.train_every=2",
 ]
-TRASH = ["budget.steps=600", "eval.every=300", "checkpoint.every=250", "env.kwargs.max_steps=30", *SMALL]
+# 60-step episodes: long enough that each robot completes a Root subtask (and takes a Root loss) in 600 steps
+TRASH = ["budget.steps=600", "eval.every=300", "checkpoint.every=250", "env.kwargs.max_steps=60", *SMALL]
 
 
 def _final_agent(run_dir):

@@ -229,6 +229,13 @@ def _children(pid: int) -> list[int]:
     return kids
 
 
+def _cmdline(pid: int) -> bytes:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes()
+    except OSError:  # gone meanwhile
+        return b""
+
+
 def _alive(pid: int) -> bool:
     try:
         return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
@@ -248,7 +255,7 @@ def test_killed_sweep_stops_its_workers(tmp_path):
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline and len(workers) < 2:
             time.sleep(0.5)
-            workers = [k for k in _children(parent.pid) if b"spawn_main" in Path(f"/proc/{k}/cmdline").read_bytes()]
+            workers = [k for k in _children(parent.pid) if b"spawn_main" in _cmdline(k)]
         assert len(workers) == 2, "the sweep never started its two workers"
         while time.monotonic() < deadline and len(list((tmp_path / "sw").glob("*/config.yaml"))) < 2:
             time.sleep(0.5)  # both runs under way (a run writes its config.yaml first)

@@ -69,7 +69,7 @@ trash_flat.yaml:
   expect: {finished: {max: 0.1}}
   why: "flat Q learns far slower (the paper's point): almost no start finishes at its budget"
 agv_flat.yaml:
-  seeds: 3
+  seeds: 10
   expect: {throughput: {max: 0.01}}
   why: "flat Q learns far slower: no delivery by 70,000 s (the paper: 0.07)"
 agv_slow_coop.yaml:

@@ -61,9 +61,9 @@ agv_slow_3agv_coop.yaml:
   why: "three AGVs, slow travel (the rule run with env.kwargs.n_agvs=3)"
   rule_overrides: [env.kwargs.n_agvs=3]
 factory8_n16_congestion_coop.yaml:
-  seeds: 3
+  seeds: 10
   expect: {throughput: {at_least: factory8_n16_congestion_fcfs.yaml}}
-  why: "16 AGVs, congestion: above FCFS seed by seed (seeds 10-12: 0.279 vs 0.266); below NSF (0.322): not claimed"
+  why: "16 AGVs, congestion: above FCFS seed by seed; below NSF (0.322): not claimed"
 trash_flat.yaml:
   seeds: 10
   expect: {finished: {max: 0.1}}

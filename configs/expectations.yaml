@@ -48,9 +48,9 @@ agv_single.yaml:
   expect: {fraction_of_bound: {min: 0.5}}
   why: "one AGV is transport-bound; NSF reaches 0.91 of its bound, single MAXQ 0.63 (README)"
 agv_coop_neural.yaml:
-  seeds: 3
+  seeds: 10
   expect: {fraction_of_bound: {min: 0.9}}
-  why: "the neural coop learner near the bound (3 seeds: neural AGV is slow)"
+  why: "the neural coop learner near the bound (~10 CPU minutes a seed)"
 agv_slow_coop_shared.yaml:
   seeds: 10
   expect: {throughput: {at_least: agv_slow_nsf.yaml}}

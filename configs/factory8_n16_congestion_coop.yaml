@@ -5,7 +5,7 @@
 # configs/agv_slow_coop_shared.yaml (why each: docs/results.md) but learner.root_average (here it
 # halved the greedy throughput), with init_tilde this factory's pseudo-reward (10 x bound 0.3333 /
 # beta 0.01, envs/agv/hierarchy.py). The budget is scripts/scale_agv.py's, so this config is that
-# script's "coop MAXQ (same)" at 16 AGVs. What it measured, and against whom: docs/results.md,
+# script's "coop MAXQ (same)" at 16 AGVs; a longer one, or slower epsilon decay, scores lower. What it measured, and against whom: docs/results.md,
 # "AGV at scale".
 seed: 0
 env:

@@ -13,7 +13,10 @@ waiting, because its output buffer is full) and starved (idle, its input buffer 
 machines a fleet serves is what separates the slow factory's strong and weak seeds
 (docs/results.md). ``--rule nsf`` (or fcfs, hqf) prints the machines' times of that rule on the
 same arrival stream beside them. Every delivered assembly is one DAi success, which the tests
-check.
+check. For a tabular cooperative team it also prints Root's completion C(Root, s, DAi) for an
+empty AGV at UD, averaged over i and the cells' keys, by machine i's output contents and by how
+many other AGVs run DAi (the joint context): whether the values say that a trip others are
+already on is worth less (docs/results.md, "AGV at scale").
 """
 
 from __future__ import annotations
@@ -25,9 +28,10 @@ from pathlib import Path
 from deepmaxq.domain import EVAL_SEED
 from deepmaxq.envs.agv.domain import make_env, parse_kwargs
 from deepmaxq.envs.agv.rules import RULES, RuleDriver
-from deepmaxq.envs.agv.sim import OBS_LOAD, OBS_LOC, AGVSim, load_name
+from deepmaxq.envs.agv.sim import EMPTY, OBS_LOAD, OBS_LOC, AGVSim, load_name
 from deepmaxq.experiments.drivers import AECDriver
 from deepmaxq.experiments.run import load
+from deepmaxq.values.features import subtask_vocab
 
 
 def _instrument(agent, layout, choices: Counter, started: Counter, succeeded: Counter, unfinished: Counter,
@@ -113,6 +117,35 @@ def rule_machines(config, rule: str, horizon: float, seed: int) -> tuple[float, 
     return sim.delivered / sim.time, tally.fractions()
 
 
+def contested_completions(team, at: str = "UD") -> dict[tuple[int, int], list[float]]:
+    """Root's C(Root, s, DAi) entries of a tabular coop team, for an empty AGV at ``at``: the
+    values by (output contents i, how many others run DAi), over every i. Empty when the team
+    has no joint tables (selfish, neural)."""
+    agent = team.agents[0]
+    if not getattr(agent, "joint_levels", 0) or not hasattr(agent.values, "C"):
+        return {}
+    h, root = agent.h, agent.h.root
+    vocab = subtask_vocab(h, 0)
+    where = parse_kwargs(team.config.env.kwargs).config.floor.loc(at)
+    out: dict[tuple[int, int], list[float]] = {}
+    for slot in h.nodes[root].slots:
+        name = h.nodes[slot.target].name
+        if not name.startswith("DA"):
+            continue
+        for (base, others), c in agent.values.C[root][slot.index].items():
+            loc, ld, contents = base
+            if loc != where or ld != EMPTY:
+                continue
+            if isinstance(others, int):  # joint_context "same"
+                n = others
+            elif others and isinstance(others[0], str):  # "multiset" / "ordered": the others' subtasks
+                n = others.count(name)
+            else:  # "counts": one count per subtask of the vocabulary
+                n = others[vocab.index(name)]
+            out.setdefault((contents, n), []).append(c)
+    return out
+
+
 def policy_stats(run_dir: str | Path, horizon: float = 5000.0, rule: str | None = None) -> dict:
     """The counts this script prints, for the greedy team of an AGV run directory."""
     team = load(run_dir)
@@ -130,7 +163,7 @@ def policy_stats(run_dir: str | Path, horizon: float = 5000.0, rule: str | None 
         tally.sample()
     sim = env.sim
     out = {"throughput": sim.delivered / sim.time, "delivered": sim.delivered, "sim_time": sim.time,
-           "machines": tally.fractions(), **counts}
+           "machines": tally.fractions(), "contested": contested_completions(team), **counts}
     if rule is not None:
         out["rule_throughput"], out["rule_machines"] = rule_machines(sim.config, rule, horizon, EVAL_SEED + cfg.seed)
     return out
@@ -169,6 +202,13 @@ def main(argv: list[str] | None = None) -> None:
         print(row + " |")
     if args.rule:
         print(f"{args.rule.upper()} on the same stream: throughput {st['rule_throughput']:.4f}")
+    if st["contested"]:
+        most = max(n for _, n in st["contested"])
+        print("\nRoot's C(DAi) for an empty AGV at UD, mean (entries), by output contents i and others on DAi:")
+        print(f"\n| output i | {' | '.join(f'{n} others' for n in range(most + 1))} |\n|{'---|' * (most + 2)}")
+        for contents in sorted({c for c, _ in st["contested"]}):
+            cells = [st["contested"].get((contents, n)) for n in range(most + 1)]
+            print(f"| {contents} | " + " | ".join(f"{sum(v) / len(v):.2f} ({len(v)})" if v else "—" for v in cells) + " |")
 
 
 if __name__ == "__main__":

@@ -34,10 +34,15 @@ def test_every_delivery_is_one_da_success_and_every_start_is_counted(tmp_path, c
             assert n - cfg.env.kwargs["n_agvs"] <= ended <= n, name
     for fr in st["machines"]:  # every second of every machine is busy, blocked or starved
         assert abs(sum(fr.values()) - 1.0) < 1e-9 and min(fr.values()) >= 0.0
+    # Root's joint C(DAi) at UD, empty: a DAi starts only with an assembly waiting and ends when
+    # none is left, so no entry there has output 0; the context counts the other AGVs only
+    contested = st["contested"]
+    assert contested and all(1 <= c <= 3 and 0 <= n < cfg.env.kwargs["n_agvs"] for c, n in contested)
     mod.main([str(tmp_path / "run"), "--horizon", "1000", "--top", "3", "--rule", "nsf"])
     out = capsys.readouterr().out
     assert out.startswith("throughput ") and "DA trips ended unfinished:" in out and "% detour" in out
     assert "| machine | busy | blocked (output full) | starved (input empty) | NSF busy / blocked / starved |" in out
+    assert "| output i | 0 others |" in out
 
 
 def test_machine_tally_blocked_means_a_full_output_and_times_add_up():

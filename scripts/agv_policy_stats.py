@@ -119,8 +119,8 @@ def rule_machines(config, rule: str, horizon: float, seed: int) -> tuple[float, 
 
 def contested_completions(team, at: str = "UD") -> dict[tuple[int, int], list[float]]:
     """Root's C(Root, s, DAi) entries of a tabular coop team, for an empty AGV at ``at``: the
-    values by (output contents i, how many others run DAi), over every i. Empty when the team
-    has no joint tables (selfish, neural)."""
+    values by (output contents i, how many others run DAi), over every i (agent 0's tables where
+    each AGV has its own). Empty when the team has no joint tables (selfish, neural)."""
     agent = team.agents[0]
     if not getattr(agent, "joint_levels", 0) or not hasattr(agent.values, "C"):
         return {}
@@ -205,7 +205,7 @@ def main(argv: list[str] | None = None) -> None:
     if st["contested"]:
         most = max(n for _, n in st["contested"])
         print("\nRoot's C(DAi) for an empty AGV at UD, mean (entries), by output contents i and others on DAi:")
-        print(f"\n| output i | {' | '.join(f'{n} others' for n in range(most + 1))} |\n|{'---|' * (most + 2)}")
+        print(f"\n| output i \\ others on DAi | {' | '.join(str(n) for n in range(most + 1))} |\n|{'---|' * (most + 2)}")
         for contents in sorted({c for c, _ in st["contested"]}):
             cells = [st["contested"].get((contents, n)) for n in range(most + 1)]
             print(f"| {contents} | " + " | ".join(f"{sum(v) / len(v):.2f} ({len(v)})" if v else "—" for v in cells) + " |")

@@ -42,7 +42,7 @@ def test_every_delivery_is_one_da_success_and_every_start_is_counted(tmp_path, c
     out = capsys.readouterr().out
     assert out.startswith("throughput ") and "DA trips ended unfinished:" in out and "% detour" in out
     assert "| machine | busy | blocked (output full) | starved (input empty) | NSF busy / blocked / starved |" in out
-    assert "| output i | 0 others |" in out
+    assert "| output i \\ others on DAi | 0 |" in out
 
 
 def test_machine_tally_blocked_means_a_full_output_and_times_add_up():

@@ -119,12 +119,15 @@ class CoopConfig(SelfishConfig):
     joint_init: what a joint entry never updated holds: ``marginal`` (default) its Q node's
         value over every context seen, capped at ``init``; ``init`` the paper's tables (see
         ``MaxQQ``). Tabular only.
+    joint_residual: the joint completions also learn what a child earns in the others'
+        context, so V + C^j is the joint value (see ``MaxQQ``). Tabular only.
     """
 
     name: Literal["coop"]  # type: ignore[assignment]
     joint_levels: int = Field(1, ge=0, le=2)
     joint_context: Literal["multiset", "ordered", "same", "counts"] = "multiset"
     joint_init: Literal["marginal", "init"] | None = None
+    joint_residual: bool = False
 
 
 class FlatQConfig(_LearnerConfig):
@@ -147,7 +150,8 @@ LearnerConfig = Annotated[
 ]
 
 #: Options only the tabular mode has, with the value that means "not used".
-TABULAR_ONLY = {"leaf_alpha": None, "init_tilde": None, "root_average": None, "planning": 0, "joint_init": None}
+TABULAR_ONLY = {"leaf_alpha": None, "init_tilde": None, "root_average": None, "planning": 0, "joint_init": None,
+                "joint_residual": False}
 
 
 class BudgetConfig(_Strict):

@@ -76,6 +76,7 @@ def build_agent(cfg: RunConfig, rng: np.random.Generator):
             share_tables=lc.share_tables,
             joint_context=joint_context,
             joint_init=getattr(lc, "joint_init", None),
+            joint_residual=getattr(lc, "joint_residual", False),
             leaf_alpha=lc.leaf_alpha,
             init_tilde=lc.init_tilde,
             root_average=lc.root_average,

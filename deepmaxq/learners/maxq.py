@@ -12,6 +12,8 @@ asynchronous multi-agent simulator needs. The equations, in the paper's notation
   ``C~(i,s_k,a) <- (1-alpha) C~ + alpha g_k [R~_i(s') + C~(i,s',a*) + V(a*,s')]``
   ``C (i,s_k,a) <- (1-alpha) C  + alpha g_k [C(i,s',a*) + V(a*,s')]``
   and, when s' is terminal for i: the bracket is ``R~_i(s')`` for C~ and ``0`` for C.
+  With ``joint_residual`` the joint Q nodes' targets add ``R_k - V(a, s_k)``, R_k the child's
+  discounted reward from s_k to its end (see :class:`MaxQQ`).
   Where an episode ends with the root's own T_root holding in s', a subtask whose own T_i
   does not hold was interrupted by the root's end and takes no sample, as at a time limit
   (``episode_end="interrupt"``; ``"all"``: it ends too, bracket 0).
@@ -214,17 +216,18 @@ class TabularBackend(ValueBackend):
         alpha, init, ct_init = self.alpha, vals.init, vals.ct_init[nid]
         averaged = vals.avg is not None and nid == self.root
         Cm, Ctm = (vals.Cm[nid][slot], vals.Ctm[nid][slot]) if joint else (None, None)
-        for key, g in visited:
+        for key, g, *residual in visited:  # (key, g) or, with joint_residual, (key, g, R_k - V(a, s_k))
+            r = residual[0] if residual else 0.0
             c = read_joint(C, Cm, key, init)  # a new joint entry starts from its marginal, before the sample
             ct = read_joint(Ct, Ctm, key, ct_init) if separate else 0.0
             if joint:  # the marginal takes every joint sample of its key
                 base = key[0]  # StateKeys.qkey: (key, others)
-                Cm[base] = (1.0 - alpha) * Cm.get(base, init) + alpha * g * tgt_c
+                Cm[base] = (1.0 - alpha) * Cm.get(base, init) + alpha * (g * tgt_c + r)
                 if separate:
-                    Ctm[base] = (1.0 - alpha) * Ctm.get(base, ct_init) + alpha * g * tgt_ct
-            C[key] = (1.0 - alpha) * c + alpha * g * tgt_c
+                    Ctm[base] = (1.0 - alpha) * Ctm.get(base, ct_init) + alpha * (g * tgt_ct + r)
+            C[key] = (1.0 - alpha) * c + alpha * (g * tgt_c + r)
             if separate:
-                Ct[key] = (1.0 - alpha) * ct + alpha * g * tgt_ct
+                Ct[key] = (1.0 - alpha) * ct + alpha * (g * tgt_ct + r)
             if averaged:
                 vals.update_average(slot, key)
 
@@ -312,6 +315,12 @@ class MaxQQ(Learner):
         update starts from -- the marginal of its Q node over the others' subtasks, learned
         from every joint sample, where that is below ``init`` (see :class:`TabularValues`);
         ``"init"``: ``init`` always, the paper's tables.
+    joint_residual: at the joint levels, each completion sample also takes the child's reward
+        about its value, ``R_k - V(a, s_k)`` (R_k: the discounted reward the child earned from
+        s_k to its end), so that ``V(a, s) + C^j(i, s, a, a^-j)`` is the joint SMDP value. The
+        paper's C^j sees the others but V(a, s) does not, so where what a child earns depends on
+        them (two agents after one part: one trip ends without the delivery) the decomposition
+        averages it away. Tabular only, not with ``planning``.
     context: ``context(depth) -> hashable`` — the other agents' subtasks at that depth.
     joint_key: ``joint_key(child_name, others) -> hashable`` — what of the others' subtasks
         ``others`` (``context(depth)``) the Q node of child ``child_name`` keys its joint
@@ -351,6 +360,7 @@ class MaxQQ(Learner):
         planning: int = 0,
         joint_levels: int = 0,
         joint_init: str = "marginal",
+        joint_residual: bool = False,
         context: Callable[[int], Hashable] | None = None,
         joint_key: Callable[[str, Hashable], Hashable] | None = None,
         episode_end: str = "interrupt",
@@ -376,6 +386,9 @@ class MaxQQ(Learner):
                              "the tabular backend's options: with backend=..., give the backend its own")
         if episode_end not in EPISODE_ENDS:
             raise ValueError(f"episode_end must be one of {EPISODE_ENDS}, got {episode_end!r}")
+        if joint_residual and (not isinstance(backend, TabularBackend) or backend.planning):
+            raise ValueError("joint_residual needs the tabular backend, without planning")
+        self.joint_residual = bool(joint_residual)
         self.episode_end = episode_end
         # per composite node: the other parameter values of its task (all-goals updating)
         self.siblings = [
@@ -496,6 +509,7 @@ class MaxQQ(Learner):
         self.traj_s: list = []  # states at which primitives were executed
         self.traj_g: list[float] = []  # discount of each executed primitive
         self.traj_c: list[tuple] = []  # the joint context at each of those states
+        self.traj_r: list[float] = []  # the reward of each executed primitive (joint_residual)
         self.offset = 0  # trajectory index of traj_*[0] (trimmed from the front)
         self._last = None  # (primitive node, state, context) awaiting observe()
         # The subtask last started at each joint depth: what this agent tells the others.
@@ -515,10 +529,13 @@ class MaxQQ(Learner):
         around an evaluation or keep in a checkpoint."""
         self._trim()  # a continuing task keeps up to 4,096 steps it will never read again
         frames = [(f.node, f.slot, f.child, f.child_start) for f in self.stack]
-        return frames, list(self.traj_s), list(self.traj_g), list(self.traj_c), self.offset, self._last, list(self.started)
+        return (frames, list(self.traj_s), list(self.traj_g), list(self.traj_c), self.offset, self._last,
+                list(self.started), list(self.traj_r))
 
     def set_episode_state(self, state: tuple) -> None:
-        frames, self.traj_s, self.traj_g, self.traj_c, self.offset, self._last, started = state
+        frames, self.traj_s, self.traj_g, self.traj_c, self.offset, self._last, started = state[:7]
+        # rewards joined the state later: a run saved before has no joint_residual to read them
+        self.traj_r = list(state[7]) if len(state) > 7 else [0.0] * len(self.traj_s)
         for depth, subtask in enumerate(started):
             self.announce(depth, subtask)
         self.stack = []
@@ -632,6 +649,7 @@ class MaxQQ(Learner):
         self.traj_s.append(s)
         self.traj_g.append(g)
         self.traj_c.append(ctx)
+        self.traj_r.append(reward)
 
         stack = self.stack
         nodes = self.nodes
@@ -668,7 +686,10 @@ class MaxQQ(Learner):
         """Frame's child ended in s1: the SMDP sample of its Q node, for every state it visited,
         handed to the backend (the end-of-subtask rules live here once)."""
         pseudo = self._terminal_pseudo(frame.node, s1, events, terminated) if done else None
-        self.backend.smdp_sample(frame.node, frame.slot, depth, self._visited(frame, depth), s1, ctx_end, pseudo)
+        visited = self._visited(frame, depth)
+        if self.joint_residual and depth < self.joint_levels:
+            visited = self._with_residual(frame, depth, visited)
+        self.backend.smdp_sample(frame.node, frame.slot, depth, visited, s1, ctx_end, pseudo)
 
     def _all_goals(self, depth: int, prim: int, s, ctx, s1, ctx_end, events: frozenset, terminated: bool,
                    interrupted: bool) -> None:
@@ -689,6 +710,8 @@ class MaxQQ(Learner):
             pseudo = self._terminal_pseudo(sib, s1, events, terminated) if done else None
             key = slot.key(s)
             visited = [(self.keys.qkey(key, depth, ctx, prim) if joint else key, self.traj_g[-1])]
+            if joint and self.joint_residual:  # the child is the primitive: R = its reward
+                visited = [(*visited[0], self.traj_r[-1] - self.backend.evaluate(prim, s, depth + 1, ctx))]
             self.backend.smdp_sample(sib, slot_index, depth, visited, s1, ctx_end, pseudo)
 
     def _terminal_pseudo(self, nid: int, s1, events: frozenset, terminated: bool) -> float:
@@ -716,9 +739,25 @@ class MaxQQ(Learner):
             key = key_of(s)
             yield (qkey(key, depth, traj_c[i], child) if joint else key), g
 
+    def _with_residual(self, frame: Frame, depth: int, visited):
+        """``joint_residual``: each ``(key, g_k)`` of :meth:`_visited` with ``R_k - V(a, s_k)``,
+        R_k the child's discounted reward from s_k to its end and V(a, s_k) its value now, read
+        in the context at s_k (the same states, newest first)."""
+        child, start = frame.child, frame.child_start - self.offset
+        resolve = self.nodes[frame.node].slots[frame.slot].resolve
+        traj_s, traj_g, traj_c, traj_r = self.traj_s, self.traj_g, self.traj_c, self.traj_r
+        pairs = iter(visited)
+        R = 0.0
+        for i in range(len(traj_s) - 1, start - 1, -1):
+            R = traj_r[i] + traj_g[i] * R
+            if resolve is not None and resolve(traj_s[i]) != child:
+                continue  # _visited skipped it too
+            key, g = next(pairs)
+            yield key, g, R - self.backend.evaluate(child, traj_s[i], depth + 1, traj_c[i])
+
     def _clear_trajectory(self) -> None:
         self.offset += len(self.traj_s)
-        self.traj_s, self.traj_g, self.traj_c = [], [], []
+        self.traj_s, self.traj_g, self.traj_c, self.traj_r = [], [], [], []
 
     def _trim(self) -> None:
         """Drop trajectory entries no active frame still needs (long, continuing tasks)."""
@@ -726,7 +765,7 @@ class MaxQQ(Learner):
         keep_from = min(starts) if starts else self.offset + len(self.traj_s)
         cut = keep_from - self.offset
         if cut > 0:
-            del self.traj_s[:cut], self.traj_g[:cut], self.traj_c[:cut]
+            del self.traj_s[:cut], self.traj_g[:cut], self.traj_c[:cut], self.traj_r[:cut]
             self.offset = keep_from
 
     # ================================================================= checkpoints

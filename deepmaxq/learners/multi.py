@@ -261,6 +261,7 @@ def maxq_team(
     cache_keys: bool = True,
     joint_context: str = "multiset",
     joint_init: str | None = None,
+    joint_residual: bool = False,
     leaf_alpha: str | None = None,
     planning: int = 0,
     mode: str = "tabular",
@@ -280,7 +281,9 @@ def maxq_team(
     interaction the joint values exist for -- two agents after the same part, assembly or
     can -- and pools every context that agrees on it (165 contexts -> 4).
     ``joint_init`` (tabular): ``"marginal"`` (None: the default) or ``"init"`` (the paper's
-    tables): what a joint entry never updated holds (see ``MaxQQ``).
+    tables): what a joint entry never updated holds (see ``MaxQQ``). ``joint_residual``
+    (tabular, coop): the joint completions also learn what a child earns in the others' context
+    (see ``MaxQQ``).
 
     ``mode="neural"``: members are :class:`~deepmaxq.learners.neural_maxq.NeuralMaxQ` over
     ``features`` (a :class:`~deepmaxq.values.features.FeatureMap` whose joint-level encoders
@@ -302,7 +305,7 @@ def maxq_team(
         raise ValueError(f"mode must be 'tabular' or 'neural', got {mode!r}")
     if mode == "neural":
         refuse_tabular_only(init_tilde=init_tilde, root_average=root_average, planning=planning or None,
-                            joint_init=joint_init)
+                            joint_init=joint_init, joint_residual=joint_residual or None)
     levels = joint_levels if kind == "coop" else 0
     if mode == "neural" and isinstance(features, FeatureMap):
         check_joint_features(hierarchy, features, levels, joint_context)
@@ -328,6 +331,7 @@ def maxq_team(
         else:
             agent = MaxQQ(hierarchy, rng=rngs[j], init=init, init_tilde=init_tilde, root_average=root_average,
                           leaf_alpha=leaf_alpha, planning=planning, joint_init=joint_init,
+                          joint_residual=joint_residual and levels > 0,
                           context=context, values=shared, joint_key=joint_key, **common)
         agent.tell = partial(board.tell, j)  # the board's entries start as "", as the agent's started
         agents.append(agent)

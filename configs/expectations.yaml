@@ -63,7 +63,7 @@ agv_slow_3agv_coop.yaml:
 factory8_n16_congestion_coop.yaml:
   seeds: 10
   expect: {throughput: {at_least: factory8_n16_congestion_fcfs.yaml}}
-  why: "16 AGVs, congestion: above FCFS seed by seed; below NSF (0.322): not claimed"
+  why: "16 AGVs, congestion: above FCFS seed by seed; below NSF (0.321), which it is not expected to reach"
 trash_flat.yaml:
   seeds: 10
   expect: {finished: {max: 0.1}}

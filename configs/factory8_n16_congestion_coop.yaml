@@ -4,9 +4,10 @@
 # from an empty shop on the evaluation stream EVAL_SEED + seed. The learner choices are those of
 # configs/agv_slow_coop_shared.yaml (why each: docs/results.md) but learner.root_average (here it
 # halved the greedy throughput), with init_tilde this factory's pseudo-reward (10 x bound 0.3333 /
-# beta 0.01, envs/agv/hierarchy.py). The budget is scripts/scale_agv.py's, so this config is that
-# script's "coop MAXQ (same)" at 16 AGVs; a longer one, or slower epsilon decay, scores lower. What it measured, and against whom: docs/results.md,
-# "AGV at scale".
+# beta 0.01, envs/agv/hierarchy.py), and env.kwargs.claims (an empty AGV's DAi claims one of the
+# assemblies waiting, so two AGVs do not race for one). The budget is scripts/scale_agv.py's, so this
+# config is that script's "coop MAXQ (same, claims)" at 16 AGVs. What it measured, and against whom:
+# docs/results.md, "AGV at scale".
 seed: 0
 env:
   id: agv
@@ -22,6 +23,7 @@ env:
     travel_time: 0.4
     load_time: 3.0
     unload_time: 3.0
+    claims: assemblies  # not in the paper (agv_hierarchy); without, half the DAi trips found the assembly gone
 learner:
   name: coop
   all_goals: false  # as the other AGV configs; on, seed 0 drops from 0.289 to 0.248 (docs/results.md)

@@ -13,7 +13,7 @@ __version__ = "0.1.0"
 # public name -> the module that defines it
 _EXPORTS = {
     # define a hierarchy
-    **dict.fromkeys(("Task", "Primitive", "Child", "Hierarchy", "Node", "Slot"), "deepmaxq.hierarchy.graph"),
+    **dict.fromkeys(("Task", "Primitive", "Child", "Claim", "Hierarchy", "Node", "Slot"), "deepmaxq.hierarchy.graph"),
     # domains: a user's env under every tool
     **dict.fromkeys(("Domain", "register_domain", "get_domain", "evaluate_episodes", "trace_episode", "EVAL_SEED"),
                     "deepmaxq.domain"),

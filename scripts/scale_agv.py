@@ -16,7 +16,9 @@ process, one torch thread).
 
 Methods: the rules FCFS / HQF / NSF; IQL, VDN and QMIX over the subtasks (``envs/agv/deep_marl.py``,
 the rules' navigation below them); selfish MAXQ, coop MAXQ tabular with the ``same`` or the
-``counts`` joint context, and coop MAXQ neural (``counts`` context), all through
+``counts`` joint context (``same`` also with ``env.kwargs.claims=assemblies``: an empty AGV's DAi
+claims one of the assemblies waiting, as the rules claim requests), and coop MAXQ neural
+(``counts`` context), all through
 ``deepmaxq.experiments.run.train`` from ``configs/factory8_n16_congestion_coop.yaml`` with
 ``env.kwargs.n_agvs=n`` and ``learner.init_tilde`` that factory's pseudo-reward. Neural MAXQ
 (``neural`` as in ``configs/agv_coop_neural.yaml``; one network set per AGV, or with ``shared`` one
@@ -48,13 +50,16 @@ NEURAL_SAME = ["mode=neural", *TABULAR_ONLY, "neural.train_every=8", "neural.bat
 NEURAL = [*NEURAL_SAME, "learner.joint_context=counts"]
 # the linear Q nodes of configs/agv_coop_neural.yaml (each Nav an exact table over the cells)
 LINEAR = ["neural.hidden=[]", "neural.lr=0.1", "neural.lr_end=0.01", "neural.lr_decay_steps=60000", "neural.target_every=0"]
+NO_CLAIMS = ["env.kwargs.claims=none"]  # the paper's hierarchy: every row but the config's own
 MAXQ = {  # label -> overrides of configs/factory8_n16_congestion_coop.yaml
-    "selfish MAXQ": ["learner.name=selfish", "~learner.joint_levels", "~learner.joint_context", "~learner.joint_init"],
-    "coop MAXQ (same)": [],
-    "coop MAXQ (counts)": ["learner.joint_context=counts"],
-    "coop MAXQ neural (counts)": [*NEURAL, "learner.share_tables=false"],  # one network set per AGV
-    "coop MAXQ neural shared (counts)": NEURAL,  # the config's share_tables: one set for the fleet
-    "coop MAXQ neural shared linear (same)": [*NEURAL_SAME, *LINEAR],  # the config's joint context
+    "selfish MAXQ": ["learner.name=selfish", "~learner.joint_levels", "~learner.joint_context", "~learner.joint_init",
+                     *NO_CLAIMS],
+    "coop MAXQ (same)": NO_CLAIMS,
+    "coop MAXQ (same, claims)": [],  # the config: DAi claims a waiting assembly (agv_hierarchy)
+    "coop MAXQ (counts)": ["learner.joint_context=counts", *NO_CLAIMS],
+    "coop MAXQ neural (counts)": [*NEURAL, "learner.share_tables=false", *NO_CLAIMS],  # one network set per AGV
+    "coop MAXQ neural shared (counts)": [*NEURAL, *NO_CLAIMS],  # the config's share_tables: one set for the fleet
+    "coop MAXQ neural shared linear (same)": [*NEURAL_SAME, *LINEAR, *NO_CLAIMS],  # the config's joint context
 }
 COSTLY = {label for label in MAXQ if "neural" in label}
 METHODS = (*RULES, *DEEP, *MAXQ)

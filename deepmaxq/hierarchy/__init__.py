@@ -1,5 +1,5 @@
 """Task graphs for MAXQ: write a domain's hierarchy once, every learner and mode uses it."""
 
-from deepmaxq.hierarchy.graph import Child, Hierarchy, Node, Primitive, Slot, Task
+from deepmaxq.hierarchy.graph import Child, Claim, Hierarchy, Node, Primitive, Slot, Task
 
-__all__ = ["Child", "Hierarchy", "Node", "Primitive", "Slot", "Task"]
+__all__ = ["Child", "Claim", "Hierarchy", "Node", "Primitive", "Slot", "Task"]

@@ -82,12 +82,32 @@ class Child:
     parameterised task (``p`` the parent's parameter: ``Get(p)`` -> ``Navigate(source of p)``).
     ``abstraction`` overrides the parent's abstraction for this Q node only; it receives
     what the parent's ``abstraction`` does: ``(s)``, or ``(s, p)`` in a parameterised parent.
+    ``claim``: a :class:`Claim` on a resource the child uses up, respected by cooperative
+    teams (none by default).
     """
 
     node: str
     param: Any = None
     abstraction: Abstraction | None = None
     label: str | None = None
+    claim: "Claim | None" = None
+
+
+@dataclass(frozen=True)
+class Claim:
+    """A shared resource a child uses up (:attr:`Child.claim`): in a cooperative team an agent
+    starts the child only while fewer than ``capacity(s)`` of the others hold a claim on it --
+    the dispatching rules' claims, one AGV per waiting item -- and holds one itself from the
+    start until ``release`` or the child's end (``deepmaxq.learners.maxq.MaxQQ.claimants``).
+
+    capacity: ``(s)`` / ``(s, p)`` as :attr:`Child.abstraction`; how many agents may hold the
+        resource in s, or None where this start needs no unit (e.g. the item is on board).
+    release: event name(s) that end the claim before the child ends (``Task.ends_on``'s
+        string forms; ``{param}`` is the parent's parameter), e.g. the item picked up.
+    """
+
+    capacity: Callable[..., int | None]
+    release: str | Iterable[str] | None = None
 
 
 @dataclass(frozen=True)
@@ -137,6 +157,8 @@ class Slot:
     target: int | None  # node id when the child is fixed
     resolve: Callable[[State], int] | None  # node id from the state when bound by a callable
     key: Callable[[State], Hashable]  # abstraction of this Q node (param already bound)
+    capacity: Callable[[State], int | None] | None = None  # Child.claim's, param bound; None: no claim
+    release: Callable[[frozenset], bool] | None = None  # events that end the claim early
 
     def node(self, s: State) -> int:
         """The node this Q node runs in state ``s`` (its parameter bound)."""
@@ -333,6 +355,10 @@ class Hierarchy:
             if callable(child.param):
                 _check_arity(child.param, args, f"task {t.name!r}: param of child {child.node!r}", inside)
             _check_arity(child.abstraction, args, f"task {t.name!r}: abstraction of child {child.node!r}", inside)
+            if child.claim is not None:
+                if not isinstance(child.claim, Claim) or not callable(child.claim.capacity):
+                    raise HierarchyError(f"task {t.name!r}: claim of child {child.node!r} must be a Claim(capacity=...)")
+                _check_arity(child.claim.capacity, args, f"task {t.name!r}: claim capacity of child {child.node!r}", inside)
             label = _slot_label(child)
             if label in seen:
                 raise HierarchyError(f"task {t.name!r}: child {label!r} listed twice")
@@ -379,7 +405,11 @@ class Hierarchy:
             else:
                 target, resolve = self._compile(child.node, None), None
             qkey = _bind(child.abstraction, param, par) if child.abstraction else own_key
-            node.slots.append(Slot(index, _slot_label(child), target, resolve, qkey))
+            slot = Slot(index, _slot_label(child), target, resolve, qkey)
+            if child.claim is not None:
+                slot.capacity = _bind(child.claim.capacity, param, par)
+                slot.release = _event_predicate(child.claim.release, param, par, node.name)
+            node.slots.append(slot)
         return nid
 
     # ------------------------------------------------------------------ queries

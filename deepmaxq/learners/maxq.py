@@ -46,7 +46,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Callable, Hashable
+from typing import Any, Callable, Hashable, Sequence
 
 import numpy as np
 
@@ -84,13 +84,14 @@ class EpsilonSchedule:
 class Frame:
     """One active composite task on the stack."""
 
-    __slots__ = ("node", "slot", "child", "child_start")
+    __slots__ = ("node", "slot", "child", "child_start", "claim")
 
     def __init__(self, node: int):
         self.node = node
         self.slot = -1  # Q node (child index) now executing
         self.child = -1  # node id of that child
         self.child_start = 0  # trajectory index where the child started
+        self.claim = False  # the child holds a unit of its Q node's Claim
 
 
 
@@ -153,8 +154,9 @@ class TabularBackend(ValueBackend):
             return 0.0
         return j[3] + j[4]
 
-    def greedy(self, nid: int, s, depth: int, ctx, average: bool = False):
-        """argmax_j [V(j,s) + C~(i,s,j)] -> (slot, child, key, V(j,s), C(i,s,j)) or None."""
+    def greedy(self, nid: int, s, depth: int, ctx, average: bool = False, skip=()):
+        """argmax_j [V(j,s) + C~(i,s,j)] -> (slot, child, key, V(j,s), C(i,s,j)) or None, over
+        the children not in ``skip`` (node ids claimed out: :attr:`MaxQQ.claimants`)."""
         vals = self.values
         C, Ct, init, ct_init = vals.C[nid], vals.Ct[nid], vals.init, vals.ct_init[nid]
         if average and vals.avg is not None and nid == self.root:
@@ -166,6 +168,8 @@ class TabularBackend(ValueBackend):
         best = None
         best_q = -math.inf
         for slot, child, key in keys.children(nid, s):
+            if skip and child in skip:
+                continue
             k = keys.qkey(key, depth, ctx, child)
             if nodes[child].primitive:  # V(j, s): evaluate's first case, read here without the call
                 v = V[child].get(keys.leaf(child, s), init)
@@ -396,6 +400,7 @@ class MaxQQ(Learner):
             if all_goals and not n.primitive and n.param is not None else []
             for n in self.nodes
         ]
+        self.claims = [any(sl.capacity is not None for sl in n.slots) for n in self.nodes]  # has a Claim child
         self.gamma = float(gamma)
         self.epsilon = epsilon or EpsilonSchedule()
         self.rng = rng
@@ -414,6 +419,8 @@ class MaxQQ(Learner):
         self.trace: list | None = None  # set to [] to record ("enter"/"exit"/"act", depth, name)
         # tell(depth, subtask): hears every announce (a team's board of what its agents started)
         self.tell: Callable[[int, str | None], None] | None = None
+        # The team whose claims this agent respects (Child.claim); None: claims are not read.
+        self.claimants: Sequence[MaxQQ] | None = None
         self.reset()
 
     # ================================================================= the backend's state
@@ -528,7 +535,7 @@ class MaxQQ(Learner):
         """The in-episode state (stack and the trajectory its frames still need), to set aside
         around an evaluation or keep in a checkpoint."""
         self._trim()  # a continuing task keeps up to 4,096 steps it will never read again
-        frames = [(f.node, f.slot, f.child, f.child_start) for f in self.stack]
+        frames = [(f.node, f.slot, f.child, f.child_start, f.claim) for f in self.stack]
         return (frames, list(self.traj_s), list(self.traj_g), list(self.traj_c), self.offset, self._last,
                 list(self.started), list(self.traj_r))
 
@@ -539,9 +546,10 @@ class MaxQQ(Learner):
         for depth, subtask in enumerate(started):
             self.announce(depth, subtask)
         self.stack = []
-        for node, slot, child, start in frames:
+        for node, slot, child, start, *claim in frames:  # frames saved before claims have 4 fields
             f = Frame(node)
             f.slot, f.child, f.child_start = slot, child, start
+            f.claim = bool(claim and claim[0])
             self.stack.append(f)
 
     def decision_state(self) -> tuple:
@@ -554,8 +562,29 @@ class MaxQQ(Learner):
             return self.nodes[self.stack[depth].child].name
         return None
 
+    def holds(self, child: int) -> bool:
+        """Whether this agent holds a claim on node ``child`` (:class:`~deepmaxq.hierarchy.Claim`)."""
+        return any(f.claim and f.child == child for f in self.stack)
+
+    def _claimed_out(self, nid: int, s) -> frozenset:
+        """The children of ``nid`` whose Claim is used up in s: as many of the other claimants
+        hold it as its capacity. Where that is every available child, none is (the claims
+        order the team's choices; they do not leave an agent without one)."""
+        info = self.keys.children(nid, s)
+        slots = self.nodes[nid].slots
+        out = set()
+        for slot, child, _ in info:
+            capacity = slots[slot].capacity
+            if capacity is None:
+                continue
+            cap = capacity(s)
+            if cap is not None and sum(a is not self and a.holds(child) for a in self.claimants) >= cap:
+                out.add(child)
+        return frozenset(out) if len(out) < len(info) else frozenset()
+
     def _choose(self, frame: Frame, s, depth: int, ctx) -> tuple:
         nid = frame.node
+        skip = self._claimed_out(nid, s) if self.claimants is not None and self.claims[nid] else frozenset()
         if self.training:
             t = self.decisions[nid]
             self.decisions[nid] = t + 1
@@ -564,9 +593,12 @@ class MaxQQ(Learner):
                 info = self.keys.children(nid, s)
                 if not info:
                     raise HierarchyError(f"task {self.nodes[nid].name!r} has no available child in state {s!r}")
+                if skip:
+                    info = [c for c in info if c[1] not in skip]
                 slot, child, _ = info[int(self.rng.integers(len(info)))]
                 return slot, child
-        best = self.backend.greedy(nid, s, depth, ctx, not self.training)
+        best = self.backend.greedy(nid, s, depth, ctx, not self.training, skip) if skip else \
+            self.backend.greedy(nid, s, depth, ctx, not self.training)
         if best is None:
             raise HierarchyError(f"task {self.nodes[nid].name!r} has no available child in state {s!r}")
         return best[0], best[1]
@@ -607,6 +639,8 @@ class MaxQQ(Learner):
             if frame.slot < 0:
                 frame.slot, frame.child = self._choose(frame, obs, depth, ctx)
                 frame.child_start = t_now
+                capacity = self.nodes[frame.node].slots[frame.slot].capacity
+                frame.claim = self.claimants is not None and capacity is not None and capacity(obs) is not None
                 if depth < self.joint_levels:
                     self.announce(depth, self.nodes[frame.child].name)
             child = self.nodes[frame.child]
@@ -653,6 +687,11 @@ class MaxQQ(Learner):
 
         stack = self.stack
         nodes = self.nodes
+        if events and self.claimants is not None:  # a claim released before its child ends
+            for f in stack:
+                if f.claim:
+                    release = nodes[f.node].slots[f.slot].release
+                    f.claim = release is None or not release(events)
         # The highest task whose termination holds ends, and every task below it.
         own = [nodes[f.node].ends(obs, events) for f in stack]
         ended = [terminated or e for e in own]
@@ -672,6 +711,7 @@ class MaxQQ(Learner):
                 stack.pop()
             else:
                 frame.slot = frame.child = -1
+                frame.claim = False
         if terminated or truncated or not stack:
             self.stack = []
             self._clear_trajectory()

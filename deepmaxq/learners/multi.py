@@ -283,7 +283,9 @@ def maxq_team(
     ``joint_init`` (tabular): ``"marginal"`` (None: the default) or ``"init"`` (the paper's
     tables): what a joint entry never updated holds (see ``MaxQQ``). ``joint_residual``
     (tabular, coop): the joint completions also learn what a child earns in the others' context
-    (see ``MaxQQ``).
+    (see ``MaxQQ``). A hierarchy with claims (``Child(claim=Claim(...))``): the coop team's
+    members respect each other's (``MaxQQ.claimants``; tabular members only); selfish ones know
+    nothing of the others, their claims included.
 
     ``mode="neural"``: members are :class:`~deepmaxq.learners.neural_maxq.NeuralMaxQ` over
     ``features`` (a :class:`~deepmaxq.values.features.FeatureMap` whose joint-level encoders
@@ -307,6 +309,10 @@ def maxq_team(
         refuse_tabular_only(init_tilde=init_tilde, root_average=root_average, planning=planning or None,
                             joint_init=joint_init, joint_residual=joint_residual or None)
     levels = joint_levels if kind == "coop" else 0
+    claims = kind == "coop" and any(sl.capacity is not None for n in hierarchy.nodes for sl in n.slots)
+    if claims and mode == "neural":
+        raise ConfigError("the hierarchy has claims (Child.claim): a coop team respects them with tabular members "
+                          "only; drop the claims or use mode 'tabular'")
     if mode == "neural" and isinstance(features, FeatureMap):
         check_joint_features(hierarchy, features, levels, joint_context)
     rngs = (rng if rng is not None else np.random.default_rng(0)).spawn(n_agents)
@@ -334,5 +340,7 @@ def maxq_team(
                           joint_residual=joint_residual and levels > 0,
                           context=context, values=shared, joint_key=joint_key, **common)
         agent.tell = partial(board.tell, j)  # the board's entries start as "", as the agent's started
+        if claims:
+            agent.claimants = agents  # the whole team, this agent included (the list fills as they are built)
         agents.append(agent)
     return Team(agents, shared=share_tables)

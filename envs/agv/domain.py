@@ -1,7 +1,8 @@
 """AGV scheduling as a deepmaxq domain, through its PettingZoo AEC face (asynchronous decisions).
 
 ``env.kwargs`` are the :class:`~deepmaxq.envs.agv.config.AGVConfig` fields plus ``root_state``
-(``paper`` or ``full``: what Root's Q nodes key by, see ``agv_hierarchy``). The budget counts
+(``paper`` or ``full``: what Root's Q nodes key by) and ``claims`` (``none``, ``assemblies`` or
+``all``: what a coop fleet's Root choices claim; both in ``agv_hierarchy``). The budget counts
 simulated seconds. Evaluation: the greedy fleet's throughput over ``eval.horizon`` simulated
 seconds (default 2,000) of a fresh shop, with the capacity bound: the mean over
 ``eval.episodes`` runs (default 1), run k on its own arrival stream (:func:`eval_streams`).
@@ -18,7 +19,7 @@ from deepmaxq.domain import EVAL_SEED, CircleWatch, Domain, format_trace
 from deepmaxq.envs.agv.bound import capacity_bound
 from deepmaxq.envs.agv.config import AGVConfig
 from deepmaxq.envs.agv.faces import AGVAECEnv
-from deepmaxq.envs.agv.hierarchy import ROOT_STATES, agv_hierarchy
+from deepmaxq.envs.agv.hierarchy import CLAIMS, ROOT_STATES, agv_hierarchy
 from deepmaxq.envs.agv.rules import RULES, evaluate_rule
 from deepmaxq.errors import ConfigError
 from deepmaxq.experiments.drivers import AECDriver
@@ -27,10 +28,11 @@ from deepmaxq.experiments.drivers import AECDriver
 
 @dataclass(frozen=True)
 class AGVKwargs:
-    """Validated ``env.kwargs``: the shop and what Root's Q nodes see."""
+    """Validated ``env.kwargs``: the shop, what Root's Q nodes see and what its choices claim."""
 
     config: AGVConfig
     root_state: str = "paper"
+    claims: str = "none"
 
 
 def parse_kwargs(raw: dict) -> AGVKwargs:
@@ -39,7 +41,10 @@ def parse_kwargs(raw: dict) -> AGVKwargs:
     root_state = raw.pop("root_state", "paper")
     if root_state not in ROOT_STATES:
         raise ConfigError(f"config key 'env.kwargs.root_state': must be one of {list(ROOT_STATES)} (got {root_state!r})")
-    return AGVKwargs(AGVConfig.from_dict(raw), root_state)
+    claims = raw.pop("claims", "none")
+    if claims not in CLAIMS:
+        raise ConfigError(f"config key 'env.kwargs.claims': must be one of {list(CLAIMS)} (got {claims!r})")
+    return AGVKwargs(AGVConfig.from_dict(raw), root_state, claims)
 
 
 def make_env(kw: AGVKwargs, horizon: float | None = None, seed: int | None = None) -> AGVAECEnv:
@@ -130,7 +135,7 @@ def domain() -> Domain:
     return Domain(
         name="agv",
         make_env=make_env,
-        hierarchy=lambda kw: agv_hierarchy(kw.config, root_state=kw.root_state),
+        hierarchy=lambda kw: agv_hierarchy(kw.config, root_state=kw.root_state, claims=kw.claims),
         n_agents=lambda kw: kw.config.n_agvs,
         kwargs=parse_kwargs,
         budget="sim_time",

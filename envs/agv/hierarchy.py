@@ -44,6 +44,14 @@ the task is continuing and the reward is the team's, so Q(Root, Wait) is the tea
 second later, bootstrapped from the max over the other choices' noisy values at almost the
 same state, and it drifts above the work that earns it (what that did: ``docs/results.md``).
 
+**Claims** (``claims``, not in the paper; ``deepmaxq.hierarchy.Claim``, respected by coop teams):
+with ``"assemblies"`` an empty AGV starts DAi only while fewer of the others are on their way
+to Pi, not yet loaded, than assemblies wait there -- the rules' claim on a request -- so two
+AGVs no longer race for one assembly (on the 16-AGV factory half the DAi trips ended without
+it); ``"all"`` adds DMi's claim on one of Di's free input slots, held until the Unload. A claim
+is first come, first served: an AGV that is closer when the assembly is claimed cannot take it
+over (what that costs on the paper's slow factory: ``docs/results.md``).
+
 Inside a non-terminal DMi / DAi some child is always available (checked by the tests).
 ``DMi`` ends on the event ``"unloaded_part:i"`` and ``DAi`` on ``"delivered_assembly:i"``,
 which only the agent's own Unload emits.
@@ -82,7 +90,7 @@ from deepmaxq.envs.agv.bound import capacity_bound
 from deepmaxq.envs.agv.config import N_TYPES, AGVConfig
 from deepmaxq.envs.agv.sim import BRANCH, EMPTY, FORWARD, OBS_LOAD, OBS_LOC, UNLOAD, WAIT, load_action, obs_index, part
 from deepmaxq.errors import EnvError
-from deepmaxq.hierarchy import Child, Hierarchy, Primitive, Task
+from deepmaxq.hierarchy import Child, Claim, Hierarchy, Primitive, Task
 
 
 def top_level(m: int = N_TYPES) -> tuple[str, ...]:
@@ -146,15 +154,22 @@ def _loc_load(s: tuple) -> tuple:
 
 
 ROOT_STATES = ("paper", "full")
+CLAIMS = ("none", "assemblies", "all")
 
 
-def agv_hierarchy(config: AGVConfig | None = None, root_state: str = "paper") -> Hierarchy:
+def agv_hierarchy(config: AGVConfig | None = None, root_state: str = "paper", claims: str = "none") -> Hierarchy:
     """The Fig. 5 hierarchy for this config (the buffer capacity enters DMi's availability).
 
     ``root_state``: ``"paper"``, the abstractions in the module docstring, or ``"full"``: every
-    Root Q node keys by the whole observation."""
+    Root Q node keys by the whole observation. ``claims`` (not in the paper; a coop team
+    respects them, ``deepmaxq.hierarchy.Claim``): ``"assemblies"``, an empty AGV starts DAi
+    only while fewer others are on their way to Pi than assemblies wait there (released on
+    ``loaded_assembly:i``), as the rules claim requests; ``"all"``, DMi also claims one of
+    Di's free input slots until its Unload; ``"none"``, the paper's hierarchy."""
     if root_state not in ROOT_STATES:
         raise EnvError(f"root_state must be one of {list(ROOT_STATES)}, got {root_state!r}")
+    if claims not in CLAIMS:
+        raise EnvError(f"claims must be one of {list(CLAIMS)}, got {claims!r}")
     config = config or AGVConfig()
     floor = config.floor
     m = floor.n_stations
@@ -252,12 +267,16 @@ def agv_hierarchy(config: AGVConfig | None = None, root_state: str = "paper") ->
                 success_reward=bonus,
             )
         )
+        slots = Claim(lambda s, k=k: cap - s[OBS_IN + k] if s[OBS_LOAD] == EMPTY else None) if claims == "all" else None
         root_children.append(
-            Child(f"DM{i}", abstraction=lambda s, k=k: (s[OBS_LOC], s[OBS_LOAD], s[OBS_IN + k], s[OBS_WH + k]))
+            Child(f"DM{i}", abstraction=lambda s, k=k: (s[OBS_LOC], s[OBS_LOAD], s[OBS_IN + k], s[OBS_WH + k]), claim=slots)
         )
     for i in types:
         k = i - 1
-        root_children.append(Child(f"DA{i}", abstraction=lambda s, k=k: (s[OBS_LOC], s[OBS_LOAD], s[OBS_OUT + k])))
+        waiting = Claim(lambda s, k=k: s[OBS_OUT + k] if s[OBS_LOAD] == EMPTY else None,
+                        release=f"loaded_assembly:{i}") if claims != "none" else None
+        root_children.append(Child(f"DA{i}", abstraction=lambda s, k=k: (s[OBS_LOC], s[OBS_LOAD], s[OBS_OUT + k]),
+                                   claim=waiting))
     root_children.append(Child("Wait", abstraction=_loc_load))
     if config.congestion:
         root_children.append(Child("DriveOn", abstraction=_loc_load))

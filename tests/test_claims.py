@@ -141,11 +141,28 @@ def test_the_claim_survives_an_episode_state_and_older_states_load():
     assert a.current_subtask(0) == "Fetch" and not a.holds(fetch)
 
 
-def test_selfish_teams_and_single_agents_ignore_claims_and_neural_coop_refuses_them():
+def test_selfish_teams_ignore_claims():
     t = team(hierarchy(idle=False), n=2, kind="selfish")
     assert all(a.claimants is None for a in t.agents)
-    with pytest.raises(ConfigError, match="claims"):
-        team(hierarchy(), n=2, mode="neural")
+    a, b = t.agents
+    assert a.act(EMPTY) == WALK and b.act(EMPTY) == WALK
+
+
+def test_a_neural_coop_team_respects_claims_greedily_and_when_exploring():
+    from deepmaxq.values.features import joint_context_encoders, traced_one_hot
+
+    h = hierarchy()
+    features = traced_one_hot(h, (3, 2, 2), joint_levels=1, context=joint_context_encoders(h, 1, 1, joint_context="same"))
+    t = team(h, n=2, mode="neural", features=features, neural={"hidden": [8]})
+    a, b = t.agents
+    claim_fetch(a)
+    for training in (True, False):
+        b.training = training
+        for _ in range(20):
+            b.reset()
+            assert b.act(EMPTY) == IDLE
+    b.reset()
+    assert b.act((2, False, False)) in (WALK, IDLE)
 
 
 def test_a_bad_claim_is_a_hierarchy_error():

@@ -113,8 +113,9 @@ class ValueBackend(ABC):
         self.keys = keys
 
     @abstractmethod
-    def greedy(self, nid: int, s, depth: int, ctx, average: bool = False) -> tuple | None:
-        """argmax_j [V(j,s) + C~(i,s,j)] -> (slot, child, key, V(j,s), C(i,s,j)) or None."""
+    def greedy(self, nid: int, s, depth: int, ctx, average: bool = False, skip=()) -> tuple | None:
+        """argmax_j [V(j,s) + C~(i,s,j)] -> (slot, child, key, V(j,s), C(i,s,j)) or None, over
+        the children not in ``skip`` (node ids claimed out by a team's claims)."""
 
     @abstractmethod
     def evaluate(self, nid: int, s, depth: int, ctx, average: bool = False) -> float:

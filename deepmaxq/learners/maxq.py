@@ -597,8 +597,7 @@ class MaxQQ(Learner):
                     info = [c for c in info if c[1] not in skip]
                 slot, child, _ = info[int(self.rng.integers(len(info)))]
                 return slot, child
-        best = self.backend.greedy(nid, s, depth, ctx, not self.training, skip) if skip else \
-            self.backend.greedy(nid, s, depth, ctx, not self.training)
+        best = self.backend.greedy(nid, s, depth, ctx, not self.training, skip)
         if best is None:
             raise HierarchyError(f"task {self.nodes[nid].name!r} has no available child in state {s!r}")
         return best[0], best[1]

@@ -284,8 +284,8 @@ def maxq_team(
     tables): what a joint entry never updated holds (see ``MaxQQ``). ``joint_residual``
     (tabular, coop): the joint completions also learn what a child earns in the others' context
     (see ``MaxQQ``). A hierarchy with claims (``Child(claim=Claim(...))``): the coop team's
-    members respect each other's (``MaxQQ.claimants``; tabular members only); selfish ones know
-    nothing of the others, their claims included.
+    members respect each other's (``MaxQQ.claimants``); selfish ones know nothing of the others,
+    their claims included.
 
     ``mode="neural"``: members are :class:`~deepmaxq.learners.neural_maxq.NeuralMaxQ` over
     ``features`` (a :class:`~deepmaxq.values.features.FeatureMap` whose joint-level encoders
@@ -310,9 +310,6 @@ def maxq_team(
                             joint_init=joint_init, joint_residual=joint_residual or None)
     levels = joint_levels if kind == "coop" else 0
     claims = kind == "coop" and any(sl.capacity is not None for n in hierarchy.nodes for sl in n.slots)
-    if claims and mode == "neural":
-        raise ConfigError("the hierarchy has claims (Child.claim): a coop team respects them with tabular members "
-                          "only; drop the claims or use mode 'tabular'")
     if mode == "neural" and isinstance(features, FeatureMap):
         check_joint_features(hierarchy, features, levels, joint_context)
     rngs = (rng if rng is not None else np.random.default_rng(0)).spawn(n_agents)

@@ -495,7 +495,7 @@ class NeuralBackend(ValueBackend):
                 ev = self.values.evaluate(torch.from_numpy(view).unsqueeze(0).to(self.device), best=True)
                 V, CC, best = (ev[k][0].cpu().numpy() for k in ("V", "CC", "best"))
             done = self.values.reach(self.h.root)
-        ev = (V, CC[:, 0], best)
+        ev = (V, CC, best)
         if self.cache_keys:
             self._ev_cache[(s, ctx)] = (n_covered, done, ev)
         return view, ev
@@ -510,17 +510,28 @@ class NeuralBackend(ValueBackend):
         _, ev = self._evaluation(s, ctx, nid, depth)
         return float(ev[0][nid])
 
-    def greedy(self, nid: int, s, depth: int, ctx, average: bool = False):
-        """argmax_j [V(j,s) + C~(i,s,j)] -> (slot, child, key, V(j,s), C(i,s,j)) or None."""
-        view, (V, C, best) = self._evaluation(s, ctx, nid, depth)
+    def greedy(self, nid: int, s, depth: int, ctx, average: bool = False, skip=()):
+        """argmax_j [V(j,s) + C~(i,s,j)] -> (slot, child, key, V(j,s), C(i,s,j)) or None, over
+        the children not in ``skip`` (node ids claimed out: ``MaxQQ.claimants``)."""
+        view, (V, CC, best) = self._evaluation(s, ctx, nid, depth)
+        v = self.values
+        if skip:  # the evaluation's argmax ranged over every child: choose again without these
+            pick = None
+            for sl, child, key in self.keys.children(nid, s):
+                q = v.qidx[(nid, sl)]
+                if child not in skip and (pick is None or V[child] + CC[q, 1] > pick[0]):
+                    pick = (V[child] + CC[q, 1], sl, child, key, q)
+            if pick is None:
+                return None
+            _, j, child, key, q = pick
+            return j, child, self.keys.qkey(key, depth, ctx, child), float(V[child]), float(CC[q, 0])
         j = int(best[nid])
         if j < 0:
             return None
-        v = self.values
         q = v.qidx[(nid, j)]
         child = int(view[v.Q + q])
         key = next(k for sl, _, k in self.keys.children(nid, s) if sl == j)
-        return j, child, self.keys.qkey(key, depth, ctx, child), float(V[child]), float(C[q])
+        return j, child, self.keys.qkey(key, depth, ctx, child), float(V[child]), float(CC[q, 0])
 
     # ================================================================= samples
     def leaf_sample(self, prim: int, key, reward: float) -> None:

@@ -89,8 +89,9 @@ def test_no_more_agents_head_for_the_items_than_wait_and_a_pickup_releases_the_c
     assert taken > 100 and raced > 0  # two items: two agents may walk for them at once
 
 
-def test_a_claimed_out_child_is_skipped_greedily_and_when_exploring():
-    t = team(hierarchy(), n=2)
+def second_agent_choices(t) -> set:
+    """Agent 0 claims the one item; agent 1 must then Idle, exploring or greedy. With a second
+    item waiting: what agent 1 chooses (exploring) over 50 tries."""
     a, b = t.agents
     claim_fetch(a)
     for training in (True, False):
@@ -103,7 +104,11 @@ def test_a_claimed_out_child_is_skipped_greedily_and_when_exploring():
     for _ in range(50):
         b.reset()
         seen.add(b.act((2, False, False)))
-    assert seen == {WALK, IDLE}  # a second item: b may go for it
+    return seen
+
+
+def test_a_claimed_out_child_is_skipped_greedily_and_when_exploring():
+    assert second_agent_choices(team(hierarchy(), n=2)) == {WALK, IDLE}  # a second item: b may go for it
 
 
 def test_where_every_child_is_claimed_out_the_claims_give_way():
@@ -154,15 +159,7 @@ def test_a_neural_coop_team_respects_claims_greedily_and_when_exploring():
     h = hierarchy()
     features = traced_one_hot(h, (3, 2, 2), joint_levels=1, context=joint_context_encoders(h, 1, 1, joint_context="same"))
     t = team(h, n=2, mode="neural", features=features, neural={"hidden": [8]})
-    a, b = t.agents
-    claim_fetch(a)
-    for training in (True, False):
-        b.training = training
-        for _ in range(20):
-            b.reset()
-            assert b.act(EMPTY) == IDLE
-    b.reset()
-    assert b.act((2, False, False)) in (WALK, IDLE)
+    assert second_agent_choices(t) == {WALK, IDLE}
 
 
 def test_a_bad_claim_is_a_hierarchy_error():

@@ -69,3 +69,38 @@ def test_machine_tally_blocked_means_a_full_output_and_times_add_up():
         assert abs(sum(row) - sim.time) < 1e-6
     tp, fractions = mod.rule_machines(config, "nsf", 3000.0, 3)
     assert tp == sim.delivered / sim.time and fractions == tally.fractions()
+
+
+def test_contested_completions_read_each_joint_context_form():
+    """The same three Root entries of DA2 keyed as ``same`` (a count), as a multiset (the
+    others' subtask names) and as ``counts`` (one count per subtask of the vocabulary) give the
+    same table; entries of another cell or a loaded AGV are left out."""
+    from types import SimpleNamespace
+
+    from deepmaxq.envs.agv.hierarchy import agv_hierarchy
+    from deepmaxq.envs.agv.sim import EMPTY
+    from deepmaxq.values.features import subtask_vocab
+
+    mod = load_script("agv_policy_stats")
+    config = AGVConfig(regime="slow")
+    h = agv_hierarchy(config)
+    root = h.nodes[h.root]
+    da2 = next(sl for sl in root.slots if h.nodes[sl.target].name == "DA2")
+    ud = config.floor.loc("UD")
+    vocab = subtask_vocab(h, 0)
+
+    def counts(*names):
+        return tuple(names.count(v) for v in vocab)
+
+    forms = {
+        "same": {1: 2, 0: 0},
+        "multiset": {1: ("DA2", "DA2", "DM1"), 0: ("DM1", "DM3", "Wait")},
+        "counts": {1: counts("DA2", "DA2", "DM1"), 0: counts("DM1", "DM3", "Wait")},
+    }
+    for form, ctx in forms.items():
+        table = {((ud, EMPTY, 1), ctx[1]): 5.0, ((ud, EMPTY, 2), ctx[0]): 7.0,
+                 ((ud + 1, EMPTY, 1), ctx[0]): 9.0, ((ud, 3, 1), ctx[0]): 11.0}  # another cell; loaded
+        C = {root.id: {sl.index: (table if sl is da2 else {}) for sl in root.slots}}
+        agent = SimpleNamespace(joint_levels=1, h=h, values=SimpleNamespace(C=C))
+        team = SimpleNamespace(agents=[agent], config=SimpleNamespace(env=SimpleNamespace(kwargs={"regime": "slow"})))
+        assert mod.contested_completions(team) == {(1, 2): [5.0], (2, 0): [7.0]}, form

@@ -400,7 +400,7 @@ class MaxQQ(Learner):
             if all_goals and not n.primitive and n.param is not None else []
             for n in self.nodes
         ]
-        self.claims = [any(sl.capacity is not None for sl in n.slots) for n in self.nodes]  # has a Claim child
+        self.has_claim = [any(sl.capacity is not None for sl in n.slots) for n in self.nodes]  # a child with a Claim
         self.gamma = float(gamma)
         self.epsilon = epsilon or EpsilonSchedule()
         self.rng = rng
@@ -584,7 +584,7 @@ class MaxQQ(Learner):
 
     def _choose(self, frame: Frame, s, depth: int, ctx) -> tuple:
         nid = frame.node
-        skip = self._claimed_out(nid, s) if self.claimants is not None and self.claims[nid] else frozenset()
+        skip = self._claimed_out(nid, s) if self.claimants is not None and self.has_claim[nid] else frozenset()
         if self.training:
             t = self.decisions[nid]
             self.decisions[nid] = t + 1

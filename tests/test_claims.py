@@ -173,7 +173,7 @@ def test_agv_claims_end_the_races_for_one_assembly(tmp_path):
     """On the 16-AGV factory the greedy fleet of a short run with ``env.kwargs.claims=assemblies``
     loses a third as many DAi trips as without (16 % here): an AGV starts one only for an
     assembly nobody else is going for, unless every other choice is claimed out too (the
-    claims give way; 5 % here, 2 % after the config's 10,000 s)."""
+    claims give way; 5 % here, 1 % after the config's 10,000 s)."""
     from pathlib import Path
 
     from script_util import load_script

@@ -638,8 +638,9 @@ class MaxQQ(Learner):
             if frame.slot < 0:
                 frame.slot, frame.child = self._choose(frame, obs, depth, ctx)
                 frame.child_start = t_now
-                capacity = self.nodes[frame.node].slots[frame.slot].capacity
-                frame.claim = self.claimants is not None and capacity is not None and capacity(obs) is not None
+                if self.claimants is not None:  # (a new or reset frame holds no claim)
+                    capacity = self.nodes[frame.node].slots[frame.slot].capacity
+                    frame.claim = capacity is not None and capacity(obs) is not None
                 if depth < self.joint_levels:
                     self.announce(depth, self.nodes[frame.child].name)
             child = self.nodes[frame.child]

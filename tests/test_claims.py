@@ -207,3 +207,39 @@ def test_agv_claims_are_validated_and_shape_the_hierarchy():
     assert claimed("none") == set()
     assert claimed("assemblies") == {"DA1", "DA2", "DA3", "DA4"}
     assert claimed("all") == {f"D{x}{i}" for x in "MA" for i in range(1, 5)}
+
+
+def test_a_claim_is_on_its_q_node_so_parents_sharing_a_child_do_not_pool_their_claims():
+    """``Serve(p)`` for two stores p, each with the one shared ``Fetch`` under its own claim
+    (store p's items): an agent holding a claim in ``Serve(0)`` leaves store 1's item free, and
+    one in ``Serve(1)`` is held to store 1's capacity. (Counting holders by child node would
+    claim store 1's item out for the agent in ``Serve(0)``.)"""
+    h = Hierarchy("Root", [
+        Primitive("walk", WALK, available=lambda s: not s[2] and not s[3]),
+        Primitive("take", TAKE, available=lambda s: not s[2] and s[3]),
+        Primitive("carry", CARRY, available=lambda s: s[2]),
+        Primitive("Idle", IDLE),
+        Task("Fetch", ["walk", "take", "carry"], terminal=lambda s: False, ends_on="carried"),
+        Task("Serve", [Child("Fetch", claim=Claim(lambda s, p: s[p] if not s[2] else None, release="taken")), "Idle"],
+             terminal=lambda s, p: s[p] == 0 and not s[2], params=[0, 1]),
+        Task("Root", [Child("Serve", param=0), Child("Serve", param=1)], terminal=lambda s: False),
+    ])
+    a, b, c = team(h, n=3).agents
+    fetch = h.by_name["Fetch"].id
+    only_store_0 = (1, 0, False, False)
+    while not a.holds(fetch):  # a: into Serve(0) (Serve(1) has no item) until it runs Fetch
+        a.act(only_store_0)
+        a.observe(0.0, only_store_0, False)
+    assert a.current_subtask(0) == "Serve(0)"
+    only_store_1 = (0, 1, False, False)
+    seen = set()
+    for _ in range(50):
+        b.reset()
+        seen.add(b.act(only_store_1))
+    assert seen == {WALK, IDLE}  # store 1's item is b's to claim
+    while not b.holds(fetch):
+        b.observe(0.0, only_store_1, False)
+        b.act(only_store_1)
+    for _ in range(50):  # store 1's one item is now b's: c may only Idle in Serve(1)
+        c.reset()
+        assert c.act(only_store_1) == IDLE

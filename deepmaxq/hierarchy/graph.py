@@ -99,6 +99,8 @@ class Claim:
     starts the child only while fewer than ``capacity(s)`` of the others hold a claim on it --
     the dispatching rules' claims, one AGV per waiting item -- and holds one itself from the
     start until ``release`` or the child's end (``deepmaxq.learners.maxq.MaxQQ.claimants``).
+    A claim is on its Q node: the same child under another parent, or under another parameter
+    value of a parameterised parent, is counted against that Q node's own capacity.
 
     capacity: ``(s)`` / ``(s, p)`` as :attr:`Child.abstraction`; how many agents may hold the
         resource in s, or None where this start needs no unit (e.g. the item is on board).

@@ -562,13 +562,15 @@ class MaxQQ(Learner):
             return self.nodes[self.stack[depth].child].name
         return None
 
-    def holds(self, child: int) -> bool:
-        """Whether this agent holds a claim on node ``child`` (:class:`~deepmaxq.hierarchy.Claim`)."""
-        return any(f.claim and f.child == child for f in self.stack)
+    def holds(self, child: int, parent: int | None = None) -> bool:
+        """Whether this agent holds a claim on node ``child`` (:class:`~deepmaxq.hierarchy.Claim`),
+        as a child of node ``parent`` where given: a claim is on its Q node (parent, child)."""
+        return any(f.claim and f.child == child and (parent is None or f.node == parent) for f in self.stack)
 
     def _claimed_out(self, nid: int, s) -> frozenset:
         """The children of ``nid`` whose Claim is used up in s: as many of the other claimants
-        hold it as its capacity. Where that is every available child, none is (the claims
+        hold it as its capacity, on this Q node (the same child under another parent, or under
+        ``nid``'s task with another parameter, is another claim). Where that is every available child, none is (the claims
         order the team's choices; they do not leave an agent without one)."""
         info = self.keys.children(nid, s)
         slots = self.nodes[nid].slots
@@ -578,7 +580,7 @@ class MaxQQ(Learner):
             if capacity is None:
                 continue
             cap = capacity(s)
-            if cap is not None and sum(a is not self and a.holds(child) for a in self.claimants) >= cap:
+            if cap is not None and sum(a is not self and a.holds(child, nid) for a in self.claimants) >= cap:
                 out.add(child)
         return frozenset(out) if len(out) < len(info) else frozenset()
 

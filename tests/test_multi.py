@@ -362,3 +362,9 @@ def test_coordination_task_is_solved_by_coop_not_by_selfish_nor_blind_coop():
     assert coop <= selfish - 2.5, result
     assert coop <= blinded - 2.5, result
     assert min(result["selfish"]) >= OPTIMAL  # the bound holds for all
+
+
+@pytest.mark.parametrize("kind", ["coop", "selfish"])
+def test_a_team_of_no_agents_is_a_clear_error(kind):
+    with pytest.raises(ValueError, match="at least one agent"):
+        maxq_team(trash_hierarchy(), 0, kind=kind)

@@ -309,7 +309,6 @@ def maxq_team(
         refuse_tabular_only(init_tilde=init_tilde, root_average=root_average, planning=planning or None,
                             joint_init=joint_init, joint_residual=joint_residual or None)
     levels = joint_levels if kind == "coop" else 0
-    claims = kind == "coop" and any(sl.capacity is not None for n in hierarchy.nodes for sl in n.slots)
     if mode == "neural" and isinstance(features, FeatureMap):
         check_joint_features(hierarchy, features, levels, joint_context)
     rngs = (rng if rng is not None else np.random.default_rng(0)).spawn(n_agents)
@@ -337,7 +336,8 @@ def maxq_team(
                           joint_residual=joint_residual and levels > 0,
                           context=context, values=shared, joint_key=joint_key, **common)
         agent.tell = partial(board.tell, j)  # the board's entries start as "", as the agent's started
-        if claims:
-            agent.claimants = agents  # the whole team, this agent included (the list fills as they are built)
         agents.append(agent)
+    if kind == "coop" and agents and any(agents[0].has_claim):  # a child with a Claim: the team respects them
+        for agent in agents:
+            agent.claimants = agents  # the whole team, this agent included
     return Team(agents, shared=share_tables)

@@ -16,7 +16,9 @@ same arrival stream beside them. Every delivered assembly is one DAi success, wh
 check. For a tabular cooperative team it also prints Root's completion C(Root, s, DAi) for an
 empty AGV at UD, averaged over i and the cells' keys, by machine i's output contents and by how
 many other AGVs run DAi (the joint context): whether the values say that a trip others are
-already on is worth less (docs/results.md, "AGV at scale").
+already on is worth less (docs/results.md, "AGV at scale"); and, beside each machine's times,
+Root's C(DMi) and C(DAi) there with no other AGV on them: whether the values of the machines a
+fleet leaves starved are low.
 """
 
 from __future__ import annotations
@@ -117,24 +119,23 @@ def rule_machines(config, rule: str, horizon: float, seed: int) -> tuple[float, 
     return sim.delivered / sim.time, tally.fractions()
 
 
-def contested_completions(team, at: str = "UD") -> dict[tuple[int, int], list[float]]:
-    """Root's C(Root, s, DAi) entries of a tabular coop team, for an empty AGV at ``at``: the
-    values by (output contents i, how many others run DAi), over every i (agent 0's tables where
-    each AGV has its own). Empty when the team has no joint tables (selfish, neural)."""
+def _root_entries(team, prefix: str | tuple[str, ...], at: str):
+    """Root's joint C(Root, s, child) entries of a tabular coop team for the children named
+    ``prefix``i, for an empty AGV at ``at``: (child name, key without the AGV's cell and load,
+    how many others run the child, value), agent 0's tables where each AGV has its own. Nothing
+    where the team has no joint tables (selfish, neural)."""
     agent = team.agents[0]
     if not getattr(agent, "joint_levels", 0) or not hasattr(agent.values, "C"):
-        return {}
+        return
     h, root = agent.h, agent.h.root
     vocab = subtask_vocab(h, 0)
     where = parse_kwargs(team.config.env.kwargs).config.floor.loc(at)
-    out: dict[tuple[int, int], list[float]] = {}
     for slot in h.nodes[root].slots:
         name = h.nodes[slot.target].name
-        if not name.startswith("DA"):
+        if not name.startswith(prefix):
             continue
         for (base, others), c in agent.values.C[root][slot.index].items():
-            loc, ld, contents = base
-            if loc != where or ld != EMPTY:
+            if base[0] != where or base[1] != EMPTY:
                 continue
             if isinstance(others, int):  # joint_context "same"
                 n = others
@@ -142,8 +143,32 @@ def contested_completions(team, at: str = "UD") -> dict[tuple[int, int], list[fl
                 n = others.count(name)
             else:  # "counts": one count per subtask of the vocabulary
                 n = others[vocab.index(name)]
-            out.setdefault((contents, n), []).append(c)
+            yield name, base[2:], n, c
+
+
+def contested_completions(team, at: str = "UD") -> dict[tuple[int, int], list[float]]:
+    """Root's C(Root, s, DAi) entries for an empty AGV at ``at``: the values by (output contents
+    i, how many others run DAi), over every i. Empty when the team has no joint tables."""
+    out: dict[tuple[int, int], list[float]] = {}
+    for _, (contents,), n, c in _root_entries(team, "DA", at):
+        out.setdefault((contents, n), []).append(c)
     return out
+
+
+def machine_values(team, at: str = "UD") -> list[dict[str, float | None]]:
+    """Per machine i, Root's C for an empty AGV at ``at`` with no other AGV on the subtask: DMi
+    with input i empty and a part i in the warehouse, DAi with one assembly waiting (the mean
+    over the entries, None where there is none): which machines the values say are worth a
+    trip. Empty when the team has no joint tables."""
+    cells: dict[str, list[float]] = {}
+    for name, rest, n, c in _root_entries(team, ("DM", "DA"), at):
+        if n == 0 and rest == ((0, 1) if name.startswith("DM") else (1,)):
+            cells.setdefault(name, []).append(c)
+    if not cells:
+        return []
+    h = team.agents[0].h
+    m = sum(h.nodes[sl.target].name.startswith("DM") for sl in h.nodes[h.root].slots)
+    return [{k: (sum(v) / len(v) if (v := cells.get(f"{k}{i}")) else None) for k in ("DM", "DA")} for i in range(1, m + 1)]
 
 
 def policy_stats(run_dir: str | Path, horizon: float = 5000.0, rule: str | None = None) -> dict:
@@ -163,7 +188,8 @@ def policy_stats(run_dir: str | Path, horizon: float = 5000.0, rule: str | None 
         tally.sample()
     sim = env.sim
     out = {"throughput": sim.delivered / sim.time, "delivered": sim.delivered, "sim_time": sim.time,
-           "machines": tally.fractions(), "contested": contested_completions(team), **counts}
+           "machines": tally.fractions(), "contested": contested_completions(team),
+           "machine_values": machine_values(team), **counts}
     if rule is not None:
         out["rule_throughput"], out["rule_machines"] = rule_machines(sim.config, rule, horizon, EVAL_SEED + cfg.seed)
     return out
@@ -194,12 +220,20 @@ def main(argv: list[str] | None = None) -> None:
     head = ["machine", "busy", "blocked (output full)", "starved (input empty)"]
     if args.rule:
         head.append(f"{args.rule.upper()} busy / blocked / starved")
+    values = st["machine_values"]
+    if values:
+        head.append("Root's C(DMi) / C(DAi) at UD")
     print(f"\n| {' | '.join(head)} |\n|{'---|' * len(head)}")
     for i, fr in enumerate(st["machines"], 1):
         row = f"| {i} | " + " | ".join(f"{fr[k]:.1%}" for k in MACHINE_STATES)
         if args.rule:
             row += " | " + " / ".join(f"{st['rule_machines'][i - 1][k]:.1%}" for k in MACHINE_STATES)
+        if values:
+            row += " | " + " / ".join("—" if v is None else f"{v:.2f}" for v in values[i - 1].values())
         print(row + " |")
+    if values:
+        print("(C(DMi): an empty AGV at UD, input i empty, a part i in the warehouse; C(DAi): one assembly "
+              "waiting at Pi; no other AGV on the subtask; the mean over the entries)")
     if args.rule:
         print(f"{args.rule.upper()} on the same stream: throughput {st['rule_throughput']:.4f}")
     if st["contested"]:

@@ -43,6 +43,9 @@ def test_every_delivery_is_one_da_success_and_every_start_is_counted(tmp_path, c
     assert out.startswith("throughput ") and "DA trips ended unfinished:" in out and "% detour" in out
     assert "| machine | busy | blocked (output full) | starved (input empty) | NSF busy / blocked / starved |" in out
     assert "| output i \\ others on DAi | 0 |" in out
+    assert "| Root's C(DMi) / C(DAi) at UD |" in out
+    values = st["machine_values"]  # the slow factory's four machines, each a DM and a DA cell
+    assert len(values) == 4 and all(set(v) == {"DM", "DA"} for v in values)
 
 
 def test_machine_tally_blocked_means_a_full_output_and_times_add_up():
@@ -104,3 +107,31 @@ def test_contested_completions_read_each_joint_context_form():
         agent = SimpleNamespace(joint_levels=1, h=h, values=SimpleNamespace(C=C))
         team = SimpleNamespace(agents=[agent], config=SimpleNamespace(env=SimpleNamespace(kwargs={"regime": "slow"})))
         assert mod.contested_completions(team) == {(1, 2): [5.0], (2, 0): [7.0]}, form
+
+
+def test_machine_values_read_the_one_untaken_cell_of_each_machine():
+    """C(DMi) at UD (input empty, a part waiting, nobody else on it) and C(DAi) (one assembly,
+    nobody else): the mean over those entries only, None for a machine without one."""
+    from types import SimpleNamespace
+
+    from deepmaxq.envs.agv.hierarchy import agv_hierarchy
+    from deepmaxq.envs.agv.sim import EMPTY
+
+    mod = load_script("agv_policy_stats")
+    config = AGVConfig(regime="slow")
+    h = agv_hierarchy(config)
+    root = h.nodes[h.root]
+    ud = config.floor.loc("UD")
+    tables = {  # same context: how many others run the subtask
+        "DM1": {((ud, EMPTY, 0, 1), 0): 4.0, ((ud, EMPTY, 0, 1), 1): 99.0, ((ud, EMPTY, 1, 1), 0): 99.0,
+                ((ud + 1, EMPTY, 0, 1), 0): 99.0},
+        "DA1": {((ud, EMPTY, 1), 0): 6.0, ((ud, EMPTY, 2), 0): 99.0, ((ud, 3, 1), 0): 99.0},
+        "DA3": {((ud, EMPTY, 1), 0): 2.0},
+    }
+    C = {root.id: {sl.index: tables.get(h.nodes[sl.target].name, {}) for sl in root.slots}}
+    agent = SimpleNamespace(joint_levels=1, h=h, values=SimpleNamespace(C=C))
+    team = SimpleNamespace(agents=[agent], config=SimpleNamespace(env=SimpleNamespace(kwargs={"regime": "slow"})))
+    assert mod.machine_values(team) == [{"DM": 4.0, "DA": 6.0}, {"DM": None, "DA": None},
+                                        {"DM": None, "DA": 2.0}, {"DM": None, "DA": None}]
+    selfish = SimpleNamespace(agents=[SimpleNamespace(joint_levels=0)], config=team.config)
+    assert mod.machine_values(selfish) == [] and mod.contested_completions(selfish) == {}

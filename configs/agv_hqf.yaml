@@ -1,5 +1,6 @@
 # The HQF dispatching rule (fast travel): `deepmaxq train` only evaluates it
-# over budget.sim_time simulated seconds (no learning); see envs/agv/rules.py for its definition.
+# over eval.horizon simulated seconds where given, else budget.sim_time (no learning); see
+# envs/agv/rules.py for its definition.
 seed: 0
 env:
   id: agv

@@ -1,7 +1,7 @@
 # The HQF dispatching rule on the 8-machine factory (AGVConfig.factory8: the loop loop:8:cross,
 # 16 AGVs, congestion on; parameters and their reasoning in envs/agv/README.md, "The 8-machine
-# factory"). `deepmaxq train` only evaluates it over budget.sim_time simulated seconds (no
-# learning); see envs/agv/rules.py for the rule. Other fleets: deepmaxq sweep this file
+# factory"). `deepmaxq train` only evaluates it over eval.horizon simulated seconds where given,
+# else budget.sim_time (no learning); see envs/agv/rules.py for the rule. Other fleets: deepmaxq sweep this file
 # env.kwargs.n_agvs=4,8,16,32 --seeds 5.
 seed: 0
 env:

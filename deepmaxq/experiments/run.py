@@ -265,7 +265,8 @@ def _train(cfg: RunConfig, run_dir: Path, progress: bool | None, resumed: dict |
     dom = get_domain(cfg.env.id)
     kw = dom.parse_kwargs(cfg.env.kwargs)
     if cfg.learner.name == "rule":
-        return _write_summary(run_dir, cfg, {"primitive_steps": 0, "wall_s": 0.0, "eval": dom.rules[cfg.learner.rule](kw, cfg)})
+        return _write_summary(run_dir, cfg, {"primitive_steps": 0, "wall_s": 0.0, "values_stored": 0,
+                                             "eval": dom.rules[cfg.learner.rule](kw, cfg)})
     rng = np.random.default_rng(cfg.seed)
     agent = build_agent(cfg, rng)
     driver = make_driver(dom.make_env(kw), agent, dom)
@@ -450,6 +451,9 @@ def load(run_dir: str | Path):
     then ``act(obs)`` at every step (a :class:`Team` takes one observation per agent, or a
     PettingZoo dict). Its config is ``agent.config``."""
     cfg = read_run_config(Path(run_dir))
+    if cfg.learner.name == "rule":
+        raise RunDirError(f"run {str(run_dir)!r} evaluates a fixed rule: it has no trained agent to load or trace "
+                          "(its score is summary.json's eval; deepmaxq eval scores the rule again)")
     agent = build_agent(cfg, np.random.default_rng(cfg.seed))
     state, _ = checkpoint.load_latest(Path(run_dir))
     agent.load_state_dict(state["agent"])
@@ -459,11 +463,14 @@ def load(run_dir: str | Path):
 
 
 def evaluate(run_dir: str | Path) -> dict:
-    """Greedy evaluation of a run's trained agent: the summary's ``eval`` dict (what ``deepmaxq eval`` prints)."""
-    agent = load(run_dir)
-    cfg = agent.config
+    """Greedy evaluation of a run's trained agent: the summary's ``eval`` dict (what ``deepmaxq eval`` prints).
+    A rule run's rule is scored again."""
+    cfg = read_run_config(Path(run_dir))
     dom = get_domain(cfg.env.id)
-    return dom.greedy_evaluation(agent, dom.parse_kwargs(cfg.env.kwargs), cfg)
+    kw = dom.parse_kwargs(cfg.env.kwargs)
+    if cfg.learner.name == "rule":
+        return dom.rules[cfg.learner.rule](kw, cfg)
+    return dom.greedy_evaluation(load(run_dir), kw, cfg)
 
 
 def trace(run_dir: str | Path, seed: int = 0) -> str:

@@ -121,7 +121,8 @@ def trace(agent, kw: AGVKwargs, seed: int, horizon: float = 120.0) -> list[str]:
 def _rule(name: str):
     def run(kw: AGVKwargs, cfg) -> dict:
         streams = eval_streams(cfg)
-        runs = [evaluate_rule(kw.config, name, cfg.budget.sim_time, seed) for seed in streams]
+        span = cfg.eval.horizon or cfg.budget.sim_time  # the learners' evaluation span where one is given
+        runs = [evaluate_rule(kw.config, name, span, seed) for seed in streams]
         res = _mean_runs(runs, runs[0]["capacity_bound"])
         if len(runs) > 1:  # what is not a number of one run: said once
             res.update({"rule": name, "regime": kw.config.regime, "seeds": streams})

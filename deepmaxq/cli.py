@@ -61,9 +61,11 @@ def _override(x: str) -> bool:
 def main(argv: list[str] | None = None) -> int:
     parser = _parser()
     args, extra = parser.parse_known_args(argv)
-    # key=value overrides may come after options (argparse stops collecting them there)
-    if extra and (args.command not in ("train", "sweep") or any(not _override(x) for x in extra)):
-        parser.error(f"unrecognized arguments: {' '.join(extra)}")
+    # key=value overrides may come after options (argparse stops collecting them there); a bare
+    # word goes with them, so that the config parser says what an override must look like
+    unknown = extra if args.command not in ("train", "sweep") else [x for x in extra if x.startswith("-") and not _override(x)]
+    if unknown:
+        parser.error(f"unrecognized arguments: {' '.join(unknown)}")
     if extra:
         args.overrides = list(args.overrides) + extra
     try:
@@ -94,6 +96,8 @@ def _run(args) -> int:
             else:
                 if not args.config:
                     raise ConfigError("train needs a CONFIG (a YAML file, see configs/) or --resume RUN_DIR")
+                if args.seed is not None and any(o.startswith("seed=") and o != f"seed={args.seed}" for o in args.overrides):
+                    raise ConfigError(f"give the seed once: --seed {args.seed} and an override seed=...")
                 overrides = list(args.overrides) + ([f"seed={args.seed}"] if args.seed is not None else [])
                 cfg = load_config(args.config, overrides)
                 summary = run.train(cfg, Path(args.out) if args.out else None, progress=progress)

@@ -160,11 +160,13 @@ _RESOLVED: dict[str, Domain] = {}
 
 def register_domain(name: str, factory: Any, *, replace: bool = False) -> None:
     """Make ``env.id: name`` mean ``factory`` (a :class:`Domain` or a callable returning
-    one) in this process; ConfigError if ``name`` is taken and not ``replace``."""
+    one) in this process; ConfigError if ``name`` is taken (registered here, or an installed
+    entry point such as ``taxi``) and not ``replace``."""
     if not isinstance(name, str) or not name or ":" in name:
         raise ConfigError(f"register_domain: name must be a non-empty string without ':' (got {name!r})")
-    if name in _REGISTRY and not replace:
-        raise ConfigError(f"register_domain: {name!r} is registered already (pass replace=True)")
+    if not replace and (name in _REGISTRY or name in _entry_points()):
+        where = "registered already" if name in _REGISTRY else "an installed domain's name"
+        raise ConfigError(f"register_domain: {name!r} is {where} (pass replace=True)")
     if not (isinstance(factory, Domain) or callable(factory)):
         raise ConfigError(f"register_domain: {name!r}: factory must be a Domain or a callable returning one")
     _REGISTRY[name] = factory

@@ -166,6 +166,8 @@ def policy(
             "every act, and a TensorDictModule only acts"
         )
     if env is not None:
+        if init_key not in env.observation_spec_unbatched.keys(True):  # say so now, not at the first step
+            raise ValueError(_NO_INIT.format(key=init_key))
         if observation_spec is None:
             observation_spec = env.observation_spec_unbatched
         if action_spec is None:

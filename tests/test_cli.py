@@ -167,6 +167,8 @@ def _bad_cases(base: Path, good_run: Path) -> dict:
     trash_coop = str(CONFIGS / "trash_coop.yaml")
     return {
         "unknown key": train("unknown", "learner.foo=1"),
+        "bare override after an option": (["train", TAXI, "--out", base / "out_bare", *TINY, "learner.alpha"], base / "out_bare"),
+        "seed given twice": train("seed_twice", "--seed", "3", "seed=4"),
         "unknown section": train("unknown_section", "bogus.x=1"),
         "wrong type": train("type", "learner.alpha=abc"),
         "negative alpha": train("alpha", "learner.alpha=-0.5"),
@@ -227,7 +229,7 @@ def bad_subprocess_results(bad_cases):
 
 
 BAD = [
-    "unknown key", "unknown section", "wrong type", "negative alpha", "gamma above 1", "unknown env id",
+    "unknown key", "bare override after an option", "seed given twice", "unknown section", "wrong type", "negative alpha", "gamma above 1", "unknown env id",
     "unknown learner", "learner not for env", "missing config file", "unparsable yaml", "coop on one robot",
     "out is not empty", "out is a file", "out cannot be created", "eval of a non-run dir", "eval of a missing dir", "eval of a corrupted checkpoint",
     "eval of a truncated checkpoint", "trace of a corrupted checkpoint", "trace with a negative seed",
@@ -235,6 +237,8 @@ BAD = [
 ]
 EXPECT = {  # a word the one line must contain
     "unknown key": "learner.foo",
+    "bare override after an option": "override 'learner.alpha' is not key=value",
+    "seed given twice": "give the seed once",
     "unknown section": "bogus",
     "wrong type": "learner.alpha",
     "negative alpha": "learner.alpha",

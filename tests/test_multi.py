@@ -114,7 +114,8 @@ def trained_selfish() -> Team:
 def test_coop_agents_have_one_joint_level_and_a_context():
     team = team_of("coop")
     assert all(a.joint_levels == 1 and a.context is not None for a in team.agents)
-    assert team_of("coop", joint_levels=2).agents[0].joint_levels == 2
+    with pytest.raises(ValueError, match="level 2 holds only primitive actions"):  # Nav's children: moves, never told
+        team_of("coop", joint_levels=2)
 
 
 def test_coop_root_completion_is_keyed_by_the_other_agents_subtask(trained_coop):

@@ -220,8 +220,10 @@ def test_refusals_name_the_fix(maxq_run, tmp_path):
         deepmaxq.torchrl.policy(agent)
     agent.training = False
     actor = deepmaxq.torchrl.policy(agent, env=taxi())
-    with pytest.raises(KeyError, match=r"InitTracker\(\)"):
+    with pytest.raises(KeyError, match=r"InitTracker\(\)"):  # the env given for specs is not the one it runs on
         GymEnv("Taxi-v4").rollout(5, actor)
+    with pytest.raises(ValueError, match=r"InitTracker\(\)"):  # an env given without it: refused at once
+        deepmaxq.torchrl.policy(agent, env=GymEnv("Taxi-v4"))
     env = taxi()
     actor(env.reset())
     agent.training = True

@@ -41,13 +41,7 @@ def check_config(cfg) -> None:
 
 
 def _check_joint_levels(dom: Domain, kw, levels: int) -> None:
-    """Agents exchange subtasks, never primitives: every joint level must have a composite
-    subtask among its children."""
-    h = dom.hierarchy(kw)
-    for d in range(levels):
-        tasks = [n for n in h.composites if h.depth[n.id] == d]
-        if not any(not h.nodes[c].primitive for n in tasks for slot in n.slots for c in h.slot_nodes(slot)):
-            raise ConfigError(
-                f"config key 'learner.joint_levels': {levels} is too many for {dom.name}: "
-                f"level {d + 1} holds only primitive actions, which agents never tell each other"
-            )
+    from deepmaxq.learners.multi import joint_levels_problem
+
+    if problem := joint_levels_problem(dom.hierarchy(kw), levels):
+        raise ConfigError(f"config key 'learner.joint_levels': on {dom.name}, {problem}")

@@ -48,6 +48,12 @@ def make_driver(env, agent, domain=None):
     opts = {}
     if domain is not None:
         opts = dict(clock=domain.budget, masks=domain.action_mask, env_state=domain.env_state)
+    if isinstance(env, (AECEnv, ParallelEnv)):  # one learner per agent, matched by position
+        n_env, n_team = len(env.possible_agents), len(getattr(agent, "agents", [agent]))
+        if n_env != n_team:
+            name = domain.name if domain is not None else "the env"
+            raise ConfigError(f"{name}: the env has {n_env} agents (possible_agents), the team {n_team} "
+                              "(the domain's n_agents must match its env)")
     if isinstance(env, AECEnv):
         return AECDriver(env, agent, **opts)
     if isinstance(env, ParallelEnv):

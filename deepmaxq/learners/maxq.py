@@ -77,6 +77,11 @@ class EpsilonSchedule:
     end: float = 0.0
     decay_steps: float = 2000.0
 
+    def __post_init__(self):
+        if not (0.0 <= self.start <= 1.0 and 0.0 <= self.end <= 1.0 and self.decay_steps > 0):
+            raise ValueError(f"EpsilonSchedule: start and end are probabilities in [0, 1] and decay_steps > 0 "
+                             f"(got start={self.start!r}, end={self.end!r}, decay_steps={self.decay_steps!r})")
+
     def __call__(self, t: int) -> float:
         return self.end + (self.start - self.end) * math.exp(-t / self.decay_steps)
 
@@ -373,10 +378,18 @@ class MaxQQ(Learner):
         values: TabularValues | None = None,
         backend: ValueBackend | None = None,
     ):
+        if not isinstance(hierarchy, Hierarchy):
+            raise ValueError(f"MaxQQ: hierarchy must be a deepmaxq Hierarchy, got {type(hierarchy).__name__}")
+        if not 0.0 <= gamma <= 1.0:
+            raise ValueError(f"gamma must be in [0, 1], got {gamma!r}")
+        if epsilon is not None and not callable(epsilon):
+            raise ValueError(f"epsilon must be an EpsilonSchedule (a node's decision count -> a probability), got {epsilon!r}")
         self.h = hierarchy
         self.nodes = hierarchy.nodes
         rng = rng if rng is not None else np.random.default_rng(0)
         if backend is None:
+            if not 0.0 < alpha <= 1.0:
+                raise ValueError(f"alpha must be in (0, 1], got {alpha!r}")
             if leaf_alpha not in (None, "mean"):
                 raise ValueError(f"leaf_alpha must be None or 'mean', got {leaf_alpha!r}")
             if values is None:
@@ -467,7 +480,7 @@ class MaxQQ(Learner):
         ``context``: the other agents' subtasks at the joint level(s) (multi-agent only),
         one entry per joint depth.
         """
-        node = self.h.by_name[task]
+        node = self._node(task)
         if not node.primitive and node.terminal(state):
             return 0.0  # a task that has ended has nothing left to earn
         return self._evaluate(node.id, state, self.h.depth[node.id], self._ctx_arg(context, self.h.depth[node.id]))
@@ -475,7 +488,7 @@ class MaxQQ(Learner):
     def completion(self, task: str, state, child: str, context: Hashable = None) -> float:
         """C(task, state, child): ``child`` is a Q-node label ("Navigate(source)") or the
         name of the node it runs in ``state`` ("Navigate(R)")."""
-        node = self.h.by_name[task]
+        node = self._node(task)
         depth = self.h.depth[node.id]
         for slot in node.slots:
             if slot.label == child or self.nodes[slot.node(state)].name == child:
@@ -483,12 +496,20 @@ class MaxQQ(Learner):
                 return self.values.completion(node.id, slot.index, key)
         raise KeyError(f"{child!r} is not a child of {task!r}")
 
+    def _node(self, task: str):
+        """The node named ``task`` (a parameterised task's nodes are named with their value: "Go(0)")."""
+        try:
+            return self.h.by_name[task]
+        except (KeyError, TypeError):
+            raise KeyError(f"no task named {task!r} (known: {', '.join(n.name for n in self.nodes)})") from None
+
     def _ctx_arg(self, context, depth: int) -> tuple:
         """The context argument checked; a task below the joint levels needs none."""
         if self.joint_levels == 0 or (context is None and depth >= self.joint_levels):
             return ()
         if context is None:
-            raise ValueError("this learner has joint levels: give the others' subtasks as context")
+            raise ValueError(f"this learner has joint levels: give the others' subtasks as context, one tuple per "
+                             f"joint level ({self.joint_levels}), e.g. ((\"Nav(T1)\",),)")
         context = tuple(context)
         if len(context) != self.joint_levels or not all(isinstance(c, tuple) for c in context):
             raise ValueError(

@@ -114,22 +114,26 @@ class Team(Learner):
         self.share_tables = shared
 
     # -------------------------------------------------------------- team-wide views
-    def act(self, observations: Sequence | Mapping, mask: Sequence | None = None) -> list | dict:
+    def act(self, observations: Sequence | Mapping, mask: Sequence | Mapping | None = None) -> list | dict:
         """One action per agent, each from its own observation (and mask). ``observations``
         may be a list in agent order, or a PettingZoo dict ``{agent: obs}`` in agent order:
         then the actions come back as a dict with the same keys, ready for ``env.step``."""
+        n = len(self.agents)
         if isinstance(observations, Mapping):
             names = list(observations)
             return dict(zip(names, self.act(list(observations.values()), mask)))
-        masks = mask if mask is not None else [None] * len(self.agents)
+        observations = _per_agent(observations, n, "observation")
+        masks = [None] * n if mask is None else _per_agent(mask, n, "mask")
         return [a.act(o, m) for a, o, m in zip(self.agents, observations, masks)]
 
-    def observe(self, reward, observations: Sequence, terminated, truncated=False, *, discount=None,
+    def observe(self, reward, observations: Sequence | Mapping, terminated, truncated=False, *, discount=None,
                 events=None) -> None:
         """Every agent learns from its reward, next observation and events. ``reward``,
         ``terminated``, ``truncated`` and ``discount`` are one value for the whole team (a
-        team reward) or one per agent; ``events`` one set per agent."""
+        team reward) or one per agent (a list in agent order, or a PettingZoo dict as
+        ``step`` returns them); ``events`` one set per agent."""
         n = len(self.agents)
+        observations = _per_agent(observations, n, "observation")
         reward, terminated, truncated, discount = (_per_agent(x, n) for x in (reward, terminated, truncated, discount))
         for k, (a, o) in enumerate(zip(self.agents, observations)):
             a.observe(reward[k], o, terminated[k], truncated[k], discount=discount[k],
@@ -226,12 +230,17 @@ class Team(Learner):
             a.load_state_dict(s)
 
 
-def _per_agent(x: Any, n: int) -> list:
-    """A team-wide value repeated for each of ``n`` agents; a per-agent sequence as it is."""
-    if isinstance(x, (list, tuple)):
-        if len(x) != n:
-            raise ValueError(f"expected one value per agent ({n}), got {len(x)}")
+def _per_agent(x: Any, n: int, what: str | None = None) -> list:
+    """A team-wide value repeated for each of ``n`` agents; a per-agent list, tuple or
+    PettingZoo dict (in agent order) as a list. ``what`` names a value that must be per agent."""
+    if isinstance(x, Mapping):
+        x = list(x.values())
+    if isinstance(x, (list, tuple)) or (what is not None and isinstance(x, np.ndarray)):
+        if len(x) != n:  # a PettingZoo env whose agents leave before the episode ends is one cause
+            raise ValueError(f"expected one {what or 'value'} per agent ({n}, in agent order), got {len(x)}")
         return list(x)
+    if what is not None:
+        raise ValueError(f"expected one {what} per agent ({n}): a list in agent order or a dict, got {type(x).__name__}")
     return [x] * n
 
 
@@ -240,6 +249,18 @@ def refuse_tabular_only(**options) -> None:
     for key, value in options.items():
         if value is not None:
             raise ConfigError(f"config key 'learner.{key}': it is for the tabular mode only")
+
+
+def joint_levels_problem(hierarchy: Hierarchy, levels: int) -> str | None:
+    """What is wrong with ``levels`` joint levels on ``hierarchy``, or None. Agents exchange
+    subtasks, never primitives: every joint level must have a composite subtask among its children."""
+    if isinstance(levels, bool) or not isinstance(levels, (int, np.integer)) or levels < 0:
+        return "the number of joint levels is an int >= 0"
+    for d in range(levels):
+        tasks = [n for n in hierarchy.composites if hierarchy.depth[n.id] == d]
+        if not any(not hierarchy.nodes[c].primitive for n in tasks for slot in n.slots for c in hierarchy.slot_nodes(slot)):
+            return f"{levels} is too many: level {d + 1} holds only primitive actions, which agents never tell each other"
+    return None
 
 
 def maxq_team(
@@ -299,10 +320,20 @@ def maxq_team(
     parameter-sharing DQN does; one draw per step, not one per agent) -- seeded as member 0.
     ``all_goals``: None for the mode's default (on for tabular members, off for neural ones).
     """
+    if not isinstance(hierarchy, Hierarchy):
+        raise ValueError(f"maxq_team: hierarchy must be a deepmaxq Hierarchy, got {type(hierarchy).__name__}")
+    if isinstance(n_agents, bool) or not isinstance(n_agents, (int, np.integer)):
+        raise ValueError(f"maxq_team: n_agents must be an int, got {type(n_agents).__name__}")
+    if n_agents < 1:
+        raise ValueError(f"maxq_team: a team needs at least one agent (n_agents={n_agents})")
     if joint_context not in JOINT_CONTEXTS:
         raise ValueError(f"joint_context must be one of {JOINT_CONTEXTS}, got {joint_context!r}")
     if kind not in KINDS:
         raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
+    if kind == "coop" and n_agents == 1:
+        raise ValueError("maxq_team: coop needs at least 2 agents (one agent: MaxQQ, or kind='selfish')")
+    if kind == "coop" and (problem := joint_levels_problem(hierarchy, joint_levels)):
+        raise ValueError(f"maxq_team: joint_levels={joint_levels!r}: {problem}")
     if mode not in ("tabular", "neural"):
         raise ValueError(f"mode must be 'tabular' or 'neural', got {mode!r}")
     if mode == "neural":

@@ -1,0 +1,115 @@
+"""Bad input through the Python API is refused where it is given, with a message that names it,
+as the CLI refuses it; and a rule's run directory answers ``eval`` / ``load`` / ``trace`` as
+documented. (The CLI's own bad-input table: tests/test_cli.py.)"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import deepmaxq
+from deepmaxq.cli import main
+from deepmaxq.envs.trash import TrashParallelEnv, trash_hierarchy
+from deepmaxq.errors import ConfigError, RunDirError
+from deepmaxq.learners.maxq import EpsilonSchedule, MaxQQ
+from deepmaxq.learners.multi import maxq_team
+
+CONFIGS = Path(__file__).resolve().parent.parent / "configs"
+
+
+def cli(*args) -> int:
+    return main([str(a) for a in args])
+
+
+# --------------------------------------------------------------------------- teams and learners
+@pytest.mark.parametrize("call, message", [
+    (lambda h: maxq_team(h, 2, alpha=-1), "alpha must be in \\(0, 1\\]"),
+    (lambda h: maxq_team(h, 2, gamma=1.5), "gamma must be in \\[0, 1\\]"),
+    (lambda h: maxq_team(h, 2, epsilon=0.1), "epsilon must be an EpsilonSchedule"),
+    (lambda h: maxq_team(h, 2, joint_levels=5), "5 is too many: level 2 holds only primitive actions"),
+    (lambda h: maxq_team(h, 2, joint_levels=-1), "an int >= 0"),
+    (lambda h: maxq_team(h, 1), "coop needs at least 2 agents"),
+    (lambda h: maxq_team(h, "2"), "n_agents must be an int"),
+    (lambda h: maxq_team("Root", 2), "hierarchy must be a deepmaxq Hierarchy"),
+    (lambda h: MaxQQ(h, alpha=2), "alpha must be in \\(0, 1\\]"),
+    (lambda h: MaxQQ(h, gamma=-1), "gamma must be in \\[0, 1\\]"),
+    (lambda h: EpsilonSchedule(2, 0, -1), "start and end are probabilities"),
+])
+def test_bad_learner_arguments_are_refused_where_they_are_given(call, message):
+    with pytest.raises(ValueError, match=message):
+        call(trash_hierarchy())
+
+
+def test_a_selfish_team_of_one_and_a_coop_team_of_two_are_fine():
+    assert len(maxq_team(trash_hierarchy(), 1, kind="selfish").agents) == 1
+    assert len(maxq_team(trash_hierarchy(), 2, epsilon=EpsilonSchedule(1.0, 0.05, 100)).agents) == 2
+
+
+def test_a_team_takes_pettingzoo_dicts_in_act_and_observe_and_counts_what_it_is_given():
+    """The natural loop: ``act`` on the env's observation dict, ``observe`` on what ``step``
+    returns (dicts of rewards, observations and flags); too few observations are an error, not
+    a silent pairing of the wrong agents."""
+    team = maxq_team(trash_hierarchy(), 2, rng=np.random.default_rng(1))
+    env = TrashParallelEnv(seed=0)
+    obs, _ = env.reset(seed=0)
+    team.reset()
+    for _ in range(30):
+        actions = team.act(obs)
+        assert set(actions) == set(env.possible_agents)
+        obs, rewards, term, trunc, _ = env.step(actions)
+        team.observe(rewards, obs, term, trunc)
+    assert sum(a.decisions[a.h.root] for a in team.agents) >= 2  # both learned from the dicts
+    first = next(iter(obs.values()))
+    with pytest.raises(ValueError, match="one observation per agent \\(2, in agent order\\), got 1"):
+        team.act([first])
+    with pytest.raises(ValueError, match="one observation per agent \\(2, in agent order\\), got 1"):
+        team.act({"robot_0": first})
+    with pytest.raises(ValueError, match="one value per agent \\(2, in agent order\\), got 3"):
+        team.observe([0.0, 0.0, 0.0], obs, False)
+
+
+def test_a_domain_whose_n_agents_disagrees_with_its_env_is_a_config_error(tmp_path):
+    from dataclasses import replace
+
+    from deepmaxq.domain import get_domain
+
+    trash = get_domain("trash")
+    deepmaxq.register_domain("trash_three", replace(trash, name="trash_three", n_agents=lambda kw: 3))
+    cfg = deepmaxq.load_config(CONFIGS / "trash_coop.yaml", ["env.id=trash_three", "budget.steps=100"])
+    with pytest.raises(ConfigError, match="the env has 2 agents \\(possible_agents\\), the team 3"):
+        deepmaxq.train(cfg, tmp_path / "run", progress=False)
+
+
+def test_an_installed_domain_name_is_not_silently_replaced():
+    with pytest.raises(ConfigError, match="'taxi' is an installed domain's name \\(pass replace=True\\)"):
+        deepmaxq.register_domain("taxi", lambda: None)
+    assert deepmaxq.get_domain("taxi").name == "taxi"
+
+
+# --------------------------------------------------------------------------- a rule's run directory
+@pytest.fixture(scope="module")
+def rule_run(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("rule") / "fcfs"
+    assert cli("train", CONFIGS / "agv_fcfs.yaml", "eval.horizon=500", "--out", out, "--no-progress") == 0
+    return out
+
+
+def test_a_rule_is_scored_over_eval_horizon_where_one_is_given(rule_run):
+    summary = json.loads((rule_run / "summary.json").read_text())
+    assert summary["eval"]["sim_time"] == pytest.approx(500.0, abs=1.0)  # not budget.sim_time's 5000
+    assert summary["values_stored"] == 0 and summary["primitive_steps"] == 0
+
+
+def test_eval_of_a_rule_run_scores_the_rule_again_and_load_and_trace_say_why_not(rule_run, capsys):
+    summary = json.loads((rule_run / "summary.json").read_text())
+    again = deepmaxq.evaluate(rule_run)
+    assert {k: v for k, v in again.items() if k != "wall_s"} == {k: v for k, v in summary["eval"].items() if k != "wall_s"}
+    with pytest.raises(RunDirError, match="evaluates a fixed rule: it has no trained agent"):
+        deepmaxq.load(rule_run)
+    capsys.readouterr()
+    assert cli("trace", rule_run) == 2
+    err = capsys.readouterr().err
+    assert "fixed rule" in err and "Traceback" not in err and len(err.strip().splitlines()) == 1

@@ -69,6 +69,16 @@ def test_a_team_takes_pettingzoo_dicts_in_act_and_observe_and_counts_what_it_is_
         team.act({"robot_0": first})
     with pytest.raises(ValueError, match="one value per agent \\(2, in agent order\\), got 3"):
         team.observe([0.0, 0.0, 0.0], obs, False)
+    with pytest.raises(ValueError, match="one value per agent \\(2, in agent order\\), got 3"):
+        team.observe(np.zeros(3), obs, False)  # an array of rewards is per agent, never broadcast whole
+
+
+def test_an_array_of_rewards_pays_each_agent_its_own_and_a_0d_array_pays_all():
+    from deepmaxq.learners.multi import _per_agent
+
+    assert _per_agent(np.array([1.0, 2.0]), 2) == [1.0, 2.0]
+    assert _per_agent(np.float64(3.0), 2) == [3.0, 3.0]
+    assert [float(x) for x in _per_agent(np.array(3.0), 2)] == [3.0, 3.0]
 
 
 def test_a_domain_whose_n_agents_disagrees_with_its_env_is_a_config_error(tmp_path):

@@ -231,11 +231,11 @@ class Team(Learner):
 
 
 def _per_agent(x: Any, n: int, what: str | None = None) -> list:
-    """A team-wide value repeated for each of ``n`` agents; a per-agent list, tuple or
+    """A team-wide value repeated for each of ``n`` agents; a per-agent list, tuple, array or
     PettingZoo dict (in agent order) as a list. ``what`` names a value that must be per agent."""
     if isinstance(x, Mapping):
         x = list(x.values())
-    if isinstance(x, (list, tuple)) or (what is not None and isinstance(x, np.ndarray)):
+    if isinstance(x, (list, tuple)) or (isinstance(x, np.ndarray) and (what is not None or x.ndim > 0)):
         if len(x) != n:  # a PettingZoo env whose agents leave before the episode ends is one cause
             raise ValueError(f"expected one {what or 'value'} per agent ({n}, in agent order), got {len(x)}")
         return list(x)

@@ -18,7 +18,11 @@ empty AGV at UD, averaged over i and the cells' keys, by machine i's output cont
 many other AGVs run DAi (the joint context): whether the values say that a trip others are
 already on is worth less (docs/results.md, "AGV at scale"); and, beside each machine's times,
 Root's C(DMi) and C(DAi) there with no other AGV on them: whether the values of the machines a
-fleet leaves starved are low.
+fleet leaves starved are low; and, at the run's own greedy Root decisions of an empty AGV at UD,
+each child's V(child, s) and C(Root, s, child) as the choice read them: what the choice compared
+(with ``root_average`` the greedy choice reads the average instead of C). Last, the subtask
+executions that came back to a situation they had been in (the evaluation's ``circling``): which
+AGV, since when, where, in which execution.
 """
 
 from __future__ import annotations
@@ -27,7 +31,7 @@ import argparse
 from collections import Counter
 from pathlib import Path
 
-from deepmaxq.domain import EVAL_SEED
+from deepmaxq.domain import EVAL_SEED, CircleWatch
 from deepmaxq.envs.agv.domain import make_env, parse_kwargs
 from deepmaxq.envs.agv.rules import RULES, RuleDriver
 from deepmaxq.envs.agv.sim import EMPTY, OBS_LOAD, OBS_LOC, AGVSim, load_name
@@ -171,6 +175,69 @@ def machine_values(team, at: str = "UD") -> list[dict[str, float | None]]:
     return [{k: (sum(v) / len(v) if (v := cells.get(f"{k}{i}")) else None) for k in ("DM", "DA")} for i in range(1, m + 1)]
 
 
+class RootChoices:
+    """At each greedy Root decision of an empty AGV at ``at``, each child that may start there
+    (claims aside) with V(child, s) and C(Root, s, child), and the child chosen: installed on
+    each value backend of a tabular team (one where the tables are shared), nothing otherwise."""
+
+    def __init__(self, team, at: str = "UD"):
+        self.log: list[tuple[int, dict[int, tuple[float, float]]]] = []  # (chosen, {child: (V, C)}) per decision
+        agent = team.agents[0]
+        self.names = [n.name for n in agent.h.nodes]
+        if not hasattr(agent.values, "C"):
+            return
+        where = parse_kwargs(team.config.env.kwargs).config.floor.loc(at)
+        for backend in {id(a.backend): a.backend for a in team.agents}.values():
+            self._install(backend, agent.h, where)
+
+    def _install(self, b, h, where) -> None:
+        greedy = b.greedy
+
+        def recording(nid, s, depth, ctx, average=False, skip=()):
+            best = greedy(nid, s, depth, ctx, average, skip)
+            if nid == h.root and best is not None and s[OBS_LOC] == where and s[OBS_LOAD] == EMPTY:
+                self.log.append((best[1], {
+                    child: (b.evaluate(child, s, depth + 1, ctx, average),
+                            b.values.completion(nid, slot, b.keys.qkey(key, depth, ctx, child)))
+                    for slot, child, key in b.keys.children(nid, s) if child not in skip}))
+            return best
+
+        b.greedy = recording
+
+    def table(self) -> list[dict]:
+        """Per child that could start: how often, how often chosen, mean V and mean C, in the
+        hierarchy's order."""
+        seen: dict[int, list[tuple[float, float]]] = {}
+        for _, children in self.log:
+            for child, vc in children.items():
+                seen.setdefault(child, []).append(vc)
+        chosen = Counter(child for child, _ in self.log)
+        rows = []
+        for child, vcs in sorted(seen.items()):
+            v, c = (sum(x) / len(vcs) for x in zip(*vcs))
+            rows.append({"child": self.names[child], "available": len(vcs), "chosen": chosen[child], "V": v, "C": c})
+        return rows
+
+
+class StuckWatch(CircleWatch):
+    """:class:`~deepmaxq.domain.CircleWatch` that also notes, for each execution it counts, the
+    time, the AGV, its cell and load and the execution's tasks."""
+
+    def __init__(self, env, team):
+        super().__init__()
+        self.env, self.team, self.found = env, team, []
+
+    def _see(self, name, obs, stack) -> None:
+        before = self.circling
+        super()._see(name, obs, stack)
+        if self.circling > before:
+            nodes = self.team.agents[self.env.possible_agents.index(name)].nodes
+            lay = self.env.sim.layout
+            self.found.append({"time": self.env.sim.time, "agv": name, "at": lay.name(obs[OBS_LOC]),
+                               "carrying": load_name(obs[OBS_LOAD], lay.n_stations),
+                               "execution": " > ".join(nodes[n].name for n, _ in stack) + " > " + nodes[stack[-1][1]].name})
+
+
 def policy_stats(run_dir: str | Path, horizon: float = 5000.0, rule: str | None = None) -> dict:
     """The counts this script prints, for the greedy team of an AGV run directory."""
     team = load(run_dir)
@@ -183,13 +250,14 @@ def policy_stats(run_dir: str | Path, horizon: float = 5000.0, rule: str | None 
         _instrument(agent, env.sim.layout, **counts)
     driver = AECDriver(env, team, clock="sim_time")
     driver.reset()
-    tally = MachineTally(env.sim)
-    while not driver.step(auto_reset=False)[1]:
+    tally, choices, watch = MachineTally(env.sim), RootChoices(team), StuckWatch(env, team)
+    while not watch.step(driver)[1]:
         tally.sample()
     sim = env.sim
     out = {"throughput": sim.delivered / sim.time, "delivered": sim.delivered, "sim_time": sim.time,
            "machines": tally.fractions(), "contested": contested_completions(team),
-           "machine_values": machine_values(team), **counts}
+           "machine_values": machine_values(team), "root_choices": choices.table(),
+           "root_decisions": len(choices.log), "circling": watch.found, **counts}
     if rule is not None:
         out["rule_throughput"], out["rule_machines"] = rule_machines(sim.config, rule, horizon, EVAL_SEED + cfg.seed)
     return out
@@ -243,6 +311,15 @@ def main(argv: list[str] | None = None) -> None:
         for contents in sorted({c for c, _ in st["contested"]}):
             cells = [st["contested"].get((contents, n)) for n in range(most + 1)]
             print(f"| {contents} | " + " | ".join(f"{sum(v) / len(v):.2f} ({len(v)})" if v else "—" for v in cells) + " |")
+    if st["root_choices"]:
+        print(f"\nRoot's greedy decisions of an empty AGV at UD ({st['root_decisions']}): each child that could "
+              "start, V(child, s) and C(Root, s, child) as the choice read them, means over those decisions:")
+        print("\n| child | could start | chosen | V | C | V + C |\n|---|---|---|---|---|---|")
+        for r in st["root_choices"]:
+            print(f"| {r['child']} | {r['available']} | {r['chosen']} | {r['V']:.2f} | {r['C']:.2f} | {r['V'] + r['C']:.2f} |")
+    print(f"\nexecutions that came back to a situation they had been in: {len(st['circling'])}")
+    for c in st["circling"]:
+        print(f"  {c['agv']} from {c['time']:.0f} s at {c['at']} carrying {c['carrying']}: {c['execution']}")
 
 
 if __name__ == "__main__":

@@ -4,13 +4,16 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import pytest
 from script_util import load_script
 
 from deepmaxq.envs.agv.config import AGVConfig
+from deepmaxq.envs.agv.domain import make_env, parse_kwargs
 from deepmaxq.envs.agv.rules import RuleDriver
 from deepmaxq.envs.agv.sim import AGVSim
 from deepmaxq.experiments.config import load_config
-from deepmaxq.experiments.run import train
+from deepmaxq.experiments.drivers import AECDriver
+from deepmaxq.experiments.run import load, train
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -46,6 +49,31 @@ def test_every_delivery_is_one_da_success_and_every_start_is_counted(tmp_path, c
     assert "| Root's C(DMi) / C(DAi) at UD |" in out
     values = st["machine_values"]  # the slow factory's four machines, each a DM and a DA cell
     assert len(values) == 4 and all(set(v) == {"DM", "DA"} for v in values)
+    rows = st["root_choices"]  # every greedy Root decision of an empty AGV at UD, counted once
+    assert st["root_decisions"] > 0 and sum(r["chosen"] for r in rows) == st["root_decisions"]
+    assert all(r["chosen"] <= r["available"] <= st["root_decisions"] for r in rows)
+    assert "| child | could start | chosen | V | C | V + C |" in out
+    assert "executions that came back to a situation they had been in:" in out
+
+
+def test_root_choices_read_what_the_greedy_choice_compares(tmp_path):
+    """Without ``root_average`` (and no pseudo-reward at Root) the choice is the argmax of V + C
+    over the children the recorder lists, at every decision it logs."""
+    cfg = load_config(ROOT / "configs" / "agv_slow_coop_shared.yaml",
+                      ["budget.sim_time=4000", "eval.every=4000", "eval.horizon=200", "logger.tensorboard=false",
+                       "~learner.root_average"])
+    train(cfg, out=tmp_path / "run", progress=False)
+    mod = load_script("agv_policy_stats")
+    team = load(tmp_path / "run")
+    choices = mod.RootChoices(team)
+    driver = AECDriver(make_env(parse_kwargs(cfg.env.kwargs), 1500.0, 7), team, clock="sim_time")
+    driver.reset()
+    while not driver.step(auto_reset=False)[1]:
+        pass
+    assert len(choices.log) > 10
+    for chosen, children in choices.log:
+        assert chosen in children
+        assert sum(children[chosen]) == pytest.approx(max(v + c for v, c in children.values()), abs=1e-9)
 
 
 def test_machine_tally_blocked_means_a_full_output_and_times_add_up():

@@ -352,9 +352,16 @@ def test_cli_signal_then_resume(tmp_path, reference, fault, rc, left):
     assert checkpoint.checkpoints(out)[-1].name == left
     if rc == -9:
         assert len(_rows(out)) == 1  # the row at 1500 was written after the checkpoint at 1000
+    cfg_file = out / "config.yaml"
+    saved = cfg_file.read_text()
+    cfg_file.write_text(saved.replace("steps: 3000", "steps: 2000"))  # edited since the checkpoint
+    p = _cli("train", "--resume", out, "--no-progress")
+    assert p.returncode == 2 and "config.yaml differs from the config its checkpoint was trained with (budget.steps)" in p.stderr
+    cfg_file.write_text(saved)
     p = _cli("train", "--resume", out, "--no-progress")
     assert p.returncode == 0, p.stderr
     assert "Traceback" not in p.stderr
+    assert p.stderr.strip().splitlines()[-1] == f"deepmaxq: resuming {str(out)!r} from {left} ({left[11:-3]} of 3000 steps)"
     summary = json.loads(p.stdout)
     assert summary["primitive_steps"] == 3000
     assert_same_run(reference("taxi_cli"), out)

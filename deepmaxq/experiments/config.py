@@ -337,6 +337,21 @@ def validate(raw: dict) -> RunConfig:
     return cfg
 
 
+def config_diff(a: dict, b: dict, skip: tuple[str, ...] = (), prefix: str = "") -> list[str]:
+    """The dotted keys whose values differ between two config dicts (``model_dump(mode="json")``),
+    except those in ``skip`` (e.g. ``("seed",)``): what makes two runs other runs."""
+    out = []
+    for k in sorted(set(a) | set(b)):
+        name, x, y = f"{prefix}{k}", a.get(k), b.get(k)
+        if name in skip:
+            continue
+        if isinstance(x, dict) and isinstance(y, dict):
+            out += config_diff(x, y, skip, name + ".")
+        elif x != y:
+            out.append(name)
+    return out
+
+
 def dump_config(cfg: RunConfig) -> str:
     """The resolved config as YAML (a run's ``config.yaml``)."""
     return yaml.safe_dump(cfg.model_dump(mode="json"), sort_keys=False)

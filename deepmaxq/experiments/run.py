@@ -32,7 +32,7 @@ import gymnasium as gym
 from deepmaxq.domain import _close, get_domain
 from deepmaxq.errors import CheckpointError, ConfigError, DivergenceError, RunDirError
 from deepmaxq.experiments import checkpoint
-from deepmaxq.experiments.config import RunConfig, dump_config, load_config
+from deepmaxq.experiments.config import RunConfig, config_diff, dump_config, load_config
 from deepmaxq.experiments.drivers import make_driver, plain
 from deepmaxq.learners.flat_q import FlatQ
 from deepmaxq.learners.maxq import EpsilonSchedule, MaxQQ
@@ -227,19 +227,34 @@ def resume(run_dir: str | Path, progress: bool | None = None, *, fault: str | No
     if cfg.learner.name == "rule":
         raise RunDirError(f"run {str(run_dir)!r} evaluates a fixed rule: there is nothing to resume; train it again")
     report = report or (lambda msg: print(f"deepmaxq: warning: {msg}", file=sys.stderr))
-    if not checkpoint.checkpoints(run_dir):
-        report(f"run {str(run_dir)!r} has no checkpoint: starting it from step 0 with its saved config")
+
+    def from_step_0(why: str) -> dict:
+        report(f"run {str(run_dir)!r} {why}: starting it from step 0 with its saved config")
         (run_dir / "metrics.jsonl").unlink(missing_ok=True)  # what the stopped attempt wrote
         shutil.rmtree(run_dir / "tb", ignore_errors=True)
-        for tmp in run_dir.glob("checkpoint-*.pt.tmp"):
-            tmp.unlink()
+        for stale in [*run_dir.glob("checkpoint-*.pt.tmp"), *checkpoint.checkpoints(run_dir)]:
+            stale.unlink()
         return _train(cfg, run_dir, progress, None, _parse_fault(fault))
+
+    if not checkpoint.checkpoints(run_dir):
+        return from_step_0("has no checkpoint")
     state, path, skipped = checkpoint.load_latest(run_dir, with_skipped=True)
     for bad, err in skipped:
         bad.replace(bad.with_name(bad.name + ".corrupt"))
         report(f"{err}; set aside as {bad.name}.corrupt, resuming from {path.name}")
     if "resume" not in state:
         raise CheckpointError(f"checkpoint {path} holds no resume state (written by an older deepmaxq)")
+    metrics = run_dir / "metrics.jsonl"
+    if (metrics.stat().st_size if metrics.exists() else 0) < state["resume"]["metrics_bytes"]:
+        return from_step_0(f"has lost learning-curve rows written before {path.name} (metrics.jsonl is shorter)")
+    saved = state["resume"].get("config")  # absent in checkpoints of older deepmaxq versions
+    if saved is not None and (changed := config_diff(saved, cfg.model_dump(mode="json"))):
+        raise RunDirError(f"run {str(run_dir)!r}: config.yaml differs from the config its checkpoint was trained with "
+                          f"({', '.join(changed)}); a resumed run continues the run it was: put config.yaml back, "
+                          "or train a new run with the change")
+    unit = get_domain(cfg.env.id).budget
+    print(f"deepmaxq: resuming {str(run_dir)!r} from {path.name} ({float(state['done']):g} of "
+          f"{float(getattr(cfg.budget, unit)):g} {unit})", file=sys.stderr)
     return _train(cfg, run_dir, progress, state, _parse_fault(fault))
 
 
@@ -328,6 +343,7 @@ def _train(cfg: RunConfig, run_dir: Path, progress: bool | None, resumed: dict |
                     "ep_start": ep_start,
                     "window": dict(window),
                 },
+                "config": cfg.model_dump(mode="json"),  # resume refuses a config.yaml edited since
                 "metrics_bytes": logger.metrics.tell(),
                 "wall_s": wall0 + time.perf_counter() - t0,
                 "eval_wall_s": eval_wall,

@@ -74,7 +74,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"deepmaxq: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print("deepmaxq: interrupted", file=sys.stderr)
+        again = " (run the same command again to finish it: finished runs are skipped, unfinished ones resume)"
+        print("deepmaxq: interrupted" + (again if args.command == "sweep" else ""), file=sys.stderr)
         return 130
 
 
@@ -121,7 +122,8 @@ def _run(args) -> int:
         print(f"sweep {res.out}: {len(res.ran)} ran, {len(res.skipped)} skipped (finished earlier), "
               f"{len(res.failed)} failed, {res.wall_s:.1f}s")
         if res.failed:
-            raise SweepError(f"{len(res.failed)} runs failed: {', '.join(res.failed)}")
+            n = len(res.failed)
+            raise SweepError(f"{n} run{'s' if n > 1 else ''} failed: {', '.join(res.failed)} (each run's error.txt holds its traceback)")
     elif args.command == "compare":
         from deepmaxq.experiments.compare import compare
 

@@ -195,6 +195,10 @@ def _bad_cases(base: Path, good_run: Path) -> dict:
         "config is a finished run": train("config_done", config=str(good_run)),
         "budget.steps not a number": train("steps_bad", "budget.steps=1e3.5"),
         "budget.steps fractional": train("steps_frac", "budget.steps=10.5"),
+        "sweep: a grid value twice": (["sweep", TAXI, "learner.alpha=0.5,0.5", "--out", base / "sw1"], base / "sw1"),
+        "sweep: a negative first seed": (["sweep", TAXI, "--seed-start", "-5", "--out", base / "sw2"], base / "sw2"),
+        "sweep: out is a file": (["sweep", TAXI, "--out", a_file], None),
+        "sweep: --address without ray": (["sweep", TAXI, "--address", "1.2.3.4:6379", "--out", base / "sw3"], base / "sw3"),
     }
 
 
@@ -234,6 +238,7 @@ BAD = [
     "out is not empty", "out is a file", "out cannot be created", "eval of a non-run dir", "eval of a missing dir", "eval of a corrupted checkpoint",
     "eval of a truncated checkpoint", "trace of a corrupted checkpoint", "trace with a negative seed",
     "config is a directory", "config is a run directory", "config is a finished run", "budget.steps not a number", "budget.steps fractional",
+    "sweep: a grid value twice", "sweep: a negative first seed", "sweep: out is a file", "sweep: --address without ray",
 ]
 EXPECT = {  # a word the one line must contain
     "unknown key": "learner.foo",
@@ -263,6 +268,10 @@ EXPECT = {  # a word the one line must contain
     "config is a finished run": "its config: ",
     "budget.steps not a number": "budget.steps",
     "budget.steps fractional": "fractional part",
+    "sweep: a grid value twice": "a value given twice",
+    "sweep: a negative first seed": "--seed-start",
+    "sweep: out is a file": "is a file",
+    "sweep: --address without ray": "--backend ray",
 }
 
 

@@ -24,8 +24,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
 from deepmaxq.cli import main as cli_main
+from deepmaxq.errors import ConfigError, RunDirError
+from deepmaxq.experiments import run as run_module
 from deepmaxq.experiments import sweep as sw
 from deepmaxq.experiments.compare import bootstrap_ci, compare
 from deepmaxq.experiments.config import load_config
@@ -70,19 +73,78 @@ def test_pool_equals_sequential_bit_for_bit(pool_sweep, tmp_path):
 def test_interrupted_sweep_finishes_every_run_once(pool_sweep, tmp_path):
     out = tmp_path / "resumed"
     shutil.copytree(pool_sweep.out, out)
-    victim = out / "taxi_flat_q__seed0"
-    (victim / "summary.json").unlink()  # killed before it finished ...
-    (victim / "metrics.jsonl").write_text('{"steps": 500.0, "trunc')  # ... half-way through a line
-    kept = {n: (out / n / "summary.json").stat().st_mtime_ns for n in NAMES if n != victim.name}
-    res = sw.sweep(CONFIGS, 2, TINY, out=out, workers=2, progress=False, log=lambda m: None)
-    assert res.ran == [victim.name]
-    assert sorted(res.skipped) == sorted(kept)
+    victim = out / "taxi_flat_q__seed0"  # killed after its last checkpoint, half-way through a line
+    (victim / "summary.json").unlink()
+    with open(victim / "metrics.jsonl", "a") as f:
+        f.write('{"steps": 1500.0, "trunc')
+    lost = out / "taxi_maxq__seed1"  # killed, and its learning curve lost rows: run again from nothing
+    (lost / "summary.json").unlink()
+    (lost / "metrics.jsonl").write_text('{"steps": 500.0, "trunc')
+    kept = {n: (out / n / "summary.json").stat().st_mtime_ns for n in NAMES if n not in (victim.name, lost.name)}
+    said = []
+    res = sw.sweep(CONFIGS, 2, TINY, out=out, workers=2, progress=False, log=said.append)
+    assert sorted(res.ran) == sorted([victim.name, lost.name])
+    assert sorted(res.skipped) == sorted(kept) and "2 unfinished resumed from their checkpoints" in said[0]
     assert {n: (out / n / "summary.json").stat().st_mtime_ns for n in kept} == kept  # not rerun
     assert {n: _strip(s) for n, s in res.summaries.items()} == {n: _strip(s) for n, s in pool_sweep.summaries.items()}
-    rows = (victim / "metrics.jsonl").read_text().splitlines()
-    assert [json.loads(r)["steps"] for r in rows] == [500.0, 1000.0]  # started again from nothing
+    for d in (victim, lost):
+        rows = (d / "metrics.jsonl").read_text().splitlines()
+        assert [json.loads(r)["steps"] for r in rows] == [500.0, 1000.0]  # no row lost, none twice
     again = sw.sweep(CONFIGS, 2, TINY, out=out, workers=2, progress=False, log=lambda m: None)
     assert again.ran == [] and len(again.skipped) == 4
+
+
+def test_a_sweep_removes_nothing_it_would_not_make_and_keeps_a_group_one_config(pool_sweep, tmp_path):
+    """An unfinished directory of another config (or not a run), a finished run of one of the
+    sweep's groups with another config, a grid value given twice, an --out that is a file or a
+    run: each refused before anything runs, nothing removed."""
+    out = tmp_path / "s"
+    shutil.copytree(pool_sweep.out, out)
+    other = out / "taxi_maxq__seed0"
+    (other / "summary.json").unlink()
+    (other / "config.yaml").write_text((other / "config.yaml").read_text().replace("seed: 0", "seed: 7"))
+    with pytest.raises(RunDirError, match="unfinished run of another config"):
+        sw.sweep(CONFIGS, 2, TINY, out=out, progress=False, log=lambda m: None)
+    assert (other / "config.yaml").is_file()  # not removed
+    shutil.rmtree(out)
+    shutil.copytree(pool_sweep.out, out)
+    with pytest.raises(RunDirError, match="is of group 'taxi_maxq' but differs .* in budget.steps"):
+        sw.sweep([CONFIGS[0]], [2], [x for x in TINY if not x.startswith("budget.steps")] + ["budget.steps=700"],
+                 out=out, progress=False, log=lambda m: None)
+    with pytest.raises(ConfigError, match="a value given twice"):
+        sw.plan(CONFIGS, 1, ["learner.alpha=0.5,0.5"], out=tmp_path / "t")
+    (tmp_path / "f").write_text("x")
+    with pytest.raises(ConfigError, match="is a file"):
+        sw.plan(CONFIGS, 1, [], out=tmp_path / "f")
+    with pytest.raises(ConfigError, match="is a run directory"):
+        sw.plan(CONFIGS, 1, [], out=out / "taxi_maxq__seed1")
+
+
+def test_compare_refuses_a_group_of_two_configs_and_a_failed_run_keeps_its_traceback(pool_sweep, tmp_path, monkeypatch):
+    out = tmp_path / "c"
+    shutil.copytree(pool_sweep.out, out)
+    cfg = out / "taxi_maxq__seed1" / "config.yaml"
+    raw = yaml.safe_load(cfg.read_text())
+    raw["learner"]["alpha"] = 0.3 if raw["learner"]["alpha"] != 0.3 else 0.4
+    cfg.write_text(yaml.safe_dump(raw, sort_keys=False))
+    (out / "sweep.json").write_text("{bad")  # a damaged record loses only the order
+    with pytest.raises(RunDirError, match="differ in learner.alpha"):
+        compare(out, plots=False)
+    (out / "taxi_maxq__seed1").rename(tmp_path / "aside")
+    assert {r.group for r in compare(out, plots=False)["rows"]} <= {"taxi_maxq", "taxi_flat_q"}  # the order lost, not the runs
+
+    def broken(*args, **kw):
+        raise RuntimeError("the env fell over")
+
+    monkeypatch.setattr(run_module, "train", broken)
+    res = sw.sweep([CONFIGS[0]], 1, TINY, out=tmp_path / "f", progress=False, log=lambda m: None)
+    err = (tmp_path / "f" / "taxi_maxq__seed0" / "error.txt").read_text()
+    assert res.failed == {"taxi_maxq__seed0": "RuntimeError: the env fell over"}
+    assert "Traceback" in err and "in broken" in err and "the env fell over" in err
+    monkeypatch.undo()  # the env mended: the same sweep runs the failed run again
+    again = sw.sweep([CONFIGS[0]], 1, TINY, out=tmp_path / "f", progress=False, log=lambda m: None)
+    assert again.ran == ["taxi_maxq__seed0"] and not again.failed
+    assert not (tmp_path / "f" / "taxi_maxq__seed0" / "error.txt").exists()
 
 
 def test_compare_writes_the_right_numbers(pool_sweep):
@@ -113,22 +175,31 @@ def test_bootstrap_and_capacity_fraction(tmp_path):
     lo, hi = bootstrap_ci([1.0, 2.0, 3.0, 4.0])
     assert 1.0 <= lo < 2.5 < hi <= 4.0
     assert bootstrap_ci([5.0]) == (5.0, 5.0)
-    tps = [0.2, 0.3, 0.25]
+    assert bootstrap_ci([0.2, 0.3, 0.25]) == pytest.approx((0.2, 0.3))  # 3 seeds: the "95 %" interval is [min, max]
+    tps = [0.2, 0.3, 0.25, 0.22]
     for seed, tp in enumerate(tps):  # AGV-like summaries: throughput over the bound
         d = tmp_path / f"agv_coop__seed{seed}"
         d.mkdir()
         (d / "summary.json").write_text(json.dumps({"eval": {"throughput": tp, "capacity_bound": 0.4, "ok": True}}))
     res = compare(tmp_path)
     rows = {r.metric: r for r in res["rows"]}
-    assert rows["throughput/bound"].mean == pytest.approx(0.625)
+    assert rows["throughput/bound"].mean == pytest.approx(np.mean(tps) / 0.4)
     assert "ok" not in rows  # booleans are not numbers here
     assert "capacity_bound" not in rows and res["constant"] == {"capacity_bound": 0.4}
-    r = rows["throughput"]  # 3 seeds: a bootstrap interval, seeded (the same every time)
-    assert r.n == 3 and (r.ci_low, r.ci_high) == bootstrap_ci(tps) and min(tps) <= r.ci_low < r.ci_high <= max(tps)
+    r = rows["throughput"]  # 4 seeds: a bootstrap interval, seeded (the same every time), inside their range
+    assert r.n == 4 and (r.ci_low, r.ci_high) == bootstrap_ci(tps) and min(tps) < r.ci_low < r.ci_high < max(tps)
     assert f"[{r.ci_low:.4g}, {r.ci_high:.4g}]" in res["text"]
     with open(tmp_path / "compare.csv") as f:
         row = next(x for x in csv.DictReader(f) if x["metric"] == "throughput")
     assert (float(row["ci_low"]), float(row["ci_high"])) == (r.ci_low, r.ci_high)
+    for seed in range(2):  # every run the same (all optimal): the groups are tabulated, not an empty table
+        d = tmp_path / "same" / f"taxi_maxq__seed{seed}"
+        d.mkdir(parents=True)
+        (d / "summary.json").write_text(json.dumps({"eval": {"mean_return": 7.93, "start_states": 300}}))
+    res = compare(tmp_path / "same", plots=False)
+    assert {(r.group, r.metric, r.n, r.mean) for r in res["rows"]} == {("taxi_maxq", "mean_return", 2, 7.93),
+                                                                       ("taxi_maxq", "start_states", 2, 300)}
+    assert res["constant"] == {} and "Same in every run" not in res["text"]
 
 
 def test_partial_rerun_keeps_every_run_in_sweep_json(pool_sweep, tmp_path):

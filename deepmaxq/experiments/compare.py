@@ -4,7 +4,7 @@
 
 Runs are grouped by config + overrides (the run-directory name without ``__seed<k>``). For
 every numeric field of ``summary["eval"]`` a group gets mean ± std (sample std, ``ddof=1``)
-and, with at least 3 seeds, a 95 % percentile-bootstrap interval of the mean over its seeds
+and, with at least 4 seeds, a 95 % percentile-bootstrap interval of the mean over its seeds
 (a seeded numpy Generator, 10,000 resamples; with 1 or 2 seeds it would only be their
 [min, max], so the table says ``n/a (k seeds)``); throughput also as a fraction of
 ``capacity_bound`` where the summary has one. A field with one value in every run of the
@@ -26,14 +26,15 @@ from pathlib import Path
 
 import numpy as np
 
-from deepmaxq.errors import RunDirError
+from deepmaxq.errors import ConfigError, RunDirError
+from deepmaxq.experiments.config import config_diff, load_config
 
 SEED_RE = re.compile(r"__seed(\d+)$")
 BOOT_SEED = 0
 BOOT_RESAMPLES = 10_000
 NOT_CURVES = {"wall_s", "episodes", "steps", "sim_time", "charts/steps_per_s"}
 NOT_CURVE_PREFIXES = ("charts/epsilon/",)  # one per task node: in TensorBoard, not plotted here
-MIN_CI_SEEDS = 3  # fewer seeds: no bootstrap interval (it would be their [min, max])
+MIN_CI_SEEDS = 4  # fewer seeds: no bootstrap interval (with 3, every resample is the minimum 1 time in 27, above 2.5 %: the "95 %" interval is their [min, max])
 
 
 @dataclass
@@ -69,8 +70,12 @@ def load_runs(sweep_dir: Path) -> dict[str, list[tuple[int, Path, dict]]]:
     if not sweep_dir.is_dir():
         raise RunDirError(f"{str(sweep_dir)!r} is not a directory")
     order = None
-    if (sweep_dir / "sweep.json").is_file():
-        order = json.loads((sweep_dir / "sweep.json").read_text()).get("runs")
+    if (sweep_dir / "sweep.json").is_file():  # the runs' order; a damaged file only loses that
+        try:
+            record = json.loads((sweep_dir / "sweep.json").read_text())
+        except (OSError, json.JSONDecodeError):
+            record = None
+        order = record.get("runs") if isinstance(record, dict) and isinstance(record.get("runs"), list) else None
     dirs = [d for d in sweep_dir.iterdir() if d.is_dir() and (d / "summary.json").is_file() and SEED_RE.search(d.name)]
     if not dirs:
         raise RunDirError(f"{str(sweep_dir)!r} holds no finished runs (no <name>__seed<k>/summary.json)")
@@ -83,7 +88,27 @@ def load_runs(sweep_dir: Path) -> dict[str, list[tuple[int, Path, dict]]]:
         except json.JSONDecodeError:
             raise RunDirError(f"{str(d / 'summary.json')!r} is not valid JSON") from None
         groups.setdefault(SEED_RE.sub("", d.name), []).append((int(SEED_RE.search(d.name).group(1)), d, summary))
+    for group, runs in groups.items():
+        _check_seeds_of_one_config(group, [d for _, d, _ in runs])
     return groups
+
+
+def _check_seeds_of_one_config(group: str, dirs: list[Path]) -> None:
+    """A group's runs are averaged as seeds of one config: RunDirError naming the keys where two
+    of them differ (runs without a readable ``config.yaml`` are not checked)."""
+    configs = []
+    for d in dirs:
+        try:
+            configs.append((d, load_config(d / "config.yaml").model_dump(mode="json")))
+        except (ConfigError, OSError):
+            continue
+    for d, cfg in configs[1:]:
+        if changed := config_diff(configs[0][1], cfg, skip=("seed",)):
+            raise RunDirError(
+                f"runs {configs[0][0].name!r} and {d.name!r} are one group ({group!r}) but differ in "
+                f"{', '.join(changed[:5])}: averaged as seeds they would mix two configs; compare them from "
+                "separate directories"
+            )
 
 
 def constant_fields(groups: dict[str, list]) -> dict[str, float]:
@@ -97,7 +122,7 @@ def constant_fields(groups: dict[str, list]) -> dict[str, float]:
 
 
 def table(groups: dict[str, list], skip=()) -> list[Row]:
-    """Mean, std and (3 seeds or more) bootstrap CI of every numeric ``eval`` metric per group
+    """Mean, std and (4 seeds or more) bootstrap CI of every numeric ``eval`` metric per group
     (plus throughput/bound), except the fields in ``skip``."""
     rows = []
     for group, runs in groups.items():
@@ -243,6 +268,8 @@ def compare(sweep_dir: str | Path, plots: bool = True) -> dict:
     groups = load_runs(sweep_dir)
     constant = constant_fields(groups)
     rows = table(groups, skip=constant)
+    if not rows:  # every field the same in every run (all at the optimum, say): tabulate them, so the groups show
+        constant, rows = {}, table(groups)
     md, cs = sweep_dir / "compare.md", sweep_dir / "compare.csv"
     md.write_text(f"# {sweep_dir.name}\n\n" + markdown(rows, constant))
     write_csv(rows, cs)

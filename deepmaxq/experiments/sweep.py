@@ -6,8 +6,12 @@ Every run gets its own directory ``<sweep>/<config>__<overrides>__seed<k>/`` (on
 keys with more than one value go into the name; single values apply to every run). The
 whole grid is resolved and validated before anything starts. A run whose ``summary.json``
 exists is skipped (its ``config.yaml`` must be the config it would run now, else the sweep
-refuses to start); a directory without one is an unfinished run: it is removed and run
-again. So a sweep that was killed and is started again finishes every run exactly once.
+refuses to start, as it does when a finished run of the same group, another seed, holds
+another config); a directory without one is an unfinished run: resumed from its newest
+checkpoint when its config is the one it would run now (run again from nothing on Ray),
+else the sweep refuses to start. So a sweep that was stopped and is started again finishes
+every run exactly once, and never removes a run it would not make. A run that fails leaves
+its traceback in ``<run>/error.txt``.
 
 A run is fully described by its resolved config (seed included), which is what the workers
 receive: the summaries are the same whichever backend or worker runs them.
@@ -25,15 +29,17 @@ import re
 import shutil
 import sys
 import time
+import traceback
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
 from deepmaxq.errors import ConfigError, DeepMaxQError, RunDirError
-from deepmaxq.experiments.config import dump_config, load_config, split_override, validate
+from deepmaxq.experiments.config import config_diff, dump_config, load_config, split_override, validate
 
 SEED_RE = re.compile(r"__seed(\d+)$")
+ERROR_FILE = "error.txt"  # a failed run's traceback, in its run directory
 
 
 class SweepError(DeepMaxQError):
@@ -47,6 +53,7 @@ class Job:
     name: str
     config: dict  # RunConfig.model_dump(mode="json"): the run is fully described by it
     out: str
+    resume: bool = False  # an unfinished run of this config: continue it from its checkpoint
 
     @property
     def group(self) -> str:
@@ -85,6 +92,8 @@ def parse_grid(items: list[str]) -> list[tuple[str, list[str]]]:
         values = [raw] if raw.strip().startswith(("[", "{")) else raw.split(",")
         if any(v == "" for v in values):
             raise ConfigError(f"override {item!r}: empty value")
+        if len(set(values)) != len(values):
+            raise ConfigError(f"override {item!r}: a value given twice (each is a point of the grid)")
         grid.append((key, values))
     return grid
 
@@ -107,8 +116,10 @@ def plan(
     if not configs:
         raise ConfigError("a sweep needs at least one config")
     seed_list = list(range(seeds)) if isinstance(seeds, int) else list(seeds)
-    if not seed_list or any(s < 0 for s in seed_list):
-        raise ConfigError("--seeds must be at least 1 (and seeds non-negative)")
+    if not seed_list:
+        raise ConfigError("--seeds must be at least 1")
+    if any(s < 0 for s in seed_list):
+        raise ConfigError(f"seeds are non-negative (--seed-start): got {min(seed_list)}")
     removed = [x for x in grid or [] if x.startswith("~")]  # ~key: removed from every run's config
     axes = parse_grid([x for x in grid or [] if not x.startswith("~")])
     entries = [(c[0], list(c[1])) if isinstance(c, (tuple, list)) else (c, []) for c in configs]
@@ -120,6 +131,10 @@ def plan(
     if len(set(stems)) != len(stems):
         raise ConfigError(f"two configs of the sweep have the same name: {stems}")
     out = Path(out) if out else Path("runs") / ("sweep__" + "+".join(Path(c).stem for c, _ in entries))
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"--out {str(out)!r} is a file, not a directory")
+    if (out / "config.yaml").is_file():
+        raise ConfigError(f"--out {str(out)!r} is a run directory: a sweep writes its runs into a directory of its own")
     named = [k for k, vs in axes if len(vs) > 1]  # only varying keys name the run
     jobs = []
     for (path, extra), stem in zip(entries, stems):
@@ -146,8 +161,11 @@ def _same_config(saved: Path, want: dict) -> bool:
     return dump_config(have) == dump_config(validate(want))
 
 
-def _check_existing(jobs: list[Job]) -> tuple[list[Job], list[Job], list[Path]]:
-    """(finished, to run, unfinished dirs to remove); a finished run of another config is an error."""
+def _check_existing(jobs: list[Job], resumable: bool = True) -> tuple[list[Job], list[Job], list[Path]]:
+    """(finished, to run, unfinished dirs to remove). A finished run of another config, or of
+    the same group with another config, is an error, as is an unfinished directory that holds
+    another config or files that are not a run's: the sweep removes nothing it would not make.
+    An unfinished run of this config is resumed (``resumable``) or removed and run again."""
     done, todo, stale = [], [], []
     for job in jobs:
         d = Path(job.out)
@@ -158,11 +176,46 @@ def _check_existing(jobs: list[Job]) -> tuple[list[Job], list[Job], list[Path]]:
                     "give the sweep another --out (or remove that run)"
                 )
             done.append(job)
-        else:
-            if d.exists():
+        elif d.is_dir() and not [p for p in d.iterdir() if p.name != ERROR_FILE]:  # empty, or a failure's report only
+            (d / ERROR_FILE).unlink(missing_ok=True)
+            todo.append(job)
+        elif d.exists():
+            if not _same_config(d / "config.yaml", job.config):
+                raise RunDirError(
+                    f"{str(d)!r} is an unfinished run of another config (or not a run at all); the sweep would "
+                    "remove it: give the sweep another --out, or finish it with deepmaxq train --resume, or remove it"
+                )
+            if resumable:
+                job = Job(job.name, job.config, job.out, resume=True)
+            else:
                 stale.append(d)
             todo.append(job)
+        else:
+            todo.append(job)
+    _check_groups(jobs)
     return done, todo, stale
+
+
+def _check_groups(jobs: list[Job]) -> None:
+    """A finished run beside the sweep's, of one of its groups with another seed, must hold the
+    group's config but for the seed: ``compare`` averages a group's runs as seeds of one config."""
+    planned = {Path(j.out) for j in jobs}
+    for job in {j.group: j for j in jobs}.values():
+        out = Path(job.out).parent
+        for d in out.glob(f"{job.group}__seed*") if out.is_dir() else ():
+            if d in planned or not SEED_RE.search(d.name) or SEED_RE.sub("", d.name) != job.group:
+                continue
+            if (d / "summary.json").is_file() and (d / "config.yaml").is_file():
+                try:
+                    have = load_config(d / "config.yaml").model_dump(mode="json")
+                except ConfigError:
+                    have = {}
+                if changed := config_diff(have, validate(job.config).model_dump(mode="json"), skip=("seed",)):
+                    raise RunDirError(
+                        f"run {str(d)!r} is of group {job.group!r} but differs from this sweep's config in "
+                        f"{', '.join(changed[:5])}: compare would average them as seeds of one config; give the "
+                        "sweep another --out"
+                    )
 
 
 # --------------------------------------------------------------------------- running one job
@@ -182,12 +235,16 @@ def _one_thread():
 
 
 def run_job(job: Job) -> tuple[str, dict, float]:
-    """Train one grid point into its run directory: (name, summary, wall seconds)."""
-    from deepmaxq.experiments.run import train
+    """Train (or resume) one grid point in its run directory: (name, summary, wall seconds)."""
+    from deepmaxq.experiments.run import resume, train
 
     t0 = time.perf_counter()
     with _one_thread():
-        summary = train(validate(job.config), Path(job.out), progress=False)
+        if job.resume:
+            (Path(job.out) / ERROR_FILE).unlink(missing_ok=True)  # an earlier attempt's
+            summary = resume(Path(job.out), progress=False)
+        else:
+            summary = train(validate(job.config), Path(job.out), progress=False)
     return job.name, summary, time.perf_counter() - t0
 
 
@@ -368,12 +425,14 @@ def sweep(
         raise ConfigError(f"unknown backend {backend!r} (process or ray)")
     if workers < 1:
         raise ConfigError("--workers must be at least 1")
+    if address is not None and backend != "ray":
+        raise ConfigError("--address is the Ray cluster's: it needs --backend ray")
     if backend == "ray" and not ray_available():
         raise ConfigError("the ray backend needs Ray: pip install 'deepmaxq[ray]'")
     out, jobs = plan(configs, seeds, grid, out)
     if workers > 1 or backend == "ray":
         _check_importable(jobs)
-    done, todo, stale = _check_existing(jobs)
+    done, todo, stale = _check_existing(jobs, resumable=backend == "process")
     from tqdm import tqdm
 
     res = SweepResult(out=out)
@@ -382,7 +441,7 @@ def sweep(
     for job in done:
         res.summaries[job.name] = json.loads((Path(job.out) / "summary.json").read_text())
         res.skipped.append(job.name)
-    for d in stale:  # killed half-way: start it again from nothing
+    for d in stale:  # stopped half-way, on a backend that cannot resume it: start it again from nothing
         shutil.rmtree(d)
     show = sys.stderr.isatty() if progress is None else progress
     bar = tqdm(total=len(jobs), initial=len(done), disable=not show, unit="run", desc=f"sweep {out.name}", file=sys.stderr)
@@ -395,8 +454,11 @@ def sweep(
         else:
             print(msg, file=sys.stderr, flush=True)
 
-    if done:
-        say(f"{len(done)} of {len(jobs)} runs finished earlier: skipped" + (f"; {len(stale)} unfinished restarted" if stale else ""))
+    resumed = sum(j.resume for j in todo)
+    if done or stale or resumed:
+        say("; ".join(x for x in (f"{len(done)} of {len(jobs)} runs finished earlier: skipped" if done else "",
+                                  f"{resumed} unfinished resumed from their checkpoints" if resumed else "",
+                                  f"{len(stale)} unfinished run again from step 0" if stale else "") if x))
     k = itertools.count(len(done) + 1)
 
     def on_done(name, summary, wall):
@@ -407,7 +469,10 @@ def sweep(
 
     def on_fail(job, e):
         res.failed[job.name] = f"{type(e).__name__}: {e}".splitlines()[0]
-        say(f"[{next(k)}/{len(jobs)}] FAILED {job.name}: {res.failed[job.name]}")
+        where = Path(job.out) / ERROR_FILE  # the whole traceback (a worker's included): the line says too little
+        where.parent.mkdir(parents=True, exist_ok=True)
+        where.write_text("".join(traceback.format_exception(e)))
+        say(f"[{next(k)}/{len(jobs)}] FAILED {job.name}: {res.failed[job.name]} (traceback: {where})")
         bar.update(1)
 
     t0 = time.perf_counter()

@@ -177,7 +177,6 @@ def _check_existing(jobs: list[Job], resumable: bool = True) -> tuple[list[Job],
                 )
             done.append(job)
         elif d.is_dir() and not [p for p in d.iterdir() if p.name != ERROR_FILE]:  # empty, or a failure's report only
-            (d / ERROR_FILE).unlink(missing_ok=True)
             todo.append(job)
         elif d.exists():
             if not _same_config(d / "config.yaml", job.config):
@@ -239,9 +238,9 @@ def run_job(job: Job) -> tuple[str, dict, float]:
     from deepmaxq.experiments.run import resume, train
 
     t0 = time.perf_counter()
+    (Path(job.out) / ERROR_FILE).unlink(missing_ok=True)  # an earlier attempt's
     with _one_thread():
         if job.resume:
-            (Path(job.out) / ERROR_FILE).unlink(missing_ok=True)  # an earlier attempt's
             summary = resume(Path(job.out), progress=False)
         else:
             summary = train(validate(job.config), Path(job.out), progress=False)

@@ -156,6 +156,9 @@ def _bad_cases(base: Path, good_run: Path) -> dict:
     (nonempty / "keep.txt").write_text("mine")
     a_file = base / "a_file"
     a_file.write_text("not a directory")
+    a_sweep = base / "a_sweep"
+    a_sweep.mkdir()
+    (a_sweep / "sweep.json").write_text('{"runs": []}')
     unfinished = base / "unfinished_run"  # stopped before its first checkpoint
     unfinished.mkdir()
     shutil.copy(good_run / "config.yaml", unfinished / "config.yaml")
@@ -195,6 +198,8 @@ def _bad_cases(base: Path, good_run: Path) -> dict:
         "config is a finished run": train("config_done", config=str(good_run)),
         "budget.steps not a number": train("steps_bad", "budget.steps=1e3.5"),
         "budget.steps fractional": train("steps_frac", "budget.steps=10.5"),
+        "compare of a run": (["compare", good_run], None),
+        "resume of a sweep": (["train", "--resume", a_sweep], None),
         "sweep: a grid value twice": (["sweep", TAXI, "learner.alpha=0.5,0.5", "--out", base / "sw1"], base / "sw1"),
         "sweep: a negative first seed": (["sweep", TAXI, "--seed-start", "-5", "--out", base / "sw2"], base / "sw2"),
         "sweep: out is a file": (["sweep", TAXI, "--out", a_file], None),
@@ -238,7 +243,7 @@ BAD = [
     "out is not empty", "out is a file", "out cannot be created", "eval of a non-run dir", "eval of a missing dir", "eval of a corrupted checkpoint",
     "eval of a truncated checkpoint", "trace of a corrupted checkpoint", "trace with a negative seed",
     "config is a directory", "config is a run directory", "config is a finished run", "budget.steps not a number", "budget.steps fractional",
-    "sweep: a grid value twice", "sweep: a negative first seed", "sweep: out is a file", "sweep: --address without ray",
+    "compare of a run", "resume of a sweep", "sweep: a grid value twice", "sweep: a negative first seed", "sweep: out is a file", "sweep: --address without ray",
 ]
 EXPECT = {  # a word the one line must contain
     "unknown key": "learner.foo",
@@ -268,6 +273,8 @@ EXPECT = {  # a word the one line must contain
     "config is a finished run": "its config: ",
     "budget.steps not a number": "budget.steps",
     "budget.steps fractional": "fractional part",
+    "compare of a run": "is a run, not a sweep: deepmaxq eval",
+    "resume of a sweep": "is a sweep directory, not a run",
     "sweep: a grid value twice": "a value given twice",
     "sweep: a negative first seed": "--seed-start",
     "sweep: out is a file": "is a file",

@@ -78,6 +78,8 @@ def load_runs(sweep_dir: Path) -> dict[str, list[tuple[int, Path, dict]]]:
         order = record.get("runs") if isinstance(record, dict) and isinstance(record.get("runs"), list) else None
     dirs = [d for d in sweep_dir.iterdir() if d.is_dir() and (d / "summary.json").is_file() and SEED_RE.search(d.name)]
     if not dirs:
+        if (sweep_dir / "summary.json").is_file():
+            raise RunDirError(f"{str(sweep_dir)!r} is a run, not a sweep: deepmaxq eval {sweep_dir} scores it")
         raise RunDirError(f"{str(sweep_dir)!r} holds no finished runs (no <name>__seed<k>/summary.json)")
     rank = {n: i for i, n in enumerate(order or [])}
     dirs.sort(key=lambda d: (rank.get(d.name, len(rank)), d.name))

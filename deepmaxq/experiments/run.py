@@ -458,6 +458,9 @@ def read_run_config(run_dir: Path) -> RunConfig:
     if not run_dir.is_dir():
         raise RunDirError(f"{str(run_dir)!r} is not a directory")
     if not (run_dir / "config.yaml").is_file():
+        if (run_dir / "sweep.json").is_file():
+            raise RunDirError(f"{str(run_dir)!r} is a sweep directory, not a run: its runs are the directories in it "
+                              "(the same deepmaxq sweep command again finishes them)")
         raise RunDirError(f"{str(run_dir)!r} is not a deepmaxq run (no config.yaml)")
     return load_config(run_dir / "config.yaml")
 

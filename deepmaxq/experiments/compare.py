@@ -26,8 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
-from deepmaxq.errors import ConfigError, RunDirError
-from deepmaxq.experiments.config import config_diff, load_config
+from deepmaxq.errors import RunDirError
+from deepmaxq.experiments.config import config_diff, saved_config
 
 SEED_RE = re.compile(r"__seed(\d+)$")
 BOOT_SEED = 0
@@ -98,12 +98,7 @@ def load_runs(sweep_dir: Path) -> dict[str, list[tuple[int, Path, dict]]]:
 def _check_seeds_of_one_config(group: str, dirs: list[Path]) -> None:
     """A group's runs are averaged as seeds of one config: RunDirError naming the keys where two
     of them differ (runs without a readable ``config.yaml`` are not checked)."""
-    configs = []
-    for d in dirs:
-        try:
-            configs.append((d, load_config(d / "config.yaml").model_dump(mode="json")))
-        except (ConfigError, OSError):
-            continue
+    configs = [(d, cfg) for d in dirs if (cfg := saved_config(d / "config.yaml")) is not None]
     for d, cfg in configs[1:]:
         if changed := config_diff(configs[0][1], cfg, skip=("seed",)):
             raise RunDirError(

@@ -337,6 +337,16 @@ def validate(raw: dict) -> RunConfig:
     return cfg
 
 
+def saved_config(path: Path) -> dict | None:
+    """A run's ``config.yaml`` read through today's schema, as a dict (``model_dump(mode="json")``):
+    a run saved before a key with a default existed reads that default. None where the file is
+    missing or its keys are no longer valid."""
+    try:
+        return load_config(path).model_dump(mode="json")
+    except (ConfigError, OSError):
+        return None
+
+
 def config_diff(a: dict, b: dict, skip: tuple[str, ...] = (), prefix: str = "") -> list[str]:
     """The dotted keys whose values differ between two config dicts (``model_dump(mode="json")``),
     except those in ``skip`` (e.g. ``("seed",)``): what makes two runs other runs."""

@@ -36,7 +36,7 @@ from pathlib import Path
 from typing import Callable
 
 from deepmaxq.errors import ConfigError, DeepMaxQError, RunDirError
-from deepmaxq.experiments.config import config_diff, dump_config, load_config, split_override, validate
+from deepmaxq.experiments.config import config_diff, load_config, saved_config, split_override, validate
 
 SEED_RE = re.compile(r"__seed(\d+)$")
 ERROR_FILE = "error.txt"  # a failed run's traceback, in its run directory
@@ -149,16 +149,10 @@ def plan(
 
 
 def _same_config(saved: Path, want: dict) -> bool:
-    """Whether a finished run's ``config.yaml`` is the config ``want``. Both are read through
-    today's schema, so a run saved before a key with a default existed still matches (its
-    value is the default), while one whose keys are no longer valid does not."""
-    if not saved.is_file():
-        return False
-    try:
-        have = load_config(saved)
-    except ConfigError:
-        return False
-    return dump_config(have) == dump_config(validate(want))
+    """Whether a run's ``config.yaml`` is the config ``want``, both read through today's schema
+    (:func:`saved_config`: one whose keys are no longer valid is not)."""
+    have = saved_config(saved)
+    return have is not None and have == validate(want).model_dump(mode="json")
 
 
 def _check_existing(jobs: list[Job], resumable: bool = True) -> tuple[list[Job], list[Job], list[Path]]:
@@ -205,10 +199,7 @@ def _check_groups(jobs: list[Job]) -> None:
             if d in planned or not SEED_RE.search(d.name) or SEED_RE.sub("", d.name) != job.group:
                 continue
             if (d / "summary.json").is_file() and (d / "config.yaml").is_file():
-                try:
-                    have = load_config(d / "config.yaml").model_dump(mode="json")
-                except ConfigError:
-                    have = {}
+                have = saved_config(d / "config.yaml") or {}  # unreadable: other in every key
                 if changed := config_diff(have, validate(job.config).model_dump(mode="json"), skip=("seed",)):
                     raise RunDirError(
                         f"run {str(d)!r} is of group {job.group!r} but differs from this sweep's config in "

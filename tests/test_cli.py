@@ -204,6 +204,7 @@ def _bad_cases(base: Path, good_run: Path) -> dict:
         "sweep: a negative first seed": (["sweep", TAXI, "--seed-start", "-5", "--out", base / "sw2"], base / "sw2"),
         "sweep: out is a file": (["sweep", TAXI, "--out", a_file], None),
         "sweep: --address without ray": (["sweep", TAXI, "--address", "1.2.3.4:6379", "--out", base / "sw3"], base / "sw3"),
+        "sweep: a grid over the learner": (["sweep", trash_coop, "learner.name=coop,selfish", "--out", base / "sw4"], base / "sw4"),
     }
 
 
@@ -244,6 +245,7 @@ BAD = [
     "eval of a truncated checkpoint", "trace of a corrupted checkpoint", "trace with a negative seed",
     "config is a directory", "config is a run directory", "config is a finished run", "budget.steps not a number", "budget.steps fractional",
     "compare of a run", "resume of a sweep", "sweep: a grid value twice", "sweep: a negative first seed", "sweep: out is a file", "sweep: --address without ray",
+    "sweep: a grid over the learner",
 ]
 EXPECT = {  # a word the one line must contain
     "unknown key": "learner.foo",
@@ -279,6 +281,7 @@ EXPECT = {  # a word the one line must contain
     "sweep: a negative first seed": "--seed-start",
     "sweep: out is a file": "is a file",
     "sweep: --address without ray": "--backend ray",
+    "sweep: a grid over the learner": "compare learners as configs of their own",
 }
 
 

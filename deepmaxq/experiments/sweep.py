@@ -142,10 +142,22 @@ def plan(
             overrides = extra + removed + [f"{k}={v}" for (k, _), v in zip(axes, combo)]
             tag = [_safe(f"{k}-{v}") for (k, _), v in zip(axes, combo) if k in named]
             for seed in seed_list:
-                cfg = load_config(path, overrides + [f"seed={seed}"])
+                try:
+                    cfg = load_config(path, overrides + [f"seed={seed}"])
+                except ConfigError as e:
+                    raise ConfigError(_learner_hint(str(e), named)) from None
                 name = "__".join([stem, *tag, f"seed{seed}"])
                 jobs.append(Job(name, cfg.model_dump(mode="json"), str(out / name)))
     return out, jobs
+
+
+def _learner_hint(message: str, named: list[str]) -> str:
+    """A grid over the learner (or mode) keeps the first learner's other keys, which another
+    learner may not take: say that such a comparison is two configs."""
+    if any(k in ("learner.name", "mode") for k in named):
+        return (f"{message} (a grid value of learner.name or mode keeps the config's other learner "
+                "keys; compare learners as configs of their own: deepmaxq sweep A.yaml B.yaml)")
+    return message
 
 
 def _same_config(saved: Path, want: dict) -> bool:

@@ -73,10 +73,11 @@ def main(argv: list[str] | None = None) -> int:
     except DeepMaxQError as e:
         print(f"deepmaxq: error: {e}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as e:  # Ctrl-C, or a sweep's SIGTERM (Terminated, with its signum)
         again = " (run the same command again to finish it: finished runs are skipped, unfinished ones resume)"
-        print("deepmaxq: interrupted" + (again if args.command == "sweep" else ""), file=sys.stderr)
-        return 130
+        signum = getattr(e, "signum", 2)
+        print(f"deepmaxq: interrupted by signal {signum}" + (again if args.command == "sweep" else ""), file=sys.stderr)
+        return 128 + signum
 
 
 def _run(args) -> int:

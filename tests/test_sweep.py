@@ -320,7 +320,7 @@ def test_killed_sweep_stops_its_workers(tmp_path):
     cmd = [sys.executable, "-c", "import sys; from deepmaxq.cli import main; sys.exit(main())", "sweep",
            str(CONFIGS[0]), "--seeds", "4", "--workers", "2", "--out", str(tmp_path / "sw"),
            "budget.steps=100000000", "eval.every=100000000", "logger.tensorboard=false"]
-    parent = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    parent = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     workers: list[int] = []
     try:
         deadline = time.monotonic() + 120
@@ -332,6 +332,7 @@ def test_killed_sweep_stops_its_workers(tmp_path):
             time.sleep(0.5)  # both runs under way (a run writes its config.yaml first)
         parent.send_signal(signal.SIGTERM)
         assert parent.wait(timeout=30) == 128 + signal.SIGTERM
+        assert "deepmaxq: interrupted by signal 15 (run the same command again" in parent.stderr.read()
         deadline = time.monotonic() + 30
         while time.monotonic() < deadline and any(_alive(w) for w in workers):
             time.sleep(0.2)

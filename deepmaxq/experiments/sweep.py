@@ -324,10 +324,19 @@ def _run_process(jobs, workers, on_done, on_fail):
     pool.shutdown()
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM while a sweep's pool runs: handled as Ctrl-C is (the workers stopped, the same
+    sweep again finishes the runs); ``signum`` gives the exit status 128 + signum."""
+
+    def __init__(self, signum: int):
+        super().__init__(f"terminated by signal {signum}")
+        self.signum = signum
+
+
 @contextmanager
 def _sigterm_raises():
-    """SIGTERM (a plain ``kill``) raises SystemExit in this process while the pool runs, so the
-    sweep stops its workers on the way out; by default it would die at once and leave them."""
+    """SIGTERM (a plain ``kill``) raises :class:`Terminated` in this process while the pool runs,
+    so the sweep stops its workers on the way out; by default it would die at once and leave them."""
     import signal
     import threading
 
@@ -336,7 +345,7 @@ def _sigterm_raises():
         return
 
     def handler(signum, frame):
-        raise SystemExit(128 + signum)
+        raise Terminated(signum)
 
     old = signal.signal(signal.SIGTERM, handler)
     try:

@@ -31,3 +31,19 @@ def test_default_team_learns_the_couriers_task_near_its_optimum(kind):
         steps, finished = greedy_steps(team)
         assert finished == 1.0, (kind, seed, finished)
         assert steps <= 1.1 * best, (kind, seed, steps, best)
+
+
+def test_a_config_left_at_its_defaults_is_maxq_team_with_no_arguments():
+    """The defaults this file measures are those a user's config gets: every learner key the
+    config schema shares with ``maxq_team`` defaults alike, the exploration schedule included."""
+    import inspect
+
+    from deepmaxq.experiments.config import CoopConfig, EpsilonConfig
+    from deepmaxq.learners.maxq import EpsilonSchedule
+
+    params = inspect.signature(maxq_team).parameters
+    shared = [k for k in CoopConfig.model_fields if k in params and k != "epsilon"]
+    assert len(shared) >= 10, shared
+    for key in shared:
+        assert CoopConfig.model_fields[key].default == params[key].default, key
+    assert EpsilonSchedule(**EpsilonConfig().model_dump()) == EpsilonSchedule()

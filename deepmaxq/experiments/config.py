@@ -18,6 +18,7 @@ from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationEr
 
 from deepmaxq.domain import EVAL_SEED
 from deepmaxq.errors import ConfigError
+from deepmaxq.learners.maxq import EpsilonSchedule
 
 
 class _Strict(BaseModel):
@@ -45,11 +46,12 @@ Count = Annotated[int, BeforeValidator(_integral)]
 
 class EpsilonConfig(_Strict):
     """Epsilon-greedy inside every task: ``end + (start - end) exp(-t / decay_steps)``,
-    ``t`` = decisions that task node has made."""
+    ``t`` = decisions that task node has made. The defaults are ``EpsilonSchedule``'s, so a
+    config and ``maxq_team`` / ``MaxQQ`` left at their defaults explore alike."""
 
-    start: float = Field(1.0, ge=0.0, le=1.0)
-    end: float = Field(0.0, ge=0.0, le=1.0)
-    decay_steps: float = Field(100.0, gt=0.0)
+    start: float = Field(EpsilonSchedule.start, ge=0.0, le=1.0)
+    end: float = Field(EpsilonSchedule.end, ge=0.0, le=1.0)
+    decay_steps: float = Field(EpsilonSchedule.decay_steps, gt=0.0)
 
 
 class EnvConfig(_Strict):

@@ -183,7 +183,10 @@ def _bad_cases(base: Path, good_run: Path) -> dict:
         "unparsable yaml": train("yaml", config=str(bad_yaml)),
         "coop on one robot": train("coop1", "env.kwargs.n_robots=1", config=trash_coop),
         "unknown neural key in tabular mode": train("neural_key", "neural.hiden=[8]"),
-        "NaN neural value": train("neural_nan", "neural.lr=.nan"),
+        "NaN neural value": train("neural_nan", "mode=neural", "neural.lr=.nan"),
+        "fractional neural count": train("neural_frac", "mode=neural", "neural.batch_size=2.5"),
+        "neural widths not a list": train("neural_hidden", "mode=neural", "neural.hidden=64"),
+        "neural section in tabular mode": train("neural_tabular", "neural.hidden=[8]"),
         "out is not empty": (["train", TAXI, *TINY, "--out", nonempty], None),
         "out is a file": (["train", TAXI, *TINY, "--out", a_file], None),
         "out cannot be created": (["train", TAXI, *TINY, "--out", a_file / "run"], a_file / "run"),
@@ -245,7 +248,8 @@ BAD = [
     "eval of a truncated checkpoint", "trace of a corrupted checkpoint", "trace with a negative seed",
     "config is a directory", "config is a run directory", "config is a finished run", "budget.steps not a number", "budget.steps fractional",
     "compare of a run", "resume of a sweep", "sweep: a grid value twice", "sweep: a negative first seed", "sweep: out is a file", "sweep: --address without ray",
-    "sweep: a grid over the learner",
+    "sweep: a grid over the learner", "unknown neural key in tabular mode", "NaN neural value", "fractional neural count",
+    "neural widths not a list", "neural section in tabular mode",
 ]
 EXPECT = {  # a word the one line must contain
     "unknown key": "learner.foo",
@@ -282,6 +286,11 @@ EXPECT = {  # a word the one line must contain
     "sweep: out is a file": "is a file",
     "sweep: --address without ray": "--backend ray",
     "sweep: a grid over the learner": "compare learners as configs of their own",
+    "unknown neural key in tabular mode": "unknown config key 'neural.hiden'",
+    "NaN neural value": "config key 'neural.lr': must be finite",
+    "fractional neural count": "config key 'neural.batch_size'",
+    "neural widths not a list": "a list of layer widths",
+    "neural section in tabular mode": "the neural section is for mode: neural",
 }
 
 

@@ -19,6 +19,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import yaml
 
 from deepmaxq import cli
 from deepmaxq.errors import CheckpointError
@@ -465,3 +466,24 @@ def test_non_finite_loss_stops_the_run_at_the_last_good_checkpoint(tmp_path, mon
     assert "checkpoint-2000.pt" in err[0]
     assert [p.name for p in checkpoint.checkpoints(out)] == ["checkpoint-2000.pt"]
     assert [r["steps"] for r in _rows(out)] == [1000, 2000]
+
+
+def test_a_run_of_an_older_deepmaxq_with_a_partial_neural_section_resumes(tmp_path):
+    """config.yaml and the checkpoint's config hold every neural setting now; a run written
+    before (only the keys its config file gave, in both) is read through today's schema on
+    both sides, so resuming it finds no difference."""
+    out = tmp_path / "run"
+    cfg = load_config(ROOT / "examples" / "user_domain" / "configs" / "coop_neural.yaml",
+                      ["budget.steps=1200", "checkpoint.every=600", "eval.every=600", "eval.episodes=3", NO_TB])
+    with pytest.raises(run.Interrupted):
+        run.train(cfg, out, progress=False, fault="sigint@700")
+    given = yaml.safe_load((ROOT / "examples" / "user_domain" / "configs" / "coop_neural.yaml").read_text())["neural"]
+    raw = yaml.safe_load((out / "config.yaml").read_text())
+    assert set(raw["neural"]) > set(given)  # written in full
+    raw["neural"] = given
+    (out / "config.yaml").write_text(yaml.safe_dump(raw, sort_keys=False))
+    path = checkpoint.checkpoints(out)[-1]
+    state = checkpoint.read(path)
+    state["resume"]["config"]["neural"] = dict(given)
+    checkpoint.save(out, int(path.stem.split("-")[1]), state)
+    assert run.resume(out, progress=False)["primitive_steps"] == 1200

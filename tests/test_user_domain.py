@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
 import deepmaxq
 from deepmaxq import cli
@@ -77,9 +78,24 @@ def test_neural_mode_with_derived_features(tmp_path):
     cfg = deepmaxq.load_config(CONFIGS / "coop_neural.yaml", ["budget.steps=600", "eval.every=600", "eval.episodes=5",
                                                                "logger.tensorboard=false"])
     summary = deepmaxq.train(cfg, tmp_path / "run", progress=False)
-    assert summary["mode"] == "neural" and summary["eval"]["eval_episodes"] == 5
+    assert summary["mode"] == "neural" and summary["eval"]["eval_episodes"] == 5 and summary["device"] == "cpu"
     team = deepmaxq.load(tmp_path / "run")
     assert team.agents[0].joint_levels == 1
+    # config.yaml holds every neural setting the run used, not only those the config file gave
+    saved = yaml.safe_load((tmp_path / "run" / "config.yaml").read_text())["neural"]
+    assert saved["lr"] == cfg.neural["lr"] and saved["hidden"] == list(cfg.neural["hidden"]) and "huber_delta" in saved
+
+
+@pytest.mark.skipif(__import__("torch").cuda.is_available(), reason="the fallback is for a machine without CUDA")
+def test_a_run_trained_on_cuda_loads_on_a_machine_without_it(tmp_path, capsys):
+    cfg = deepmaxq.load_config(CONFIGS / "coop_neural.yaml", ["budget.steps=300", "eval.every=300", "eval.episodes=3",
+                                                               "logger.tensorboard=false"])
+    summary = deepmaxq.train(cfg, tmp_path / "run", progress=False)
+    path = tmp_path / "run" / "config.yaml"
+    path.write_text(path.read_text().replace("device: cpu", "device: cuda"))  # as a GPU machine writes it
+    capsys.readouterr()
+    assert deepmaxq.evaluate(tmp_path / "run") == summary["eval"]
+    assert "was trained on cuda; this machine has no CUDA device: loading it on the CPU" in capsys.readouterr().err
 
 
 def test_module_factory_id_and_register_domain(tmp_path):

@@ -68,7 +68,9 @@ def read(path: Path) -> dict:
     if not sep or len(digest) != 64 or hashlib.sha256(payload).hexdigest().encode() != digest:
         raise CheckpointError(f"checkpoint {path} is corrupt or truncated (checksum mismatch)")
     try:
-        return torch.load(io.BytesIO(payload), weights_only=True)
+        # tensors saved on a GPU load onto the CPU of a machine without one (cuda runs load on cpu there)
+        where = None if torch.cuda.is_available() else "cpu"
+        return torch.load(io.BytesIO(payload), weights_only=True, map_location=where)
     except Exception as e:  # a payload that verifies but does not unpickle safely
         raise CheckpointError(f"checkpoint {path} cannot be loaded safely: {e}") from None
 

@@ -29,8 +29,15 @@ def check_config(cfg) -> None:
         raise ConfigError(f"config key 'learner.rule': {lc.rule!r} is not a rule of {dom.name} (allowed: {', '.join(dom.rules)})")
     from deepmaxq.learners.neural_config import neural_config
 
-    ncfg = neural_config(cfg.neural)  # checked in tabular mode too: a typo there is not silently ignored
+    ncfg = neural_config(cfg.neural)  # checked in tabular mode too: a typo there says what it is
+    if cfg.mode != "neural" and cfg.neural:
+        raise ConfigError(f"config key 'neural.{next(iter(cfg.neural))}': the neural section is for mode: neural "
+                          f"(this config's mode is {cfg.mode})")
     if cfg.mode == "neural":
+        from dataclasses import asdict
+
+        # every setting the run used, written to its config.yaml (widths as YAML lists, as read back)
+        cfg.neural = {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(ncfg).items()}
         if ncfg.features == "crossed" and dom.features:
             raise ConfigError(f"config key 'neural.features': {dom.name} gives its own feature encoders")
         if lc.name not in ("maxq", "coop", "selfish"):

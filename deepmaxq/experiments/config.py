@@ -8,8 +8,6 @@ message names the field and what is allowed.
 
 from __future__ import annotations
 
-import re
-from decimal import Decimal
 from pathlib import Path
 from typing import Annotated, Any, Literal, Union
 
@@ -19,29 +17,15 @@ from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationEr
 from deepmaxq.domain import EVAL_SEED
 from deepmaxq.errors import ConfigError
 from deepmaxq.learners.maxq import EpsilonSchedule
+from deepmaxq.numbers import integral
 
 
 class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", validate_assignment=True)
 
 
-# A number in scientific notation without a dot (1e3) or without an exponent sign (1.5e3) is a
-# string to YAML 1.1; for a count it means the integer it denotes.
-_SCIENTIFIC = re.compile(r"^[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+$")
-
-
-def _integral(v: Any) -> Any:
-    """``"1e3"`` / ``"1.5e3"`` -> 1000 / 1500 (exactly, through Decimal); anything else as given,
-    so ``"1e3.5"`` and ``10.5`` still fail as integers do (pydantic already takes ``1000.0``)."""
-    if isinstance(v, str) and _SCIENTIFIC.match(v.strip()):
-        d = Decimal(v.strip())
-        if d.adjusted() <= 18 and d == d.to_integral_value():  # 1e999999999 stays a string
-            return int(d)
-    return v
-
-
 #: An integer field that also takes an integral number written in scientific notation.
-Count = Annotated[int, BeforeValidator(_integral)]
+Count = Annotated[int, BeforeValidator(integral)]
 
 
 class EpsilonConfig(_Strict):

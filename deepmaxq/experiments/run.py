@@ -32,7 +32,7 @@ import gymnasium as gym
 from deepmaxq.domain import _close, get_domain
 from deepmaxq.errors import CheckpointError, ConfigError, DivergenceError, RunDirError
 from deepmaxq.experiments import checkpoint
-from deepmaxq.experiments.config import RunConfig, config_diff, dump_config, load_config
+from deepmaxq.experiments.config import RunConfig, config_diff, dump_config, load_config, validate
 from deepmaxq.experiments.drivers import make_driver, plain
 from deepmaxq.learners.flat_q import FlatQ
 from deepmaxq.learners.maxq import EpsilonSchedule, MaxQQ
@@ -248,6 +248,11 @@ def resume(run_dir: str | Path, progress: bool | None = None, *, fault: str | No
     if (metrics.stat().st_size if metrics.exists() else 0) < state["resume"]["metrics_bytes"]:
         return from_step_0(f"has lost learning-curve rows written before {path.name} (metrics.jsonl is shorter)")
     saved = state["resume"].get("config")  # absent in checkpoints of older deepmaxq versions
+    if saved is not None:  # read through today's schema, as config.yaml is (defaults filled in alike)
+        try:
+            saved = validate(saved).model_dump(mode="json")
+        except ConfigError:
+            pass  # keys no longer valid: compared as stored, so the difference is named
     if saved is not None and (changed := config_diff(saved, cfg.model_dump(mode="json"))):
         raise RunDirError(f"run {str(run_dir)!r}: config.yaml differs from the config its checkpoint was trained with "
                           f"({', '.join(changed)}); a resumed run continues the run it was: put config.yaml back, "
@@ -436,6 +441,7 @@ def _train(cfg: RunConfig, run_dir: Path, progress: bool | None, resumed: dict |
             "wall_s": wall,
             "train_steps_per_s": steps / max(wall - eval_wall, 1e-9),
             "values_stored": agent.num_values(),
+            **({"device": _device(cfg)} if cfg.mode == "neural" else {}),
             "eval": last_eval,
         },
     )
@@ -465,11 +471,26 @@ def read_run_config(run_dir: Path) -> RunConfig:
     return load_config(run_dir / "config.yaml")
 
 
+def _device(cfg: RunConfig) -> str:
+    """The torch device a neural run's networks live on (``auto`` resolved)."""
+    from deepmaxq.learners.neural_config import resolve_device
+
+    return resolve_device(cfg.neural.get("device", "cpu"))
+
+
 def load(run_dir: str | Path):
     """The trained agent of a run, greedy (``training = False``): a plain policy, ``reset()``
     then ``act(obs)`` at every step (a :class:`Team` takes one observation per agent, or a
-    PettingZoo dict). Its config is ``agent.config``."""
+    PettingZoo dict). Its config is ``agent.config``. A neural run trained on CUDA loads on
+    the CPU where this machine has no CUDA device (said on stderr)."""
     cfg = read_run_config(Path(run_dir))
+    if cfg.mode == "neural" and str(cfg.neural.get("device", "cpu")).startswith("cuda"):
+        import torch
+
+        if not torch.cuda.is_available():
+            print(f"deepmaxq: warning: run {str(run_dir)!r} was trained on {cfg.neural['device']}; this machine has "
+                  "no CUDA device: loading it on the CPU", file=sys.stderr)
+            cfg.neural = {**cfg.neural, "device": "cpu"}
     if cfg.learner.name == "rule":
         raise RunDirError(f"run {str(run_dir)!r} evaluates a fixed rule: it has no trained agent to load or trace "
                           "(its score is summary.json's eval; deepmaxq eval scores the rule again)")

@@ -4,10 +4,11 @@ config can be checked (``deepmaxq.experiments.checks.check_config``) without loa
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import asdict, dataclass, fields
 from typing import Any, Mapping
 
 from deepmaxq.errors import ConfigError
+from deepmaxq.numbers import integral
 
 
 @dataclass
@@ -106,68 +107,66 @@ class NeuralConfig:
     every buffer has samples; the first steps pay the compilation, ~15 s on a CPU)."""
 
     def validate(self) -> None:
-        """Raise :class:`ConfigError` (one clear line) on a bad value."""
-        try:
-            self._validate()
-        except (TypeError, ValueError) as e:
-            if isinstance(e, ConfigError):
-                raise
-            raise ConfigError(f"neural: bad value ({e})") from None
+        """Raise :class:`ConfigError` (one line naming the key) on a bad value."""
+        neural_config(asdict(self))
 
-    def _validate(self) -> None:
-        def bad(msg: str):
-            raise ConfigError(f"neural: {msg}")
+    def _check(self) -> None:
+        """The ranges and choices of a well-typed config (:func:`neural_config` checks the types)."""
+        def bad(key: str, msg: str):
+            raise ConfigError(f"config key 'neural.{key}': {msg} (got {getattr(self, key)!r})")
 
         for f in fields(self):  # NaN passes every comparison below, and inf is no setting either
             v = getattr(self, f.name)
             if isinstance(v, float) and not math.isfinite(v):
-                bad(f"{f.name} must be finite, got {v}")
-        if self.activation not in ("relu", "tanh"):
-            bad(f"activation must be relu or tanh, got {self.activation!r}")
-        if self.features not in ("factored", "crossed"):
-            bad(f"features must be factored or crossed, got {self.features!r}")
-        if self.dtype not in ("float32", "float64"):
-            bad(f"dtype must be float32 or float64, got {self.dtype!r}")
-        if self.optimizer not in ("adam", "sgd"):
-            bad(f"optimizer must be adam or sgd, got {self.optimizer!r}")
-        if self.loss not in ("huber", "mse"):
-            bad(f"loss must be huber or mse, got {self.loss!r}")
-        for name in ("buffer_size", "batch_size", "train_every", "updates_per_step"):
-            if int(getattr(self, name)) < 1:
-                bad(f"{name} must be >= 1")
-        if self.learning_starts < 0 or self.target_every < 0:
-            bad("learning_starts and target_every must be >= 0")
+                bad(f.name, "must be finite")
+        for key, allowed in (("activation", ("relu", "tanh")), ("features", ("factored", "crossed")),
+                             ("dtype", ("float32", "float64")), ("optimizer", ("adam", "sgd")), ("loss", ("huber", "mse"))):
+            if getattr(self, key) not in allowed:
+                bad(key, f"must be {' or '.join(allowed)}")
+        for key in ("buffer_size", "batch_size", "train_every", "updates_per_step", "lr_decay_steps"):
+            if getattr(self, key) < 1:
+                bad(key, "must be >= 1")
+        for key in ("learning_starts", "target_every"):
+            if getattr(self, key) < 0:
+                bad(key, "must be >= 0")
         if not 0.0 < self.tau <= 1.0:
-            bad("tau must be in (0, 1]")
-        if self.num_threads is not None and int(self.num_threads) < 1:
-            bad("num_threads must be >= 1 or None")
-        if self.device not in ("auto", "cpu", "cuda") and not str(self.device).startswith("cuda:"):
-            bad(f"device must be auto, cpu or cuda (cuda:N), got {self.device!r}")
-        if self.lr is not None and self.lr <= 0:
-            bad("lr must be > 0")
-        if self.lr_end is not None and (self.lr_end <= 0 or int(self.lr_decay_steps) < 1):
-            bad("lr_end must be > 0 and lr_decay_steps >= 1")
-        if any(int(w) < 1 for w in self.hidden) or any(int(w) < 1 for w in (self.leaf_hidden or ())):
-            bad("hidden widths must be >= 1")
+            bad("tau", "must be in (0, 1]")
+        for key in ("lr", "lr_end", "max_grad_norm", "huber_delta", "num_threads"):
+            v = getattr(self, key)
+            if v is not None and v <= 0:
+                bad(key, "must be > 0" + (" or null" if key != "huber_delta" else ""))
+        if self.device not in ("auto", "cpu", "cuda") and not self.device.startswith("cuda:"):
+            bad("device", "must be auto, cpu or cuda (cuda:N)")
+        for key in ("hidden", "leaf_hidden"):
+            if any(w < 1 for w in getattr(self, key) or ()):
+                bad(key, "widths must be >= 1")
+
+
+_INT_FIELDS = {f.name for f in fields(NeuralConfig) if f.type.startswith("int")}
 
 
 def neural_config(neural: NeuralConfig | Mapping[str, Any] | None, **defaults) -> NeuralConfig:
-    """A :class:`NeuralConfig` from a config section (``dict``; unknown keys are an error)
-    or an instance; ``defaults`` fill keys the section does not set."""
-    if isinstance(neural, NeuralConfig):
-        cfg = neural
-    else:
-        raw = dict(defaults)
-        raw.update(dict(neural or {}))
-        names = {f.name for f in fields(NeuralConfig)}
-        unknown = sorted(set(raw) - names)
-        if unknown:
-            raise ConfigError(f"unknown config key 'neural.{unknown[0]}' (known: {', '.join(sorted(names))})")
-        for k in ("hidden", "leaf_hidden"):
-            if isinstance(raw.get(k), list):
-                raw[k] = tuple(raw[k])
-        cfg = NeuralConfig(**raw)
-    cfg.validate()
+    """A checked :class:`NeuralConfig` from a config section (``dict``; unknown keys are an
+    error) or an instance; ``defaults`` fill keys the section does not set. Values are read as
+    the learner section's are: ``1e-3`` is a number, ``1e4`` a count, ``32.0`` the integer 32,
+    ``2.5`` no count; the error names the key."""
+    from pydantic import TypeAdapter, ValidationError
+
+    raw = dict(defaults)
+    raw.update(asdict(neural) if isinstance(neural, NeuralConfig) else dict(neural or {}))
+    names = {f.name for f in fields(NeuralConfig)}
+    unknown = sorted(set(raw) - names)
+    if unknown:
+        raise ConfigError(f"unknown config key 'neural.{unknown[0]}' (known: {', '.join(sorted(names))})")
+    raw = {k: integral(v) if k in _INT_FIELDS else v for k, v in raw.items()}
+    try:
+        cfg = TypeAdapter(NeuralConfig).validate_python(raw)
+    except ValidationError as e:
+        err = e.errors()[0]
+        key = ".".join(str(p) for p in err["loc"])
+        msg = "must be a list of layer widths, e.g. [64] ([] for linear)" if key in ("hidden", "leaf_hidden") else err["msg"]
+        raise ConfigError(f"config key 'neural.{key}': {msg} (got {err.get('input')!r})") from None
+    cfg._check()
     return cfg
 
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 
 from deepmaxq.errors import DeepMaxQError
@@ -73,6 +74,9 @@ def main(argv: list[str] | None = None) -> int:
     except DeepMaxQError as e:
         print(f"deepmaxq: error: {e}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # `deepmaxq trace RUN | head`: the reader has gone; nothing to report
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # (Python's advice for SIGPIPE)
+        return 0
     except KeyboardInterrupt as e:  # Ctrl-C, or a sweep's SIGTERM (Terminated, with its signum)
         again = " (run the same command again to finish it: finished runs are skipped, unfinished ones resume)"
         signum = getattr(e, "signum", 2)

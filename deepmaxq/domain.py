@@ -24,7 +24,10 @@ python), or ``Domain(env_state=(get, set))`` for an env one cannot change.
 from __future__ import annotations
 
 import importlib
+import os
+import sys
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Callable, Literal, Mapping, NamedTuple
 
 import numpy as np
@@ -203,7 +206,7 @@ def get_domain(env_id: str) -> Domain:
         if env_id not in eps:
             raise ConfigError(
                 f"config key 'env.id': unknown environment {env_id!r} (known: {', '.join(known_domains()) or 'none'}; "
-                "or give 'package.module:factory')"
+                "or give 'package.module:factory'; a register_domain() name is known only in the process that registered it)"
             )
         try:
             factory = eps[env_id].load()
@@ -217,9 +220,18 @@ def get_domain(env_id: str) -> Domain:
 
 
 def _import(path: str) -> Any:
+    """``module:attr``; a module not found on sys.path is looked for in the working directory too
+    (as ``python -m`` would: the ``deepmaxq`` console script does not put it on sys.path)."""
     module, _, attr = path.partition(":")
     try:
         obj = importlib.import_module(module)
+    except ModuleNotFoundError as e:
+        here = os.getcwd()
+        if e.name != module.split(".")[0] or here in sys.path or not _importable_from(here, e.name):
+            raise ConfigError(f"config key 'env.id': cannot import {module!r} ({e}; is the directory that holds it "
+                              "on PYTHONPATH, or its package installed?)") from None
+        sys.path.append(here)  # last: it never shadows an installed module
+        return _import(path)
     except ImportError as e:
         raise ConfigError(f"config key 'env.id': cannot import {module!r} ({e})") from None
     for part in attr.split("."):
@@ -227,6 +239,12 @@ def _import(path: str) -> Any:
             raise ConfigError(f"config key 'env.id': {module!r} has no {attr!r}")
         obj = getattr(obj, part)
     return obj
+
+
+def _importable_from(directory: str, name: str) -> bool:
+    """Whether ``directory`` holds a module or package ``name``."""
+    d = Path(directory)
+    return (d / f"{name}.py").is_file() or (d / name / "__init__.py").is_file()
 
 
 # --------------------------------------------------------------------------- evaluation and traces

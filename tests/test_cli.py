@@ -369,3 +369,16 @@ def test_version_prints_the_package_version():
     p = run("--version")
     assert p.returncode == 0, p.stderr
     assert p.stdout == f"deepmaxq {deepmaxq.__version__}\n" and p.stderr == ""
+
+
+def test_python_m_deepmaxq_and_a_reader_that_leaves_early(taxi_run):
+    """``python -m deepmaxq`` is the command; output into a pipe whose reader has gone (``| head``)
+    ends quietly, exit code 0, no BrokenPipeError traceback."""
+    r, w = os.pipe()
+    os.close(r)  # the reader is gone before anything is written
+    try:
+        p = subprocess.run([sys.executable, "-m", "deepmaxq", "trace", str(taxi_run)], stdout=w, stderr=subprocess.PIPE,
+                           text=True, timeout=120, cwd=ROOT)
+    finally:
+        os.close(w)
+    assert p.returncode == 0 and "Traceback" not in p.stderr, p.stderr

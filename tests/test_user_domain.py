@@ -133,3 +133,16 @@ def test_the_example_package_is_installed_by_the_projects_own_setup():
     out = subprocess.run([sys.executable, "-c", "from deepmaxq.domain import known_domains; print(known_domains())"],
                          capture_output=True, text=True, check=True).stdout
     assert "firefighters" in out
+
+
+def test_a_module_factory_id_is_found_in_the_working_directory(tmp_path, monkeypatch):
+    """``env.id: "mydom:domain"`` for a mydom.py beside the user's config: found in the working
+    directory, as ``python -m`` would; elsewhere the error says where modules are looked for."""
+    (tmp_path / "streetdom.py").write_text("from firefighters.domain import domain\n")
+    monkeypatch.setattr(sys, "path", [p for p in sys.path if p not in ("", str(tmp_path))])
+    monkeypatch.chdir(tmp_path)
+    cfg = deepmaxq.load_config(CONFIGS / "coop.yaml", ["env.id=streetdom:domain", *FAST, "budget.steps=300",
+                                                        "eval.every=300", "eval.episodes=2"])
+    assert cfg.env.id == "streetdom:domain"
+    with pytest.raises(ConfigError, match="is the directory that holds it on PYTHONPATH"):
+        deepmaxq.load_config(CONFIGS / "coop.yaml", ["env.id=nosuchdom:domain"])

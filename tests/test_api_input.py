@@ -73,6 +73,37 @@ def test_a_team_takes_pettingzoo_dicts_in_act_and_observe_and_counts_what_it_is_
         team.observe(np.zeros(3), obs, False)  # an array of rewards is per agent, never broadcast whole
 
 
+def test_values_read_the_observation_as_act_does_and_a_context_is_checked_against_the_team():
+    """value() / completion() take the ndarray or list act() takes; a context that names no
+    subtask of the hierarchy, or the wrong number of others, is refused (it used to read some
+    marginal silently); None is "nothing yet" and a multiset's order does not matter."""
+    team = maxq_team(trash_hierarchy(), 2, rng=np.random.default_rng(1))
+    env = TrashParallelEnv(seed=0)
+    obs, _ = env.reset(seed=0)
+    team.reset()
+    for _ in range(200):
+        obs, rewards, term, trunc, _ = env.step(team.act(obs))
+        team.observe(rewards, obs, term, trunc)
+    me, s = team.agents[0], next(iter(obs.values()))
+    ctx = tuple(me.context(d) for d in range(me.joint_levels))
+    assert me.value("Root", np.asarray(s), context=ctx) == me.value("Root", list(s), context=ctx) == me.value("Root", tuple(s), context=ctx)
+    child = me.h.nodes[me.h.nodes[me.h.root].slots[0].target].name
+    assert me.completion("Root", np.asarray(s), child, context=ctx) == me.completion("Root", tuple(s), child, context=ctx)
+    assert me.value("Root", tuple(s), context=((None,),)) == me.value("Root", tuple(s), context=(("",),))
+    for bad, message in [((("Nope",),), "names the subtask each of the 1 other agents runs"),
+                         (((child, child),), "names the subtask each of the 1 other agents runs")]:
+        with pytest.raises(ValueError, match=message):
+            me.value("Root", tuple(s), context=bad)
+        with pytest.raises(ValueError, match=message):
+            me.completion("Root", tuple(s), child, context=bad)
+    three = maxq_team(trash_hierarchy(), 3)
+    a, b = three.agents[0], sorted(me.h.nodes[sl.target].name for sl in me.h.nodes[me.h.root].slots)[:2]
+    assert a.canonical_context(0, (b[1], None)) == ("", b[1])  # the sorted multiset the team keys by
+    assert maxq_team(trash_hierarchy(), 3, joint_context="ordered").agents[0].canonical_context(0, (b[1], b[0])) == (b[1], b[0])
+    with pytest.raises(ValueError, match="one count per subtask"):
+        maxq_team(trash_hierarchy(), 3, joint_context="counts").agents[0].value("Root", tuple(s), context=((b[0], b[1]),))
+
+
 def test_an_array_of_rewards_pays_each_agent_its_own_and_a_0d_array_pays_all():
     from deepmaxq.learners.multi import _per_agent
 

@@ -419,6 +419,8 @@ class MaxQQ(Learner):
         self.rng = rng
         self.joint_levels = int(joint_levels)
         self.context = context
+        #: (depth, others) -> the context checked and in the team's form (``maxq_team`` sets it)
+        self.canonical_context = None
         self.joint_key = joint_key
         self.cache_keys = cache_keys
         self.keys = StateKeys(hierarchy, self.joint_levels, joint_key, cache_keys)
@@ -481,6 +483,7 @@ class MaxQQ(Learner):
         one entry per joint depth.
         """
         node = self._node(task)
+        state = hashable(state)  # an ndarray or list as act() takes it
         if not node.primitive and node.terminal(state):
             return 0.0  # a task that has ended has nothing left to earn
         return self._evaluate(node.id, state, self.h.depth[node.id], self._ctx_arg(context, self.h.depth[node.id]))
@@ -489,6 +492,7 @@ class MaxQQ(Learner):
         """C(task, state, child): ``child`` is a Q-node label ("Navigate(source)") or the
         name of the node it runs in ``state`` ("Navigate(R)")."""
         node = self._node(task)
+        state = hashable(state)
         depth = self.h.depth[node.id]
         for slot in node.slots:
             if slot.label == child or self.nodes[slot.node(state)].name == child:
@@ -516,6 +520,8 @@ class MaxQQ(Learner):
                 f"context must hold one tuple of the others' subtasks per joint level ({self.joint_levels}), "
                 f"e.g. ((\"Nav(T1)\",),); got {context!r}"
             )
+        if self.canonical_context is not None:  # a team member: checked against the team's board
+            context = tuple(self.canonical_context(d, c) for d, c in enumerate(context))
         return context
 
     def _context(self) -> tuple:

@@ -79,6 +79,23 @@ class Board:
             del names[bisect_left(names, old)]
             insort(names, new)
 
+    def canonical(self, depth: int, others) -> tuple:
+        """A context as a user gives it to ``value`` / ``completion``, checked and in this board's
+        form: the other agents' subtasks (None or "": nothing yet; sorted unless ``ordered``),
+        or for ``counts`` one count per subtask. ValueError, saying the form, otherwise."""
+        n, vocab = len(self.entry[depth]) - 1, self.index[depth]
+        others = tuple(others)
+        if self.kind == "counts":
+            if len(others) != len(vocab) or not all(isinstance(c, int) and c >= 0 for c in others) or sum(others) > n:
+                raise ValueError(f"a counts context at joint depth {depth} is one count per subtask ({', '.join(vocab)}), "
+                                 f"at most {n} in all; got {others!r}")
+            return others
+        names = tuple("" if x is None else x for x in others)
+        if len(names) != n or any(x and x not in vocab for x in names):
+            raise ValueError(f"the context at joint depth {depth} names the subtask each of the {n} other agents runs "
+                             f"(one of {', '.join(vocab)}; None: nothing yet); got {others!r}")
+        return names if self.kind == "ordered" else tuple(sorted(names))
+
     def context(self, j: int, depth: int) -> tuple:
         """Agent j's view of the others at ``depth``: their subtasks in agent order
         (``ordered``), as a sorted tuple (``multiset``, ``same``), or counted per subtask
@@ -367,6 +384,7 @@ def maxq_team(
                           joint_residual=joint_residual and levels > 0,
                           context=context, values=shared, joint_key=joint_key, **common)
         agent.tell = partial(board.tell, j)  # the board's entries start as "", as the agent's started
+        agent.canonical_context = board.canonical
         agents.append(agent)
     if kind == "coop" and agents and any(agents[0].has_claim):  # a child with a Claim: the team respects them
         for agent in agents:

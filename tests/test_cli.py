@@ -188,6 +188,8 @@ def _bad_cases(base: Path, good_run: Path) -> dict:
         "neural widths not a list": train("neural_hidden", "mode=neural", "neural.hidden=64"),
         "neural section in tabular mode": train("neural_tabular", "neural.hidden=[8]"),
         "out is not empty": (["train", TAXI, *TINY, "--out", nonempty], None),
+        "out is an unfinished run": (["train", TAXI, *TINY, "--out", unfinished], None),
+        "out is a finished run": (["train", TAXI, *TINY, "--out", good_run], None),
         "out is a file": (["train", TAXI, *TINY, "--out", a_file], None),
         "out cannot be created": (["train", TAXI, *TINY, "--out", a_file / "run"], a_file / "run"),
         "eval of a non-run dir": (["eval", not_a_run], None),
@@ -249,7 +251,7 @@ BAD = [
     "config is a directory", "config is a run directory", "config is a finished run", "budget.steps not a number", "budget.steps fractional",
     "compare of a run", "resume of a sweep", "sweep: a grid value twice", "sweep: a negative first seed", "sweep: out is a file", "sweep: --address without ray",
     "sweep: a grid over the learner", "unknown neural key in tabular mode", "NaN neural value", "fractional neural count",
-    "neural widths not a list", "neural section in tabular mode",
+    "neural widths not a list", "neural section in tabular mode", "out is an unfinished run", "out is a finished run",
 ]
 EXPECT = {  # a word the one line must contain
     "unknown key": "learner.foo",
@@ -291,6 +293,8 @@ EXPECT = {  # a word the one line must contain
     "fractional neural count": "config key 'neural.batch_size'",
     "neural widths not a list": "a list of layer widths",
     "neural section in tabular mode": "the neural section is for mode: neural",
+    "out is an unfinished run": "holds an unfinished run: continue it with deepmaxq train --resume",
+    "out is a finished run": "holds a finished run: give another --out",
 }
 
 

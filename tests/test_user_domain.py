@@ -146,3 +146,29 @@ def test_a_module_factory_id_is_found_in_the_working_directory(tmp_path, monkeyp
     assert cfg.env.id == "streetdom:domain"
     with pytest.raises(ConfigError, match="is the directory that holds it on PYTHONPATH"):
         deepmaxq.load_config(CONFIGS / "coop.yaml", ["env.id=nosuchdom:domain"])
+
+
+def test_a_domain_that_builds_the_wrong_thing_is_named_before_a_run_starts(tmp_path):
+    """make_env that gives no env, hierarchy that gives no Hierarchy, a primitive whose action
+    the env's action space does not hold: one ConfigError naming the domain and what is wrong,
+    and no run directory left."""
+    from dataclasses import replace
+
+    from firefighters.domain import domain
+
+    from deepmaxq import Hierarchy, Primitive, Task
+
+    def bad_actions(kw):
+        return Hierarchy("Root", [Task("Root", ["Jump"], terminal=lambda s: False), Primitive("Jump", 7)])
+
+    cases = {
+        "no_env": (dict(make_env=lambda kw: "street"), "make_env gave a str, not a gymnasium env"),
+        "no_hierarchy": (dict(hierarchy=lambda kw: "Root"), "hierarchy gave a str, not a deepmaxq Hierarchy"),
+        "bad_action": (dict(hierarchy=bad_actions), "primitive 'Jump' executes action 7, which the env's action space"),
+    }
+    for name, (change, message) in cases.items():
+        deepmaxq.register_domain(f"ff_{name}", replace(domain(), **change), replace=True)
+        cfg = deepmaxq.load_config(CONFIGS / "selfish.yaml", [f"env.id=ff_{name}", *FAST])
+        with pytest.raises(ConfigError, match=message):
+            deepmaxq.train(cfg, tmp_path / name, progress=False)
+        assert not (tmp_path / name).exists()

@@ -52,3 +52,28 @@ def _check_joint_levels(dom: Domain, kw, levels: int) -> None:
 
     if problem := joint_levels_problem(dom.hierarchy(kw), levels):
         raise ConfigError(f"config key 'learner.joint_levels': on {dom.name}, {problem}")
+
+
+def check_env(dom: Domain, env) -> None:
+    """What ``make_env`` gave is a gymnasium env or a PettingZoo one (ConfigError otherwise)."""
+    import gymnasium as gym
+
+    if not isinstance(env, gym.Env) and not hasattr(env, "possible_agents"):
+        raise ConfigError(f"domain {dom.name!r}: make_env gave a {type(env).__name__}, not a gymnasium env "
+                          "or a PettingZoo (Parallel or AEC) env")
+
+
+def check_hierarchy(dom: Domain, hierarchy, action_space) -> None:
+    """What ``hierarchy`` gave is a :class:`Hierarchy` whose primitives' actions the env's
+    (Discrete) action space holds: a wrong one is named here, not by the env mid-run."""
+    import gymnasium as gym
+
+    from deepmaxq.hierarchy import Hierarchy
+
+    if not isinstance(hierarchy, Hierarchy):
+        raise ConfigError(f"domain {dom.name!r}: hierarchy gave a {type(hierarchy).__name__}, not a deepmaxq Hierarchy")
+    if isinstance(action_space, gym.spaces.Discrete):
+        for node in hierarchy.primitives:
+            if not action_space.contains(node.action):
+                raise ConfigError(f"domain {dom.name!r}: primitive {node.name!r} executes action {node.action!r}, "
+                                  f"which the env's action space {action_space} does not hold")

@@ -32,6 +32,7 @@ import gymnasium as gym
 from deepmaxq.domain import _close, get_domain
 from deepmaxq.errors import CheckpointError, ConfigError, DivergenceError, RunDirError
 from deepmaxq.experiments import checkpoint
+from deepmaxq.experiments.checks import check_env, check_hierarchy
 from deepmaxq.experiments.config import RunConfig, config_diff, dump_config, load_config, validate
 from deepmaxq.experiments.drivers import make_driver, plain
 from deepmaxq.learners.flat_q import FlatQ
@@ -48,6 +49,7 @@ def build_agent(cfg: RunConfig, rng: np.random.Generator):
     lc = cfg.learner
     n = dom.agents(kw)
     env = dom.make_env(kw)
+    check_env(dom, env)
     team = not isinstance(env, gym.Env)
     obs_space, act_space = _spaces(env)
     _close(env)
@@ -57,6 +59,7 @@ def build_agent(cfg: RunConfig, rng: np.random.Generator):
         actions = list(range(int(act_space.n)))
         return Team([FlatQ(actions, rng=r, **common) for r in rng.spawn(n)]) if team else FlatQ(actions, rng=rng, **common)
     hierarchy = dom.hierarchy(kw)
+    check_hierarchy(dom, hierarchy, act_space)
     levels = lc.joint_levels if lc.name == "coop" else 0
     joint_context = getattr(lc, "joint_context", "multiset")
     features = None
@@ -157,6 +160,11 @@ def prepare_run_dir(out: Path) -> Path:
     if out.exists() and not out.is_dir():
         raise RunDirError(f"run directory {str(out)!r} exists and is not a directory")
     if out.exists() and any(out.iterdir()):
+        if (out / "summary.json").is_file():
+            raise RunDirError(f"run directory {str(out)!r} holds a finished run: give another --out (or remove it)")
+        if (out / "config.yaml").is_file():  # stopped, or failed (a user's env raising mid-run)
+            raise RunDirError(f"run directory {str(out)!r} holds an unfinished run: continue it with deepmaxq train "
+                              f"--resume {out}, or remove it to train it again")
         raise RunDirError(f"run directory {str(out)!r} exists and is not empty")
     try:
         out.mkdir(parents=True, exist_ok=True)

@@ -36,8 +36,21 @@ def test_traced_cardinalities_follow_the_abstraction():
     assert traced_cardinalities(lambda s: s[2], nvec) == (4,)
     assert traced_cardinalities(lambda s: (s[0], s[1] == 3), nvec) == (103, 2)  # a computed bool
     assert traced_cardinalities(lambda s: (), nvec) == ()
-    with pytest.raises(ConfigError, match="cannot trace"):
-        traced_cardinalities(lambda s: (s[0] + 1,), nvec)
+    with pytest.raises(ConfigError, match="Q node Go/Nav: key component 1 cannot be traced"):
+        traced_cardinalities(lambda s: (s[0], s[0] + 1), nvec, "Q node Go/Nav")
+
+
+def test_derived_features_name_the_q_node_whose_key_they_cannot_encode():
+    """A key with a negative component (a relative offset) is named when the features are
+    built, not at the first gradient step."""
+    from deepmaxq import Hierarchy, Primitive, Task
+    from deepmaxq.values.features import infer_factored
+
+    h = Hierarchy("Root", [Task("Root", ["Go"], terminal=lambda s: s == 0),
+                           Task("Go", ["Left"], terminal=lambda s: s == 0, abstraction=lambda s: (s - 2,)),
+                           Primitive("Left", 0)])
+    with pytest.raises(ConfigError, match="Q node Go/Left: key component 0 takes the value -1"):
+        infer_factored(h, range(5))
 
 
 def test_agv_features_match_the_observation_space_and_encode_every_key_seen():

@@ -369,21 +369,25 @@ def infer_factored(
     :func:`factored_one_hot`."""
     qkeys, lkeys = enumerate_keys(hierarchy, list(states))
 
-    def cards(keys) -> tuple:
+    def cards(keys, where: str) -> tuple:
         comps = [_components(k) if k != () else () for k in keys]
         if not comps or comps[0] == ():
             return ()
         width = len(comps[0])
         if any(len(c) != width for c in comps):
-            raise ConfigError("keys of one Q node have different lengths; give cardinalities explicitly")
+            raise ConfigError(f"{where}: keys of different lengths; give cardinalities explicitly")
+        for i in range(width):
+            if (low := min(c[i] for c in comps)) < 0:
+                raise ConfigError(f"{where}: key component {i} takes the value {low}: a one-hot needs 0, 1, ...; "
+                                  "shift it, or give cardinalities explicitly")
         return tuple(1 + max(c[i] for c in comps) for i in range(width))
 
     table: dict[str, tuple] = {}
     for n in hierarchy.composites:
         for s in n.slots:
-            table[f"{n.name}/{s.label}"] = cards(qkeys[(n.id, s.index)])
+            table[f"{n.name}/{s.label}"] = cards(qkeys[(n.id, s.index)], f"Q node {n.name}/{s.label}")
     for n in hierarchy.primitives:
-        table[n.name] = cards(lkeys[n.id])
+        table[n.name] = cards(lkeys[n.id], f"primitive {n.name}")
     return factored_one_hot(hierarchy, table, joint_levels=joint_levels, context=context, crossed=crossed)
 
 
@@ -398,22 +402,25 @@ class _Tag(int):
         return t
 
 
-def traced_cardinalities(key_fn, nvec: Sequence[int]) -> tuple:
+def traced_cardinalities(key_fn, nvec: Sequence[int], where: str = "a key") -> tuple:
     """The cardinality of each component of ``key_fn(s)``, for an observation ``s`` that is a
     tuple of small ints with ``nvec[j]`` values in entry j: the key function is called once
     on a tuple of index-tagged entries, and each component it returns is traced back to the
     entry it copied (a bool it computed counts 2). A key that computes anything else from
-    the entries cannot be traced; give its cardinalities explicitly then."""
+    the entries cannot be traced; give its cardinalities explicitly then. ``where`` names the
+    key (a Q node, a primitive) in the error."""
     key = key_fn(tuple(_Tag(j) for j in range(len(nvec))))
     comps = key if isinstance(key, tuple) else (key,)
     cards = []
-    for c in comps:
+    for i, c in enumerate(comps):
         if isinstance(c, _Tag):
             cards.append(int(nvec[c.index]))
         elif isinstance(c, (bool, np.bool_)):
             cards.append(2)
         else:
-            raise ConfigError(f"cannot trace key component {c!r}: not an observation entry or a bool")
+            raise ConfigError(f"{where}: key component {i} cannot be traced to an observation entry: derived features "
+                              "need each component to be an entry as it is or a bool (not a value computed from "
+                              "entries); give the domain its own features (docs/api.md)")
     return tuple(cards)
 
 
@@ -432,9 +439,9 @@ def traced_one_hot(
     table: dict[str, tuple] = {}
     for n in hierarchy.composites:
         for s in n.slots:
-            table[f"{n.name}/{s.label}"] = traced_cardinalities(s.key, nvec)
+            table[f"{n.name}/{s.label}"] = traced_cardinalities(s.key, nvec, f"Q node {n.name}/{s.label}")
     for n in hierarchy.primitives:
-        table[n.name] = traced_cardinalities(n.key, nvec)
+        table[n.name] = traced_cardinalities(n.key, nvec, f"primitive {n.name}")
     return factored_one_hot(hierarchy, table, joint_levels=joint_levels, context=context, crossed=crossed)
 
 

@@ -327,7 +327,8 @@ def _train(cfg: RunConfig, run_dir: Path, progress: bool | None, resumed: dict |
     logger = _Logger(run_dir, cfg.logger.tensorboard, purge_step=purge)
     show = sys.stderr.isatty() if progress is None else progress
     bar = tqdm(
-        total=budget, initial=loop["done"], disable=not show, unit=dom.budget, desc=f"{cfg.env.id}/{cfg.learner.name}"
+        total=int(budget), initial=int(loop["done"]), disable=not show, unit=dom.budget,  # whole units on the bar
+        desc=f"{cfg.env.id}/{cfg.learner.name}"
     )
     t0 = last_save = time.perf_counter()
     done, steps, episodes = loop["done"], loop["steps"], loop["episodes"]
@@ -424,14 +425,14 @@ def _train(cfg: RunConfig, run_dir: Path, progress: bool | None, resumed: dict |
                   and time.perf_counter() - last_save >= ckpt_every_s):
                 save()  # by wall time (the clock read every 128 steps): a kill loses at most ~every_s
             if steps % 1000 == 0:
-                bar.update(done - bar.n)
+                bar.update(int(done) - bar.n)
             if fault is not None and done >= fault[1]:
                 kind, fault = fault[0], None
                 _fire(kind)
             if stop:
                 path = save()
                 raise Interrupted(stop[0], path, run_dir)
-        bar.update(budget - bar.n)
+        bar.update(int(budget) - bar.n)
         bar.close()
         wall = wall0 + time.perf_counter() - t0
         save()

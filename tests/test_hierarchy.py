@@ -298,7 +298,7 @@ def test_ends_on_events_with_a_param_pattern():
         "Root",
         [
             Task("Root", [Child("Nav", param="L"), Child("Nav", param="R")], terminal=T),
-            Task("Nav", ["Go"], params=["L", "R"], ends_on="at_{param}"),
+            Task("Nav", [Child("Go"), Child("Other")], params=["L", "R"], ends_on="at_{param}"),
             Task("Other", ["Go"], ends_on=lambda ev: "boom" in ev),
             *MOVES,
         ],
@@ -307,7 +307,15 @@ def test_ends_on_events_with_a_param_pattern():
     assert nl.ends(5, frozenset({"at_L"})) and not nl.ends(5, frozenset({"at_R"}))
     assert nr.ends(5, frozenset({"at_R", "x"})) and not nr.ends(5, frozenset())
     assert not nl.terminal(5)  # events never make a task unavailable
-    assert "Other" not in h.by_name  # not reachable from Root: not compiled
+    assert h.by_name["Other"].ends(5, frozenset({"boom"})) and not h.by_name["Other"].ends(5, frozenset({"at_L"}))
+
+
+def test_a_task_no_task_reaches_is_an_error_and_an_unused_primitive_is_not():
+    """A defined task that no task lists (a child forgotten) used to be dropped without a word."""
+    with pytest.raises(HierarchyError, match="'Other': defined, but no task reaches it from root 'Root'"):
+        Hierarchy("Root", [Task("Root", ["Go"], terminal=T), Task("Other", ["Go"], terminal=T), *MOVES])
+    h = Hierarchy("Root", [Task("Root", ["Go"], terminal=T), *MOVES])  # MOVES has more moves than Go
+    assert len(h.primitives) == 1
 
 
 def test_pseudo_reward_flag_and_value():

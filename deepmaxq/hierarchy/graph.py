@@ -310,6 +310,10 @@ class Hierarchy:
             state[name] = 2
 
         visit(root, [root])
+        # a task no task lists is a child forgotten (an unused primitive may be one of a shared set of moves)
+        if unreached := [n for n, d in defs.items() if n not in state and isinstance(d, Task)]:
+            raise HierarchyError(f"{', '.join(map(repr, unreached))}: defined, but no task reaches "
+                                 f"{'it' if len(unreached) == 1 else 'them'} from root {root!r} (list it as a child, or leave it out)")
 
     def _validate_task(self, t: Task) -> None:
         defs = self.definitions

@@ -60,6 +60,7 @@ def test_random_graphs_compile_or_fail_for_a_real_reason(graph):
         or any(not tasks[t] for t in tasks)  # a task with no children (anywhere)
         or any(c not in tasks and c not in PRIMS for t in tasks for c in tasks[t])  # undefined child
         or _has_cycle(root, tasks)
+        or any(t not in reach for t in tasks)  # a task the root never reaches (a child forgotten)
     )
     try:
         h = Hierarchy(root, defs)

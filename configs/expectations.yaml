@@ -114,3 +114,15 @@ agv_slow_selfish.yaml:
   seeds: 5
   expect: {throughput: {mean_at_least: [agv_slow_nsf.yaml, agv_slow_fcfs.yaml, agv_slow_hqf.yaml]}}
   why: "a travel regime between the paper's two (1.5x slow's costs): bound 0.0665, pseudo-reward 66.5"
+"factory: six AGVs, 5 evaluation streams":
+  config: agv_slow_coop_shared.yaml
+  overrides: [env.kwargs.n_agvs=6, eval.episodes=5]
+  seeds: 5
+  expect: {throughput: {mean_at_least: [agv_slow_nsf.yaml, agv_slow_fcfs.yaml, agv_slow_hqf.yaml]}}
+  why: "the six-AGV bar with each policy (and each rule) scored as the mean of 5 arrival streams"
+"factory: slower travel, five AGVs, 5 evaluation streams":
+  config: agv_slow_coop_shared.yaml
+  overrides: [env.kwargs.n_agvs=5, env.kwargs.travel_time=0.8, env.kwargs.load_time=10.0, env.kwargs.unload_time=10.0, eval.episodes=5]
+  seeds: 5
+  expect: {throughput: {mean_at_least: [agv_slow_nsf.yaml, agv_slow_fcfs.yaml, agv_slow_hqf.yaml]}}
+  why: "the slower-travel bar, each policy (and each rule) scored as the mean of 5 arrival streams"

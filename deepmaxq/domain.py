@@ -377,19 +377,20 @@ def format_trace(events: list, indent: int = 0) -> list[str]:
 
 
 def trace_episode(domain: Domain, agent, kw: Any, seed: int, horizon: float = 1000.0) -> list[str]:
-    """The default trace: one greedy episode from ``reset(seed=seed)``, each agent's subtasks
-    and primitives indented by depth (the paper's Fig. 6)."""
+    """The default trace: what each agent sees after ``reset(seed=seed)``, then the greedy
+    episode, each agent's subtasks and primitives indented by depth (the paper's Fig. 6)."""
     from deepmaxq.experiments.drivers import make_driver
 
     env = domain.make_env(kw)
     driver = make_driver(env, agent, domain)
     members = getattr(agent, "agents", [agent])
     driver.reset(seed=seed)
+    start = _start_line(driver, env, len(members))
     for a in members:
         a.trace = []
     ep = run_episode(driver, horizon)
     _close(env)
-    lines = []
+    lines = [start]
     for k, a in enumerate(members):
         if len(members) > 1:
             lines.append(f"Learned policy for agent {k}")
@@ -397,6 +398,16 @@ def trace_episode(domain: Domain, agent, kw: Any, seed: int, horizon: float = 10
     ending = "" if ep.finished else " (not finished: time limit or horizon" + (", going round in circles)" if ep.stuck else ")")
     lines.append(f"end: return {ep.ret:g} after {ep.units:g} {domain.budget}{ending}")
     return lines
+
+
+def _start_line(driver, env, n: int) -> str:
+    """What each agent observes at the start (an AEC env is asked agent by agent)."""
+    from deepmaxq.learners.base import hashable
+
+    obs = driver.obs if hasattr(driver, "obs") else [env.observe(a) for a in env.possible_agents]
+    if n == 1 and not isinstance(obs, list):
+        return f"start: {hashable(obs)}"
+    return "start: " + "; ".join(f"agent {k} sees {hashable(o)}" for k, o in enumerate(obs))
 
 
 def _close(env) -> None:

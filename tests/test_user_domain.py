@@ -45,6 +45,11 @@ def test_train_eval_trace_by_entry_point(coop_run, capsys):
     assert main("trace", coop_run, "--seed", "3") == 0
     text = capsys.readouterr().out
     assert "Learned policy for agent 1" in text and "GoTo(" in text and "end: return" in text
+    from firefighters.env import FirefightersEnv
+
+    first = FirefightersEnv(9, 100).reset(seed=3)[0]  # the start state, as each agent sees it
+    assert text.splitlines()[0] == "start: " + "; ".join(f"agent {k} sees {tuple(int(x) for x in o)}"
+                                                          for k, o in enumerate(first.values()))
 
 
 def test_loaded_agent_is_a_plain_policy_on_the_pettingzoo_env(coop_run):

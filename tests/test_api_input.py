@@ -154,3 +154,23 @@ def test_eval_of_a_rule_run_scores_the_rule_again_and_load_and_trace_say_why_not
     assert cli("trace", rule_run) == 2
     err = capsys.readouterr().err
     assert "fixed rule" in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+
+
+def test_an_error_in_a_hierarchy_callable_names_its_task_and_state():
+    """A user's terminal predicate that raises, or an abstraction that returns a list, keeps its
+    own traceback and gains a note naming the task (and child) and the state it was called on."""
+    from deepmaxq import Hierarchy, Primitive, Task
+
+    def learner(terminal, abstraction):
+        h = Hierarchy("Root", [Task("Root", ["Go"], terminal=lambda s: s == 3),
+                               Task("Go", ["Left"], terminal=terminal, abstraction=abstraction), Primitive("Left", 0)])
+        agent = MaxQQ(h, rng=np.random.default_rng(0))
+        agent.reset()
+        return agent
+
+    with pytest.raises(TypeError, match="not subscriptable") as err:
+        learner(lambda s: s[5] == 0, lambda s: s).act(1)
+    assert err.value.__notes__ == ["deepmaxq: raised in task 'Go': terminal(s), s = 1"]
+    with pytest.raises(TypeError, match="unhashable type: 'list'") as err:
+        learner(lambda s: False, lambda s: [s]).act(1)
+    assert err.value.__notes__ == ["deepmaxq: raised in task 'Go', child 'Left' (its param, abstraction or terminal), s = 1"]

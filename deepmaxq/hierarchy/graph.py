@@ -188,17 +188,29 @@ class Node:
         """Whether a parent may choose this node in ``s``: a task whose T holds may not, nor
         a primitive outside its ``available`` set."""
         if self.primitive:
-            return self._available is None or bool(self._available(s))
+            try:
+                return self._available is None or bool(self._available(s))
+            except Exception as e:
+                blame(e, f"primitive {self.name!r}: available(s), s = {s!r}")
+                raise
         return not self.terminal(s)
 
     def terminal(self, s: State) -> bool:
         """T_i(s) as a state predicate; primitives are never 'terminal' before running."""
-        return self._terminal is not None and bool(self._terminal(s))
+        try:
+            return self._terminal is not None and bool(self._terminal(s))
+        except Exception as e:
+            blame(e, f"task {self.name!r}: terminal(s), s = {s!r}")
+            raise
 
     def ends(self, s: State, events: frozenset) -> bool:
         """Whether the task ends after a primitive that led to ``s`` and emitted ``events``."""
-        if self._terminal is not None and self._terminal(s):
-            return True
+        try:
+            if self._terminal is not None and self._terminal(s):
+                return True
+        except Exception as e:
+            blame(e, f"task {self.name!r}: terminal(s), s = {s!r}")
+            raise
         return self.succeeded(events)
 
     _success: float = 0.0
@@ -219,6 +231,13 @@ class Node:
     def has_pseudo_reward(self) -> bool:
         """Whether the task pays a pseudo-reward (so that C~ differs from C)."""
         return self._pseudo is not None or self._success != 0.0
+
+
+def blame(e: BaseException, where: str) -> None:
+    """Name the hierarchy callable an exception was raised in, below its own traceback (a note:
+    Python 3.11+; the try blocks around the calls cost nothing until something raises)."""
+    if hasattr(e, "add_note") and not any(n.startswith("deepmaxq: raised in") for n in getattr(e, "__notes__", ())):
+        e.add_note(f"deepmaxq: raised in {where}")
 
 
 def _bind(fn: Callable | None, param: Any, parameterised: bool) -> Callable | None:

@@ -17,6 +17,7 @@ from abc import ABC, abstractmethod
 from typing import Any, Callable, Hashable, Iterable
 
 from deepmaxq.hierarchy import Hierarchy
+from deepmaxq.hierarchy.graph import blame
 
 
 class StateKeys:
@@ -48,9 +49,15 @@ class StateKeys:
         nodes = self.nodes
         out = []
         for slot in nodes[nid].slots:
-            child = slot.target if slot.resolve is None else slot.resolve(s)
-            if nodes[child].can_start(s):
-                out.append((slot.index, child, slot.key(s)))
+            try:
+                child = slot.target if slot.resolve is None else slot.resolve(s)
+                if nodes[child].can_start(s):
+                    key = slot.key(s)
+                    hash(key)  # once per state with the cache: a list key fails here, named, not in a table
+                    out.append((slot.index, child, key))
+            except Exception as e:
+                blame(e, f"task {nodes[nid].name!r}, child {slot.label!r} (its param, abstraction or terminal), s = {s!r}")
+                raise
         out = tuple(out)
         if self.cache:
             cache[s] = out

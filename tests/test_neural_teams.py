@@ -402,3 +402,22 @@ def test_nav_reach_counts_greedy_paths():
     assert trained.count(f"{n - 1}/{n - 1} (length / shortest 1.00)") == 3
     counts = [int(part.split()[1].split("/")[0]) for part in untrained.split(": ", 1)[1].split(", ")]
     assert counts == [5, 5, 0]
+
+
+def test_a_key_the_features_cannot_encode_names_its_q_node():
+    """A key whose range depends on the data passes the trace; encoding it mid-run raises the
+    encoder's error with a note naming the Q node and the key."""
+    from deepmaxq import Hierarchy, Primitive, Task
+    from deepmaxq.learners.neural_maxq import build_neural_maxq
+
+    h = Hierarchy("Root", [Task("Root", ["Go"], terminal=lambda s: s == 0),
+                           Task("Go", ["Left"], terminal=lambda s: s == 0, abstraction=lambda s: (s,)),
+                           Primitive("Left", 0)])
+    from deepmaxq.learners.maxq import EpsilonSchedule
+
+    agent = build_neural_maxq(h, encoder={"Root/Go": (3,), "Go/Left": (3,), "Left": ()}, alpha=1.0, gamma=1.0,
+                              epsilon=EpsilonSchedule(0.0, 0.0, 1.0), rng=np.random.default_rng(0), seed=0)
+    agent.reset()  # greedy: acting reads the values, so it encodes the keys
+    with pytest.raises(ValueError, match="outside 0..2") as err:
+        agent.act(7)  # a state the cardinalities did not foresee
+    assert err.value.__notes__ == ["deepmaxq: raised in the feature encoder of Q node Root/Go, key 7"]

@@ -51,6 +51,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from deepmaxq.hierarchy import Hierarchy
+from deepmaxq.hierarchy.graph import blame
 from deepmaxq.values.features import FeatureMap, Joint, KeyIndex, OneHot, Values
 from deepmaxq.values.keys import pack, unpack
 
@@ -357,8 +358,9 @@ class KeyBank:
     ``binary``: every value so far is 1 (one-hot encoders), so :meth:`gather` gives no
     values to multiply by."""
 
-    def __init__(self, encoders: Sequence, dtype, device="cpu"):
+    def __init__(self, encoders: Sequence, dtype, device="cpu", names: Sequence[str] | None = None):
         self.encoders = list(encoders)
+        self.names = list(names) if names is not None else [f"member {m}" for m in range(len(self.encoders))]
         self.dtype = dtype
         self.device = torch.device(device)
         self.width = max(e.dim for e in self.encoders)
@@ -377,14 +379,14 @@ class KeyBank:
 
     def encode(self, member: int, key: Hashable) -> torch.Tensor:
         """``key``'s encoding for ``member``, zero-padded to the bank's width: ``(1, width)``."""
-        vec = self.encoders[member](key)
+        vec = self._encoded(member, key)
         x = torch.zeros((1, self.width), dtype=self.dtype)
         x[0, : len(vec)] = torch.as_tensor(vec, dtype=self.dtype)
         return x
 
     def sparse(self, member: int, key: Hashable) -> tuple[np.ndarray, np.ndarray]:
         """``key``'s encoding for ``member`` as ``(idx, val)``, each ``(nnz,)``."""
-        vec = np.asarray(self.encoders[member](key), dtype=np.float64)
+        vec = np.asarray(self._encoded(member, key), dtype=np.float64)
         nz = np.flatnonzero(vec)
         if len(nz) > self.nnz:
             raise ValueError(f"encoder {self.encoders[member]!r} gave {len(nz)} non-zero inputs for {key!r}, more than "
@@ -393,6 +395,15 @@ class KeyBank:
         val = np.zeros(self.nnz, dtype=self._val.np.dtype)
         idx[: len(nz)], val[: len(nz)] = nz, vec[nz]
         return idx, val
+
+    def _encoded(self, member: int, key: Hashable):
+        """The encoder's output; a key it cannot encode (one the feature trace did not foresee)
+        is named with its Q node or primitive."""
+        try:
+            return self.encoders[member](key)
+        except Exception as e:
+            blame(e, f"the feature encoder of {self.names[member]}, key {key!r}")
+            raise
 
     def row(self, member: int, key: Hashable) -> int:
         """Row of ``member``'s ``key`` (encoded on first sight)."""
@@ -607,8 +618,10 @@ class NeuralValues:
         self._single_out = max(q_out) == 1  # then [C, C~] is C twice: no gather
         self.q_node = torch.tensor([qs[0] for qs in self.qnodes], dtype=torch.long, device=dev)  # parent of each Q node
         # ---- interned keys (replay buffers and views hold rows, never floats)
-        self.q_bank = KeyBank([features.qnodes[qs] for qs in self.qnodes], dtype, dev)
-        self.leaf_bank = KeyBank([features.leaves[nid] for nid in self.prims], dtype, dev)
+        self.q_bank = KeyBank([features.qnodes[qs] for qs in self.qnodes], dtype, dev,
+                              [f"Q node {nodes[n].name}/{nodes[n].slots[i].label}" for n, i in self.qnodes])
+        self.leaf_bank = KeyBank([features.leaves[nid] for nid in self.prims], dtype, dev,
+                                 [f"primitive {nodes[nid].name}" for nid in self.prims])
         # ---- host copies for evaluate_one
         self._np_prims = np.asarray(self.prims, dtype=np.int64)
         self._np_ct = np.asarray(ct, dtype=np.int64)

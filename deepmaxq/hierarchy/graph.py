@@ -205,13 +205,7 @@ class Node:
 
     def ends(self, s: State, events: frozenset) -> bool:
         """Whether the task ends after a primitive that led to ``s`` and emitted ``events``."""
-        try:
-            if self._terminal is not None and self._terminal(s):
-                return True
-        except Exception as e:
-            blame(e, f"task {self.name!r}: terminal(s), s = {s!r}")
-            raise
-        return self.succeeded(events)
+        return self.terminal(s) or self.succeeded(events)
 
     _success: float = 0.0
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass, fields
+from functools import lru_cache
 from typing import Any, Mapping
 
 from deepmaxq.errors import ConfigError
@@ -145,12 +146,20 @@ class NeuralConfig:
 _INT_FIELDS = {f.name for f in fields(NeuralConfig) if f.type.startswith("int")}
 
 
+@lru_cache(maxsize=1)
+def _adapter():
+    """pydantic's validator of :class:`NeuralConfig`, built once (every backend checks its config)."""
+    from pydantic import TypeAdapter
+
+    return TypeAdapter(NeuralConfig)
+
+
 def neural_config(neural: NeuralConfig | Mapping[str, Any] | None, **defaults) -> NeuralConfig:
     """A checked :class:`NeuralConfig` from a config section (``dict``; unknown keys are an
     error) or an instance; ``defaults`` fill keys the section does not set. Values are read as
     the learner section's are: ``1e-3`` is a number, ``1e4`` a count, ``32.0`` the integer 32,
     ``2.5`` no count; the error names the key."""
-    from pydantic import TypeAdapter, ValidationError
+    from pydantic import ValidationError
 
     raw = dict(defaults)
     raw.update(asdict(neural) if isinstance(neural, NeuralConfig) else dict(neural or {}))
@@ -160,7 +169,7 @@ def neural_config(neural: NeuralConfig | Mapping[str, Any] | None, **defaults) -
         raise ConfigError(f"unknown config key 'neural.{unknown[0]}' (known: {', '.join(sorted(names))})")
     raw = {k: integral(v) if k in _INT_FIELDS else v for k, v in raw.items()}
     try:
-        cfg = TypeAdapter(NeuralConfig).validate_python(raw)
+        cfg = _adapter().validate_python(raw)
     except ValidationError as e:
         err = e.errors()[0]
         key = ".".join(str(p) for p in err["loc"])

@@ -184,6 +184,11 @@ class Node:
     _pseudo: Callable[[State], float] | None = None
     _available: Callable[[State], bool] | None = None
 
+    def q_name(self, slot: Slot) -> str:
+        """The Q node (this task, ``slot``) by name, ``"Root/Navigate(source)"``: how per-Q-node
+        tables, counts and messages name it."""
+        return f"{self.name}/{slot.label}"
+
     def can_start(self, s: State) -> bool:
         """Whether a parent may choose this node in ``s``: a task whose T holds may not, nor
         a primitive outside its ``available`` set."""

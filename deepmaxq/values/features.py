@@ -223,7 +223,7 @@ class FeatureMap:
     leaves: dict[int, Encoder] = field(default_factory=dict)
 
     def check(self, hierarchy: Hierarchy) -> None:
-        missing = [f"{n.name}/{s.label}" for n in hierarchy.composites for s in n.slots if (n.id, s.index) not in self.qnodes]
+        missing = [n.q_name(s) for n in hierarchy.composites for s in n.slots if (n.id, s.index) not in self.qnodes]
         missing += [n.name for n in hierarchy.primitives if n.id not in self.leaves]
         if missing:
             raise ConfigError(f"no feature encoder for: {', '.join(missing)}")
@@ -233,7 +233,7 @@ class FeatureMap:
         for n in hierarchy.composites:
             for s in n.slots:
                 e = self.qnodes[(n.id, s.index)]
-                lines.append(f"{n.name}/{s.label}: {e!r} -> {e.dim}")
+                lines.append(f"{n.q_name(s)}: {e!r} -> {e.dim}")
         for n in hierarchy.primitives:
             e = self.leaves[n.id]
             lines.append(f"V({n.name}): {e!r} -> {e.dim}")
@@ -292,7 +292,7 @@ def factored_one_hot(
     fm = FeatureMap()
     for n in hierarchy.composites:
         for s in n.slots:
-            cards = cardinalities.get(f"{n.name}/{s.label}", cardinalities.get(f"{n.task}/{s.label}"))
+            cards = cardinalities.get(n.q_name(s), cardinalities.get(f"{n.task}/{s.label}"))
             if cards is None:
                 raise ConfigError(f"no cardinalities for Q node {n.task}/{s.label}")
             enc: Encoder = OneHot(cards)
@@ -385,7 +385,7 @@ def infer_factored(
     table: dict[str, tuple] = {}
     for n in hierarchy.composites:
         for s in n.slots:
-            table[f"{n.name}/{s.label}"] = cards(qkeys[(n.id, s.index)], f"Q node {n.name}/{s.label}")
+            table[n.q_name(s)] = cards(qkeys[(n.id, s.index)], f"Q node {n.q_name(s)}")
     for n in hierarchy.primitives:
         table[n.name] = cards(lkeys[n.id], f"primitive {n.name}")
     return factored_one_hot(hierarchy, table, joint_levels=joint_levels, context=context, crossed=crossed)
@@ -439,7 +439,7 @@ def traced_one_hot(
     table: dict[str, tuple] = {}
     for n in hierarchy.composites:
         for s in n.slots:
-            table[f"{n.name}/{s.label}"] = traced_cardinalities(s.key, nvec, f"Q node {n.name}/{s.label}")
+            table[n.q_name(s)] = traced_cardinalities(s.key, nvec, f"Q node {n.q_name(s)}")
     for n in hierarchy.primitives:
         table[n.name] = traced_cardinalities(n.key, nvec, f"primitive {n.name}")
     return factored_one_hot(hierarchy, table, joint_levels=joint_levels, context=context, crossed=crossed)
@@ -508,7 +508,7 @@ def check_joint_features(hierarchy: Hierarchy, features: FeatureMap, joint_level
             ctx = context_encoder(enc)
             if ctx is not None and _context_form(ctx) != _context_form(joint_context):
                 raise ConfigError(
-                    f"feature map does not fit joint_context={joint_context!r}: Q node {n.name}/{s.label} encodes "
+                    f"feature map does not fit joint_context={joint_context!r}: Q node {n.q_name(s)} encodes "
                     f"its context with {ctx!r}; build it with "
                     f"joint_context_encoders(..., joint_context={joint_context!r}), or use derived_features"
                 )
@@ -516,6 +516,6 @@ def check_joint_features(hierarchy: Hierarchy, features: FeatureMap, joint_level
             if (n.id in joint and plain) or (n.id not in joint and ctx is not None):
                 want = "a Joint encoder (key, others' subtasks)" if n.id in joint else "a plain encoder"
                 raise ConfigError(
-                    f"feature map does not fit joint_levels={joint_levels}: Q node {n.name}/{s.label} needs {want}; "
+                    f"feature map does not fit joint_levels={joint_levels}: Q node {n.q_name(s)} needs {want}; "
                     "build it with joint_levels and context=joint_context_encoders(...), or use derived_features"
                 )

@@ -619,7 +619,7 @@ class NeuralValues:
         self.q_node = torch.tensor([qs[0] for qs in self.qnodes], dtype=torch.long, device=dev)  # parent of each Q node
         # ---- interned keys (replay buffers and views hold rows, never floats)
         self.q_bank = KeyBank([features.qnodes[qs] for qs in self.qnodes], dtype, dev,
-                              [f"Q node {nodes[n].name}/{nodes[n].slots[i].label}" for n, i in self.qnodes])
+                              [f"Q node {nodes[n].q_name(nodes[n].slots[i])}" for n, i in self.qnodes])
         self.leaf_bank = KeyBank([features.leaves[nid] for nid in self.prims], dtype, dev,
                                  [f"primitive {nodes[nid].name}" for nid in self.prims])
         # ---- host copies for evaluate_one
@@ -827,7 +827,7 @@ class NeuralValues:
         out = {}
         for q, (nid, slot) in enumerate(self.qnodes):
             node = self.h.nodes[nid]
-            out[f"{node.name}/{node.slots[slot].label}"] = self.net.q.member_parameters(q)
+            out[node.q_name(node.slots[slot])] = self.net.q.member_parameters(q)
         for p, nid in enumerate(self.prims):
             out[f"V({self.h.nodes[nid].name})"] = self.net.leaf.member_parameters(p)
         return out

@@ -126,7 +126,7 @@ class TabularValues:
                 out[f"V({node.name})"] = len(self.V[node.id])
                 continue
             for slot in node.slots:
-                name, i = f"{node.name}/{slot.label}", slot.index
+                name, i = node.q_name(slot), slot.index
                 out[name] = len(self.C[node.id][i])
                 if node.has_pseudo_reward:
                     out[f"{name}~"] = len(self.Ct[node.id][i])

@@ -8,24 +8,35 @@ message names the field and what is allowed.
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from typing import Annotated, Any, Literal, Union
 
 import yaml
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from deepmaxq.domain import EVAL_SEED
 from deepmaxq.errors import ConfigError
 from deepmaxq.learners.maxq import EpsilonSchedule
-from deepmaxq.numbers import integral
+
+
+class _Loader(yaml.SafeLoader):
+    """PyYAML's SafeLoader (YAML 1.1) reading numbers as YAML 1.2 does: ``1e3``, ``1e-1`` and
+    ``1.5e3`` (no dot, or no exponent sign) are numbers, not strings, in every section --
+    ``env.kwargs`` a domain parses included -- and in every ``key=value`` override."""
+
+
+_Loader.add_implicit_resolver("tag:yaml.org,2002:float", re.compile(r"^[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+$"),
+                              list("-+0123456789."))
+
+
+def load_yaml(text: str) -> Any:
+    """YAML text as Python values, numbers read as YAML 1.2 writes them (:class:`_Loader`)."""
+    return yaml.load(text, Loader=_Loader)
 
 
 class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", validate_assignment=True)
-
-
-#: An integer field that also takes an integral number written in scientific notation.
-Count = Annotated[int, BeforeValidator(integral)]
 
 
 class EpsilonConfig(_Strict):
@@ -143,7 +154,7 @@ TABULAR_ONLY = {"leaf_alpha": None, "init_tilde": None, "root_average": None, "p
 class BudgetConfig(_Strict):
     """How long to train: primitive steps (Taxi, trash) or simulated seconds (AGV)."""
 
-    steps: Count | None = Field(None, gt=0)
+    steps: int | None = Field(None, gt=0)
     sim_time: float | None = Field(None, gt=0.0)
 
     @model_validator(mode="after")
@@ -164,8 +175,8 @@ class EvalConfig(_Strict):
 
     every: float = Field(5000, gt=0)
     horizon: float | None = Field(None, gt=0.0)
-    episodes: Count | None = Field(None, ge=1)
-    seed: Count = Field(EVAL_SEED, ge=0)
+    episodes: int | None = Field(None, ge=1)
+    seed: int = Field(EVAL_SEED, ge=0)
     polled: bool = False
 
 
@@ -182,13 +193,13 @@ class CheckpointConfig(_Strict):
 
     every: float | None = Field(None, gt=0)  # budget units between checkpoints
     every_s: float | None = Field(300.0, gt=0)  # seconds of wall time between checkpoints
-    keep: Count = Field(2, ge=1)
+    keep: int = Field(2, ge=1)
 
 
 class RunConfig(_Strict):
     """A whole run: with its seed, it determines the run's results exactly."""
 
-    seed: Count = Field(0, ge=0)
+    seed: int = Field(0, ge=0)
     mode: Literal["tabular", "neural"] = "tabular"
     env: EnvConfig
     learner: LearnerConfig
@@ -238,7 +249,7 @@ def parse_overrides(overrides: list[str]) -> dict:
     for item in overrides:
         key, raw = split_override(item)
         try:
-            value = yaml.safe_load(raw) if raw != "" else ""
+            value = load_yaml(raw) if raw != "" else ""
         except yaml.YAMLError:
             value = raw
         node = out
@@ -273,7 +284,7 @@ def read_yaml(path: str | Path) -> dict:
     if not p.is_file():
         raise ConfigError(f"config file {str(p)!r} does not exist")
     try:
-        data = yaml.safe_load(p.read_text())
+        data = load_yaml(p.read_text())
     except yaml.YAMLError as e:
         mark = getattr(e, "problem_mark", None)
         where = f" at line {mark.line + 1}" if mark else ""

@@ -9,7 +9,6 @@ from functools import lru_cache
 from typing import Any, Mapping
 
 from deepmaxq.errors import ConfigError
-from deepmaxq.numbers import integral
 
 
 @dataclass
@@ -143,9 +142,6 @@ class NeuralConfig:
                 bad(key, "widths must be >= 1")
 
 
-_INT_FIELDS = {f.name for f in fields(NeuralConfig) if f.type.startswith("int")}
-
-
 @lru_cache(maxsize=1)
 def _adapter():
     """pydantic's validator of :class:`NeuralConfig`, built once (every backend checks its config)."""
@@ -156,9 +152,9 @@ def _adapter():
 
 def neural_config(neural: NeuralConfig | Mapping[str, Any] | None, **defaults) -> NeuralConfig:
     """A checked :class:`NeuralConfig` from a config section (``dict``; unknown keys are an
-    error) or an instance; ``defaults`` fill keys the section does not set. Values are read as
-    the learner section's are: ``1e-3`` is a number, ``1e4`` a count, ``32.0`` the integer 32,
-    ``2.5`` no count; the error names the key."""
+    error) or an instance; ``defaults`` fill keys the section does not set. Values are checked
+    as the learner section's are: a count takes an integral number (``1e4`` in a config file,
+    ``32.0``) but not ``2.5``; the error names the key."""
     from pydantic import ValidationError
 
     raw = dict(defaults)
@@ -167,7 +163,6 @@ def neural_config(neural: NeuralConfig | Mapping[str, Any] | None, **defaults) -
     unknown = sorted(set(raw) - names)
     if unknown:
         raise ConfigError(f"unknown config key 'neural.{unknown[0]}' (known: {', '.join(sorted(names))})")
-    raw = {k: integral(v) if k in _INT_FIELDS else v for k, v in raw.items()}
     try:
         cfg = _adapter().validate_python(raw)
     except ValidationError as e:

@@ -96,3 +96,36 @@ def test_truncated_assembly_mean():
     assert c2.assembly_time_mean(1) == pytest.approx(1 + 1 / math.sqrt(2 * math.pi))
     c3 = AGVConfig(assembly_var=(0.0, 2, 2, 2))
     assert c3.assembly_time_mean(1) == 15.0
+
+
+def test_env_kwargs_read_scientific_numbers_and_errors_name_the_key():
+    """``travel_time: 1e-1`` is a string to YAML 1.1 (the AGV domain said "must be a number");
+    the config loader reads it as YAML 1.2 does. An error names its ``env.kwargs`` key, and an
+    unknown key lists the domain's own keys (``claims``, ``root_state``) too."""
+    from pathlib import Path
+
+    from deepmaxq.envs.agv.domain import parse_kwargs
+    from deepmaxq.errors import ConfigError
+    from deepmaxq.experiments.config import load_config
+
+    cfg = load_config(Path(__file__).parent.parent / "configs" / "agv_fcfs.yaml",
+                      ["env.kwargs.travel_time=1e-1", "env.kwargs.n_agvs=1e1", "env.kwargs.interarrival_mean=4e0"])
+    kw = parse_kwargs(cfg.env.kwargs)
+    assert (kw.config.travel_time, kw.config.n_agvs, kw.config.interarrival_mean) == (0.1, 10, 4.0)
+    with pytest.raises(ConfigError, match=r"^config key 'env.kwargs.claim': unknown for agv \(allowed: regime, .*, root_state, claims\)$"):
+        parse_kwargs({"claim": "assemblies"})
+    with pytest.raises(ConfigError, match=r"^config key 'env.kwargs.part_mix': must sum to 1 \(sums to 2\)"):
+        parse_kwargs({"part_mix": [0.5, 0.5, 0.5, 0.5]})
+    with pytest.raises(ConfigError, match=r"^config key 'env.kwargs.layout': is not a layout: unknown layout 'nope'"):
+        parse_kwargs({"layout": "nope"})
+
+
+def test_a_part_mix_within_rounding_of_one_is_made_exact():
+    """A mix summing to 1 within 1e-6 is accepted; numpy's sampler allows ~1e-8, so the config
+    rescales it (it crashed the first arrival). A mix that sums to 1.0 is kept as written."""
+    from deepmaxq.envs.agv.rules import evaluate_rule
+
+    cfg = AGVConfig(part_mix=[0.2, 0.28, 0.22, 0.3000001])
+    assert abs(sum(cfg.part_mix) - 1.0) < 1e-15 and cfg.part_mix[3] > 0.3
+    assert evaluate_rule(cfg, "fcfs", 200.0, seed=0)["delivered"] > 0
+    assert AGVConfig().part_mix == (0.20, 0.28, 0.22, 0.30)

@@ -168,7 +168,7 @@ class AGVConfig:
         try:
             floor = get_layout(self.layout)
         except MapError as e:
-            raise EnvError(f"AGVConfig.layout: {e}") from None
+            _raise("layout", f"is not a layout: {e}")
         if not isinstance(self.congestion, bool):
             _bad("congestion", "must be true or false", self.congestion)
         if self.congestion:
@@ -203,8 +203,11 @@ class AGVConfig:
         set_("interarrival_mean", mean)
         set_("interarrival_var", var)
         mix = _vector(self, "part_mix", m, lo=0.0, allow_zero=True)
-        if abs(sum(mix) - 1.0) > 1e-6:
-            _bad("part_mix", f"must sum to 1 (sums to {sum(mix):g})", self.part_mix)
+        total = sum(mix)
+        if abs(total - 1.0) > 1e-6:
+            _bad("part_mix", f"must sum to 1 (sums to {total:g})", self.part_mix)
+        if abs(total - 1.0) > 1e-12:  # numpy's choice allows ~1e-8: a sum within 1e-6 is made exact (rounding errors are kept)
+            mix = tuple(x / total for x in mix)
         set_("part_mix", mix)
         set_("assembly_mean", _vector(self, "assembly_mean", m, lo=0.0, allow_zero=False))
         av = self.assembly_var
@@ -273,7 +276,13 @@ _FIELD_DEFAULTS = {f.name: f.default for f in fields(AGVConfig)}
 
 
 def _bad(name: str, what: str, value: Any) -> None:
-    raise EnvError(f"AGVConfig.{name} {what} (got {value!r})")
+    _raise(name, f"{what} (got {value!r})")
+
+
+def _raise(name: str, detail: str) -> None:
+    e = EnvError(f"AGVConfig.{name} {detail}")
+    e.field, e.detail = name, detail  # so that a config error can name its key (envs/agv/domain.py)
+    raise e
 
 
 def _int(cfg: AGVConfig, name: str, lo: int, hi: int) -> int:

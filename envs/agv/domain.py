@@ -11,7 +11,7 @@ Fixed rules (FCFS, HQF, NSF) run as ``learner: {name: rule, rule: ...}``, on the
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -21,7 +21,7 @@ from deepmaxq.envs.agv.config import AGVConfig
 from deepmaxq.envs.agv.faces import AGVAECEnv
 from deepmaxq.envs.agv.hierarchy import CLAIMS, ROOT_STATES, agv_hierarchy
 from deepmaxq.envs.agv.rules import RULES, evaluate_rule
-from deepmaxq.errors import ConfigError
+from deepmaxq.errors import ConfigError, EnvError
 from deepmaxq.experiments.drivers import AECDriver
 
 
@@ -38,13 +38,22 @@ class AGVKwargs:
 def parse_kwargs(raw: dict) -> AGVKwargs:
     """``env.kwargs`` -> :class:`AGVKwargs` (ConfigError / EnvError naming the bad key)."""
     raw = dict(raw)
+    allowed = [f.name for f in fields(AGVConfig)] + ["root_state", "claims"]
+    if unknown := sorted(set(raw) - set(allowed), key=str):
+        raise ConfigError(f"config key 'env.kwargs.{unknown[0]}': unknown for agv (allowed: {', '.join(allowed)})")
     root_state = raw.pop("root_state", "paper")
     if root_state not in ROOT_STATES:
         raise ConfigError(f"config key 'env.kwargs.root_state': must be one of {list(ROOT_STATES)} (got {root_state!r})")
     claims = raw.pop("claims", "none")
     if claims not in CLAIMS:
         raise ConfigError(f"config key 'env.kwargs.claims': must be one of {list(CLAIMS)} (got {claims!r})")
-    return AGVKwargs(AGVConfig.from_dict(raw), root_state, claims)
+    try:
+        config = AGVConfig.from_dict(raw)
+    except EnvError as e:
+        if not hasattr(e, "field"):
+            raise
+        raise ConfigError(f"config key 'env.kwargs.{e.field}': {e.detail}") from None
+    return AGVKwargs(config, root_state, claims)
 
 
 def make_env(kw: AGVKwargs, horizon: float | None = None, seed: int | None = None) -> AGVAECEnv:
@@ -73,19 +82,21 @@ def eval_streams(cfg) -> list[int]:
     return [cfg.eval.seed + cfg.seed + k * STREAM_STRIDE for k in range(cfg.eval.episodes or 1)]
 
 
-def _mean_runs(runs: list[dict], bound: float) -> dict:
+def _mean_runs(runs: list[dict], bound: float, streams: list[int]) -> dict:
     """Each run's numbers averaged (``circling``, ``stuck_agvs``: summed; one run: as it is), with
-    how many runs it averaged and, for several, the throughput's spread and its worst run."""
+    how many runs it averaged, on which arrival streams (``seeds``: a list, so that no table takes
+    a stream's seed for a metric) and, for several, the throughput's spread and its worst run."""
     summed = ("circling", "stuck_agvs")
     if len(runs) == 1:
-        out = dict(runs[0])
+        out = {k: v for k, v in runs[0].items() if k != "seed"}
     else:
         tp = np.array([r["throughput"] for r in runs])
         out = {k: float(np.mean([r[k] for r in runs])) for k, v in runs[0].items()
                if k not in (*summed, "seed") and isinstance(v, (int, float))}
         out.update({k: int(sum(r[k] for r in runs)) for k in summed if k in runs[0]})
         out.update({"throughput_std": float(tp.std()), "throughput_min": float(tp.min())})
-    out.update({"capacity_bound": bound, "fraction_of_bound": out["throughput"] / bound, "eval_episodes": len(runs)})
+    out.update({"capacity_bound": bound, "fraction_of_bound": out["throughput"] / bound, "eval_episodes": len(runs),
+                "seeds": streams})
     return out
 
 
@@ -95,13 +106,13 @@ def evaluate(agent, kw: AGVKwargs, cfg) -> dict:
     executions that came back to a situation they had been in, ``stuck_agvs``: AGVs in one at
     the horizon (:class:`~deepmaxq.domain.CircleWatch`: a Nav running round the loop for ever),
     both summed over the runs."""
-    runs = []
-    for seed in eval_streams(cfg):
+    runs, streams = [], eval_streams(cfg)
+    for seed in streams:
         env, watch = _greedy_run(agent, kw, cfg.eval.horizon or 2000.0, seed)
         sim = env.sim
         runs.append({"throughput": sim.delivered / sim.time, "delivered": sim.delivered,
                      "circling": watch.circling, "stuck_agvs": watch.stuck_agents})
-    return _mean_runs(runs, capacity_bound(kw.config))
+    return _mean_runs(runs, capacity_bound(kw.config), streams)
 
 
 def trace(agent, kw: AGVKwargs, seed: int, horizon: float = 120.0) -> list[str]:
@@ -123,9 +134,8 @@ def _rule(name: str):
         streams = eval_streams(cfg)
         span = cfg.eval.horizon or cfg.budget.sim_time  # the learners' evaluation span where one is given
         runs = [evaluate_rule(kw.config, name, span, seed) for seed in streams]
-        res = _mean_runs(runs, runs[0]["capacity_bound"])
-        if len(runs) > 1:  # what is not a number of one run: said once
-            res.update({"rule": name, "regime": kw.config.regime, "seeds": streams})
+        res = _mean_runs(runs, runs[0]["capacity_bound"], streams)
+        res.update({"rule": name, "regime": kw.config.regime})  # not numbers: averaging dropped them
         return res
 
     return run

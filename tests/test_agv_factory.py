@@ -194,6 +194,15 @@ def test_bad_maps_say_where_and_why(text, message):
         AGVConfig(layout=text, part_mix=[1.0], assembly_mean=[1.0], assembly_var=[0.0])
 
 
+def test_map_errors_name_row_column_and_text_line():
+    """Rows skip comments and blank lines, so each error names the text line as well, the
+    connectivity error too (it gave an unlabelled (column, row) pair)."""
+    with pytest.raises(MapError, match=r"^row 0, column 1 \(line 3\): 'x' is not a map token"):
+        parse_map("# my factory\n\nLD> x\n")
+    with pytest.raises(MapError, match=r"no way from row 2, column 3 \(line 4\) to LD$"):
+        parse_map("# a trap after P1\nLD> UD> D1> P1v\n^   <   <   <v  v\n.   .   .   >   ^\n")
+
+
 def test_layout_specs():
     assert get_layout("loop:8") is get_layout("loop:8") and get_layout("loop:8:cross:gap=2").n == 145
     assert get_layout("loop:3:depth=1:gap=0") == loop_layout(3, 0, 1)
@@ -466,6 +475,16 @@ def test_the_bound_for_m_machines_is_todays_on_the_papers_map(regime, n, tt, loa
                     interarrival_var=mean * mean / 12, part_mix=[x / sum(mix) for x in mix])
     assert capacity_bound(cfg) == _legacy_bound(cfg)
     assert capacity_bound(cfg.__class__(**{**cfg.__dict__, "congestion": True})) == capacity_bound(cfg)
+
+
+def test_the_bound_honours_an_explicit_layout():
+    """``layout=`` bounds the config on that guide path, the paper's map included (passing it was
+    read as "the config's own"); None is the config's own; a station count that differs is refused."""
+    loop = AGVConfig.slow(layout="loop:4", n_agvs=2)
+    assert capacity_bound(loop, layout=LAYOUT) == capacity_bound(AGVConfig.slow(n_agvs=2)) != capacity_bound(loop)
+    assert capacity_bound(loop, layout=None) == capacity_bound(loop) == capacity_bound(AGVConfig.slow(n_agvs=2), get_layout("loop:4"))
+    with pytest.raises(ValueError, match="layout has 3 stations but the config 4 machines"):
+        capacity_bound(AGVConfig.slow(), layout=get_layout("loop:3"))
 
 
 def test_the_bound_on_a_loop_is_tight_for_one_agv_cycling_one_type():

@@ -44,21 +44,19 @@ fleet could do if it never queued.
 from __future__ import annotations
 
 from deepmaxq.envs.agv.config import AGVConfig
-from deepmaxq.envs.agv.layout import LAYOUT, Layout
+from deepmaxq.envs.agv.layout import Layout
 
 
-def _floor(config: AGVConfig, layout: Layout) -> Layout:
-    """The layout to bound on: the config's own unless another one is given. (The default,
-    ``LAYOUT``, stands for "the config's own" -- which is LAYOUT itself for the paper's configs --
-    so the documented signatures ``capacity_bound(config, layout=LAYOUT)`` keep their meaning.)"""
-    if layout is LAYOUT:
+def _floor(config: AGVConfig, layout: Layout | None) -> Layout:
+    """The layout to bound on: the config's own (None), or ``layout`` if it has as many stations."""
+    if layout is None:
         return config.floor
     if layout.n_stations != config.n_machines:
         raise ValueError(f"layout has {layout.n_stations} stations but the config {config.n_machines} machines")
     return layout
 
 
-def transport_cost(config: AGVConfig, layout: Layout = LAYOUT) -> list[float]:
+def transport_cost(config: AGVConfig, layout: Layout | None = None) -> list[float]:
     """``c_i``: the fleet seconds one assembly of type i = 1..M needs at least (index i-1), on the
     config's own layout (or ``layout``, one with as many stations)."""
     layout = _floor(config, layout)
@@ -72,7 +70,7 @@ def transport_cost(config: AGVConfig, layout: Layout = LAYOUT) -> list[float]:
     return out
 
 
-def capacity_bound_details(config: AGVConfig, layout: Layout = LAYOUT) -> dict:
+def capacity_bound_details(config: AGVConfig, layout: Layout | None = None) -> dict:
     """The bound and its ingredients: per-type arrival, machine and transport limits."""
     layout = _floor(config, layout)
     m = layout.n_stations
@@ -101,6 +99,6 @@ def capacity_bound_details(config: AGVConfig, layout: Layout = LAYOUT) -> dict:
     }
 
 
-def capacity_bound(config: AGVConfig, layout: Layout = LAYOUT) -> float:
+def capacity_bound(config: AGVConfig, layout: Layout | None = None) -> float:
     """The most assemblies per simulated second any dispatcher can deliver (see module docstring)."""
     return capacity_bound_details(config, layout)["capacity_bound"]

@@ -9,7 +9,8 @@ buffer). M, the number of machines and of part types, is the number of ``Di`` in
 
 **The map format** (``parse_map(text)``; ``Layout.to_map()`` writes it). One line per grid row
 (y = 0, 1, ... downwards), whitespace-separated tokens, one per column (x = 0, 1, ...
-eastwards); lines that are empty or start with ``#`` are skipped, so a map may carry comments.
+eastwards); lines that are empty or start with ``#`` are skipped, so a map may carry comments
+(they are no rows: an error names the row, the column and the text line).
 A token is
 
 =============  =================================================================================
@@ -268,26 +269,32 @@ def parse_map(text: str) -> Layout:
         raise MapError(f"a map is a string, got {type(text).__name__}")
     cells: dict[tuple[int, int], tuple[str, str, str]] = {}  # (x, y) -> (name, forward dir, branch dir)
     labels: list[tuple[str, int, int]] = []
+    line_of: list[int] = []  # the text line (from 1) of each row: comments and blank lines are no rows
+
+    def at(x: int, y: int) -> str:
+        return f"row {y}, column {x} (line {line_of[y]})" if y < len(line_of) else f"row {y}, column {x}"
+
     y = 0
-    for raw in text.splitlines():
+    for number, raw in enumerate(text.splitlines(), 1):
         line = raw.strip()
         if not line or line.startswith("#"):
             continue
+        line_of.append(number)
         for x, tok in enumerate(line.split()):
             if tok == ".":
                 continue
             m = _TOKEN.match(tok)
             if not m or not (m.group(1) or m.group(2)):
-                raise MapError(f"row {y}, column {x}: {tok!r} is not a map token (., an arrow > < ^ v, NAME+arrow, "
+                raise MapError(f"{at(x, y)}: {tok!r} is not a map token (., an arrow > < ^ v, NAME+arrow, "
                                f"NAME+two arrows for a junction, or a bare NAME as a label; NAME = A-Z then A-Z, 0-9)")
             name, arrows = m.group(1) or "", m.group(2)
             if not arrows:
                 if name in ("LD", "UD") or _STATION.match(name):
-                    raise MapError(f"row {y}, column {x}: {name} must be a cell: give it an arrow (e.g. {name}>)")
+                    raise MapError(f"{at(x, y)}: {name} must be a cell: give it an arrow (e.g. {name}>)")
                 labels.append((name, x, y))
                 continue
             if len(arrows) == 2 and arrows[0] == arrows[1]:
-                raise MapError(f"row {y}, column {x}: a junction {tok!r} needs two different directions")
+                raise MapError(f"{at(x, y)}: a junction {tok!r} needs two different directions")
             cells[x, y] = (name, arrows[0], arrows[1] if len(arrows) == 2 else "")
         y += 1
     if not cells:
@@ -300,7 +307,7 @@ def parse_map(text: str) -> Layout:
                 continue
             dx, dy = _ARROWS[d]
             if (x + dx, y + dy) not in cells:
-                raise MapError(f"row {y}, column {x}: {d!r} of {name or 'a plain cell'} points at row {y + dy}, "
+                raise MapError(f"{at(x, y)}: {d!r} of {name or 'a plain cell'} points at row {y + dy}, "
                                f"column {x + dx}, which is not a path cell")
             out.append((x + dx, y + dy))
         succ[x, y] = out
@@ -308,7 +315,7 @@ def parse_map(text: str) -> Layout:
     for c, (name, _, _) in cells.items():
         if name:
             if name in where:
-                raise MapError(f"the name {name!r} is used twice (rows {where[name][1]} and {c[1]})")
+                raise MapError(f"the name {name!r} is used twice ({at(*where[name])} and {at(*c)})")
             where[name] = c
     for need in ("LD", "UD"):
         if need not in where:
@@ -333,7 +340,7 @@ def parse_map(text: str) -> Layout:
         c = succ[c][0]
     if c != where["LD"]:
         raise MapError(f"following the forward arrows from LD must lead back to LD (the main loop); it ends in a "
-                       f"cycle through row {c[1]}, column {c[0]} instead")
+                       f"cycle through {at(*c)} instead")
     drop_no = {where[f"D{i}"]: i for i in range(1, m_st + 1)}
     done: set[tuple[int, int]] = set()
     while True:
@@ -362,7 +369,7 @@ def parse_map(text: str) -> Layout:
     missing = [c for c in cells if c not in ids]
     if missing:
         x, y = missing[0]
-        raise MapError(f"row {y}, column {x}: the cell cannot be reached from LD")
+        raise MapError(f"{at(x, y)}: the cell cannot be reached from LD")
     n = len(order)
     forward = tuple(ids[succ[c][0]] for c in order)
     branch = tuple(ids[succ[c][1]] if len(succ[c]) == 2 else -1 for c in order)
@@ -371,8 +378,8 @@ def parse_map(text: str) -> Layout:
     dist, next_move = _distances(forward, branch)
     if any(10**9 in row for row in dist):
         a, b = next((a, b) for a, row in enumerate(dist) for b, d in enumerate(row) if d == 10**9)
-        raise MapError(f"the guide path is not strongly connected: no way from {names[a] or order[a]} to "
-                       f"{names[b] or order[b]}")
+        raise MapError(f"the guide path is not strongly connected: no way from {names[a] or at(*order[a])} to "
+                       f"{names[b] or at(*order[b])}")
     return Layout(
         coords=tuple(order),
         names=names,

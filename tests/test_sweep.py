@@ -237,6 +237,18 @@ def test_plan_names_and_validation(tmp_path):
         sw.plan([CONFIGS[0], CONFIGS[0]], 1)
 
 
+def test_grid_values_split_outside_brackets_only(tmp_path):
+    """A list is one value and several lists several points (it refused ``[..],[..]``)."""
+    assert sw.parse_grid(["env.kwargs.part_mix=[0.4,0.3,0.3],[0.2,0.3,0.5]", "a=1,2", "b=[1,2]", "c={x: 1, y: [2,3]},{x: 4}"]) == [
+        ("env.kwargs.part_mix", ["[0.4,0.3,0.3]", "[0.2,0.3,0.5]"]), ("a", ["1", "2"]), ("b", ["[1,2]"]),
+        ("c", ["{x: 1, y: [2,3]}", "{x: 4}"]),
+    ]
+    agv = Path(__file__).parent.parent / "configs" / "agv_fcfs.yaml"
+    _, jobs = sw.plan([agv], 1, ["env.kwargs.part_mix=[0.5,0.5,0,0],[0.25,0.25,0.25,0.25]"], out=tmp_path)
+    assert [j.config["env"]["kwargs"]["part_mix"] for j in jobs] == [[0.5, 0.5, 0, 0], [0.25] * 4]
+    assert len({j.name for j in jobs}) == 2
+
+
 @pytest.mark.parametrize(
     "args, message",
     [

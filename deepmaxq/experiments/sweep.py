@@ -78,7 +78,8 @@ class SweepResult:
 def parse_grid(items: list[str]) -> list[tuple[str, list[str]]]:
     """``["learner.alpha=0.5,1.0", "budget.steps=1000"]`` -> ``[(key, [values...]), ...]``.
 
-    Values split on commas, except a value that is a YAML flow list or mapping (``[1,2]``).
+    Values split on the commas outside brackets, so a list or mapping is one value
+    (``part_mix=[0.5,0.5]``) and several are several points (``part_mix=[0.5,0.5],[0.2,0.8]``).
     """
     grid: list[tuple[str, list[str]]] = []
     seen = set()
@@ -89,13 +90,27 @@ def parse_grid(items: list[str]) -> list[tuple[str, list[str]]]:
         if key in seen:
             raise ConfigError(f"override key {key!r} given twice")
         seen.add(key)
-        values = [raw] if raw.strip().startswith(("[", "{")) else raw.split(",")
+        values = _split_values(raw)
         if any(v == "" for v in values):
             raise ConfigError(f"override {item!r}: empty value")
         if len(set(values)) != len(values):
             raise ConfigError(f"override {item!r}: a value given twice (each is a point of the grid)")
         grid.append((key, values))
     return grid
+
+
+def _split_values(raw: str) -> list[str]:
+    """``"a,[1,2],{x: 3}"`` -> ``["a", "[1,2]", "{x: 3}"]``: commas at bracket depth 0 only."""
+    values, depth, start = [], 0, 0
+    for i, ch in enumerate(raw):
+        if ch in "[{":
+            depth += 1
+        elif ch in "]}":
+            depth -= 1
+        elif ch == "," and depth == 0:
+            values.append(raw[start:i])
+            start = i + 1
+    return values + [raw[start:]]
 
 
 def _safe(s: str) -> str:

@@ -35,6 +35,7 @@ from deepmaxq.domain import EVAL_SEED, CircleWatch
 from deepmaxq.envs.agv.domain import make_env, parse_kwargs
 from deepmaxq.envs.agv.rules import RULES, RuleDriver
 from deepmaxq.envs.agv.sim import EMPTY, OBS_LOAD, OBS_LOC, AGVSim, load_name
+from deepmaxq.errors import DeepMaxQError
 from deepmaxq.experiments.drivers import AECDriver
 from deepmaxq.experiments.run import load
 from deepmaxq.values.features import subtask_vocab
@@ -270,7 +271,12 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--top", type=int, default=12, help="how many (location, load, choice) rows to print")
     ap.add_argument("--rule", choices=RULES, help="also a rule's machine times, same stream")
     args = ap.parse_args(argv)
-    st = policy_stats(args.run_dir, args.horizon, args.rule)
+    if not args.horizon > 0 or args.top < 0:
+        ap.error("--horizon must be > 0 and --top >= 0")
+    try:
+        st = policy_stats(args.run_dir, args.horizon, args.rule)
+    except DeepMaxQError as e:  # not a run, a rule's run, a checkpoint that will not load: one line
+        ap.error(str(e))
     print(f"throughput {st['throughput']:.4f} ({st['delivered']} assemblies in {st['sim_time']:g} s)")
     print("\n| at | carrying | chose | times |\n|---|---|---|---|")
     for (at, carrying, name), n in st["choices"].most_common(args.top):

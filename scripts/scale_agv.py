@@ -239,17 +239,45 @@ def plot(results: dict, path: Path, cost_path: Path) -> None:
     _finish(fig, ax, fleets, cost_path)
 
 
-def main() -> None:
+_SIZED = {"n": [4, 8, 16, 32], "costly_n": [4, 16, 32], "seeds": 2, "costly_seeds": 1, "sim_time": 10_000.0,
+          "eval_horizon": 5000.0}
+_QUICK = {"n": [2, 3], "costly_n": [2], "seeds": 1, "costly_seeds": 1, "sim_time": 200.0, "eval_horizon": 200.0}
+
+
+def _settle(ap: argparse.ArgumentParser, args) -> None:
+    """The sizes ``--quick`` or the defaults give, and every size checked before anything runs."""
+    from deepmaxq.envs.agv.config import AGVConfig
+    from deepmaxq.errors import EnvError
+
+    given = [k for k in _SIZED if getattr(args, k) is not None]
+    if args.quick and given:
+        ap.error(f"--quick sets --{given[0].replace('_', '-')} itself: give one or the other")
+    for k, v in (_QUICK if args.quick else _SIZED).items():
+        if getattr(args, k) is None:
+            setattr(args, k, v)
+    if args.seeds < 1 or args.costly_seeds < 1 or args.first_seed < 0:
+        ap.error("--seeds and --costly-seeds must be >= 1, --first-seed >= 0")
+    if not (args.sim_time > 0 and args.eval_horizon > 0):
+        ap.error("--sim-time and --eval-horizon must be > 0")
+    for n in dict.fromkeys(args.n + args.costly_n):
+        try:
+            AGVConfig.factory8(n_agvs=n)
+        except EnvError as e:
+            ap.error(f"--n {n}: {e}")
+
+
+def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--n", nargs="+", type=int, default=[4, 8, 16, 32], help="fleet sizes on factory8")
+    ap.add_argument("--n", nargs="+", type=int, help=f"fleet sizes on factory8 (default {_SIZED['n']})")
     ap.add_argument("--paper", action=argparse.BooleanOptionalAction, default=True, help="the paper's factory as a reference row")
-    ap.add_argument("--seeds", type=int, default=2, help="how many seeds (from --first-seed on) for every method but neural MAXQ")
-    ap.add_argument("--costly-seeds", type=int, default=1, help="seeds for neural MAXQ")
+    ap.add_argument("--seeds", type=int, help="how many seeds (from --first-seed on) for every method but neural MAXQ (default 2)")
+    ap.add_argument("--costly-seeds", type=int, help="seeds for neural MAXQ (default 1)")
     ap.add_argument("--first-seed", type=int, default=0, help="seeds run from here on (first-seed .. first-seed + N - 1)")
-    ap.add_argument("--costly-n", nargs="*", type=int, default=[4, 16, 32], help="fleets neural MAXQ runs on")
-    ap.add_argument("--sim-time", type=float, default=10_000.0, help="learning budget of every learner, simulated s")
-    ap.add_argument("--eval-horizon", type=float, default=5000.0, help="greedy evaluation, simulated s from an empty shop")
-    ap.add_argument("--methods", nargs="+", default=list(METHODS), help=f"any of {list(METHODS)}")
+    ap.add_argument("--costly-n", nargs="*", type=int, help=f"fleets neural MAXQ runs on (default {_SIZED['costly_n']})")
+    ap.add_argument("--sim-time", type=float, help="learning budget of every learner, simulated s (default 10000)")
+    ap.add_argument("--eval-horizon", type=float, help="greedy evaluation, simulated s from an empty shop (default 5000)")
+    ap.add_argument("--methods", nargs="+", default=list(METHODS), choices=list(METHODS), metavar="METHOD",
+                    help=f"any of {list(METHODS)}")
     ap.add_argument("--out", default="runs/scale_agv")
     # figures go beside the run unless asked for elsewhere: a partial run must not overwrite docs/img
     ap.add_argument("--img", default=None, help="throughput figure (default: OUT/throughput.png)")
@@ -258,10 +286,8 @@ def main() -> None:
     ap.add_argument("--with", dest="extra", nargs="*", default=[],
                     help="--replot: add these results.json files' rows (and a method's seeds it lacks)")
     ap.add_argument("--quick", action="store_true", help="CI-sized: 2 and 3 AGVs (and the paper's factory), 1 seed, 200 s budget, 200 s evaluations")
-    args = ap.parse_args()
-    if args.quick:
-        args.n, args.costly_n, args.seeds, args.costly_seeds = [2, 3], [2], 1, 1
-        args.sim_time, args.eval_horizon = 200.0, 200.0
+    args = ap.parse_args(argv)
+    _settle(ap, args)
     args.img = args.img or str(Path(args.out) / "throughput.png")
     args.cost_img = args.cost_img or str(Path(args.out) / "cost.png")
     import torch

@@ -163,3 +163,16 @@ def test_machine_values_read_the_one_untaken_cell_of_each_machine():
                                         {"DM": None, "DA": 2.0}, {"DM": None, "DA": None}]
     selfish = SimpleNamespace(agents=[SimpleNamespace(joint_levels=0)], config=team.config)
     assert mod.machine_values(selfish) == [] and mod.contested_completions(selfish) == {}
+
+
+def test_bad_arguments_are_one_line(tmp_path, capsys):
+    """A directory that is no run, a rule's run, a non-positive horizon: one line, exit 2 (tracebacks before)."""
+    mod = load_script("agv_policy_stats")
+    rule = tmp_path / "nsf"
+    train(load_config(Path(__file__).parent.parent / "configs" / "agv_slow_nsf.yaml",
+                      ["budget.sim_time=50", "eval.horizon=50", "logger.tensorboard=false"]), rule)
+    for argv, message in (([str(tmp_path / "none")], "is not a directory"), ([str(rule)], "fixed rule"),
+                          ([str(rule), "--horizon", "-5"], "--horizon must be > 0")):
+        with pytest.raises(SystemExit) as e:
+            mod.main(argv)
+        assert e.value.code == 2 and message in capsys.readouterr().err.splitlines()[-1]

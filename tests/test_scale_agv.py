@@ -8,6 +8,9 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+from script_util import load_script
+
 ROOT = Path(__file__).resolve().parent.parent
 
 
@@ -64,3 +67,19 @@ def test_scale_script_quick(tmp_path):
                    check=True, capture_output=True, cwd=tmp_path)
     row = next(line for line in (out / "table.md").read_text().splitlines() if line.startswith("| 3 | ") and "| NSF |" in line)
     assert f"| NSF | 2 | {nsf + 0.25:.4f} ± " in row
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--methods", "BOGUS"], "invalid choice: 'BOGUS'"),
+    (["--n", "4", "0"], "--n 0: AGVConfig.n_agvs must be an integer in [1, 256]"),
+    (["--quick", "--seeds", "3"], "--quick sets --seeds itself"),
+    (["--seeds", "0"], "--seeds and --costly-seeds must be >= 1"),
+    (["--eval-horizon", "-5"], "--sim-time and --eval-horizon must be > 0"),
+])
+def test_bad_arguments_are_one_line_before_anything_runs(tmp_path, capsys, args, message):
+    """(--n 0 trained the n=4 rows first, then raised; --quick dropped the sizes given with it.)"""
+    scale = load_script("scale_agv")
+    with pytest.raises(SystemExit) as e:
+        scale.main([*args, "--out", str(tmp_path / "out")])
+    assert e.value.code == 2 and message in capsys.readouterr().err.splitlines()[-1]
+    assert not (tmp_path / "out").exists()

@@ -5,6 +5,7 @@ documented. (The CLI's own bad-input table: tests/test_cli.py.)"""
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -90,6 +91,8 @@ def test_values_read_the_observation_as_act_does_and_a_context_is_checked_agains
     child = me.h.nodes[me.h.nodes[me.h.root].slots[0].target].name
     assert me.completion("Root", np.asarray(s), child, context=ctx) == me.completion("Root", tuple(s), child, context=ctx)
     assert me.value("Root", tuple(s), context=((None,),)) == me.value("Root", tuple(s), context=(("",),))
+    with pytest.raises(ValueError, match=rf"one tuple per joint level \(1\), e.g. \(\('{re.escape(child)}',\),\)$"):
+        me.value("Root", tuple(s))  # the example names this hierarchy's own subtask
     for bad, message in [((("Nope",),), "names the subtask each of the 1 other agents runs"),
                          (((child, child),), "names the subtask each of the 1 other agents runs")]:
         with pytest.raises(ValueError, match=message):

@@ -513,16 +513,23 @@ class MaxQQ(Learner):
             return ()
         if context is None:
             raise ValueError(f"this learner has joint levels: give the others' subtasks as context, one tuple per "
-                             f"joint level ({self.joint_levels}), e.g. ((\"Nav(T1)\",),)")
+                             f"joint level ({self.joint_levels}), e.g. {self._context_example()}")
         context = tuple(context)
         if len(context) != self.joint_levels or not all(isinstance(c, tuple) for c in context):
             raise ValueError(
                 f"context must hold one tuple of the others' subtasks per joint level ({self.joint_levels}), "
-                f"e.g. ((\"Nav(T1)\",),); got {context!r}"
+                f"e.g. {self._context_example()}; got {context!r}"
             )
         if self.canonical_context is not None:  # a team member: checked against the team's board
             context = tuple(self.canonical_context(d, c) for d, c in enumerate(context))
         return context
+
+    def _context_example(self) -> str:
+        """A context of this hierarchy's own names for the errors: one other agent in the root's
+        first subtask at every joint level."""
+        root = self.nodes[self.h.root]
+        name = self.nodes[root.slots[0].target].name if root.slots[0].target is not None else root.slots[0].label
+        return repr(((name,),) * self.joint_levels)
 
     def _context(self) -> tuple:
         if self.joint_levels == 0 or self.context is None:

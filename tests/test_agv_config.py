@@ -129,3 +129,19 @@ def test_a_part_mix_within_rounding_of_one_is_made_exact():
     assert abs(sum(cfg.part_mix) - 1.0) < 1e-15 and cfg.part_mix[3] > 0.3
     assert evaluate_rule(cfg, "fcfs", 200.0, seed=0)["delivered"] > 0
     assert AGVConfig().part_mix == (0.20, 0.28, 0.22, 0.30)
+
+
+def test_a_map_in_a_runs_config_yaml_is_a_block_that_reads_back():
+    """A run's config.yaml writes a multi-line ``layout`` as a ``|`` block (it was one quoted line
+    with a blank line between rows), and reads back to the same string."""
+    from pathlib import Path
+
+    from deepmaxq.envs.agv.layout import loop_map
+    from deepmaxq.experiments.config import dump_config, load_config, load_yaml, read_yaml
+
+    raw = read_yaml(Path(__file__).parent.parent / "configs" / "agv_fcfs.yaml")
+    layout = "# three machines\n" + loop_map(3) + "\n"
+    raw["env"]["kwargs"].update(layout=layout, part_mix=[0.4, 0.3, 0.3], assembly_mean=[15, 20, 25], assembly_var=2)
+    text = dump_config(load_config(data=raw))
+    assert "    layout: |" in text and "\n      # three machines\n      LD>" in text
+    assert load_yaml(text)["env"]["kwargs"]["layout"] == layout

@@ -359,6 +359,14 @@ def config_diff(a: dict, b: dict, skip: tuple[str, ...] = (), prefix: str = "") 
     return out
 
 
+class _Dumper(yaml.SafeDumper):
+    """Multi-line strings (a map in ``env.kwargs``) as ``|`` blocks, as a user writes them, not
+    as one quoted line with blank lines between the rows."""
+
+
+_Dumper.add_representer(str, lambda d, s: d.represent_scalar("tag:yaml.org,2002:str", s, style="|" if "\n" in s else None))
+
+
 def dump_config(cfg: RunConfig) -> str:
     """The resolved config as YAML (a run's ``config.yaml``)."""
-    return yaml.safe_dump(cfg.model_dump(mode="json"), sort_keys=False)
+    return yaml.dump(cfg.model_dump(mode="json"), Dumper=_Dumper, sort_keys=False)

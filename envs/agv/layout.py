@@ -298,7 +298,8 @@ def parse_map(text: str) -> Layout:
             cells[x, y] = (name, arrows[0], arrows[1] if len(arrows) == 2 else "")
         y += 1
     if not cells:
-        raise MapError("the map has no cells")
+        raise MapError("the map has no cells" + (" (it is one line: in YAML write a map as a | block, not >)"
+                                                   if "\n" not in text.strip() else ""))
     succ: dict[tuple[int, int], list[tuple[int, int]]] = {}
     for (x, y), (name, f, b) in cells.items():
         out = []

@@ -139,3 +139,8 @@ def test_one_agv_stream_reports_its_run_as_it_is():
     agent.training = False
     ev = dom.greedy_evaluation(agent, dom.parse_kwargs(cfg.env.kwargs), cfg)
     assert isinstance(ev["delivered"], int) and ev["eval_episodes"] == 1
+    # the shop's counts as a rule reports them, and the stream as a list, not a number a table averages
+    assert sum(ev["delivered_by_type"]) == ev["delivered"] and ev["arrived"] >= ev["lost"] >= 0
+    assert ev["seeds"] == [EVAL_SEED] and "seed" not in ev
+    rule = dom.rules["nsf"](dom.parse_kwargs(cfg.env.kwargs), cfg)
+    assert rule["seeds"] == [EVAL_SEED] and "seed" not in rule and {"arrived", "lost", "delivered_by_type"} <= set(rule)

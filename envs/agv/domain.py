@@ -111,7 +111,8 @@ def evaluate(agent, kw: AGVKwargs, cfg) -> dict:
         env, watch = _greedy_run(agent, kw, cfg.eval.horizon or 2000.0, seed)
         sim = env.sim
         runs.append({"throughput": sim.delivered / sim.time, "delivered": sim.delivered,
-                     "circling": watch.circling, "stuck_agvs": watch.stuck_agents})
+                     "delivered_by_type": list(sim.delivered_by_type), "arrived": sim.arrived, "lost": sim.lost,
+                     "circling": watch.circling, "stuck_agvs": watch.stuck_agents})  # the shop's counts as a rule's
     return _mean_runs(runs, capacity_bound(kw.config), streams)
 
 

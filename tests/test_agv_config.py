@@ -145,3 +145,26 @@ def test_a_map_in_a_runs_config_yaml_is_a_block_that_reads_back():
     text = dump_config(load_config(data=raw))
     assert "    layout: |" in text and "\n      # three machines\n      LD>" in text
     assert load_yaml(text)["env"]["kwargs"]["layout"] == layout
+
+
+def test_a_layout_read_from_a_file_is_kept_in_the_run(tmp_path, monkeypatch):
+    """``layout: !file my.map`` reads the map (relative to the config file; in an override, to the
+    working directory), so the run's config holds the map itself; a file that is not there is
+    one ConfigError naming it."""
+    from deepmaxq.envs.agv.layout import loop_map, parse_map
+    from deepmaxq.errors import ConfigError
+    from deepmaxq.experiments.config import dump_config, load_config, load_yaml
+
+    text = "# three machines\n" + loop_map(3) + "\n"
+    (tmp_path / "maps").mkdir()
+    (tmp_path / "maps" / "my.map").write_text(text)
+    (tmp_path / "c.yaml").write_text("env:\n  id: agv\n  kwargs:\n    layout: !file maps/my.map\n"
+                                     "    part_mix: [0.4, 0.3, 0.3]\n    assembly_mean: [15, 20, 25]\n    assembly_var: 2\n"
+                                     "learner: {name: rule, rule: fcfs}\nbudget: {sim_time: 100}\n")
+    cfg = load_config(tmp_path / "c.yaml")
+    assert cfg.env.kwargs["layout"] == text and load_yaml(dump_config(cfg))["env"]["kwargs"]["layout"] == text
+    assert AGVConfig(layout=cfg.env.kwargs["layout"], part_mix=[0.4, 0.3, 0.3], assembly_mean=[15, 20, 25], assembly_var=2).floor == parse_map(text)
+    monkeypatch.chdir(tmp_path / "maps")
+    assert load_config(tmp_path / "c.yaml", ["env.kwargs.layout=!file my.map"]).env.kwargs["layout"] == text
+    with pytest.raises(ConfigError, match=r"^!file 'none.map': cannot read '.*none.map' \(No such file or directory\)$"):
+        load_config(tmp_path / "c.yaml", ["env.kwargs.layout=!file none.map"])

@@ -30,9 +30,30 @@ _Loader.add_implicit_resolver("tag:yaml.org,2002:float", re.compile(r"^[-+]?(\d+
                               list("-+0123456789."))
 
 
-def load_yaml(text: str) -> Any:
-    """YAML text as Python values, numbers read as YAML 1.2 writes them (:class:`_Loader`)."""
-    return yaml.load(text, Loader=_Loader)
+def _file(loader: _Loader, node: yaml.Node) -> str:
+    """``!file PATH``: the text of that file (relative to the config file's directory; to the
+    working directory in an override), so that a run's config.yaml holds the text itself."""
+    name = loader.construct_scalar(node)
+    path = Path(name).expanduser()
+    path = path if path.is_absolute() else loader.base / path
+    try:
+        return path.read_text()
+    except (OSError, UnicodeDecodeError) as e:
+        raise ConfigError(f"!file {name!r}: cannot read {str(path)!r} ({getattr(e, 'strerror', None) or e})") from None
+
+
+_Loader.add_constructor("!file", _file)
+
+
+def load_yaml(text: str, base: str | Path | None = None) -> Any:
+    """YAML text as Python values, numbers read as YAML 1.2 writes them (:class:`_Loader`);
+    ``!file`` paths relative to ``base`` (default: the working directory)."""
+    loader = _Loader(text)
+    loader.base = Path(base) if base is not None else Path.cwd()
+    try:
+        return loader.get_single_data()
+    finally:
+        loader.dispose()
 
 
 class _Strict(BaseModel):
@@ -284,7 +305,7 @@ def read_yaml(path: str | Path) -> dict:
     if not p.is_file():
         raise ConfigError(f"config file {str(p)!r} does not exist")
     try:
-        data = load_yaml(p.read_text())
+        data = load_yaml(p.read_text(), base=p.parent)
     except yaml.YAMLError as e:
         mark = getattr(e, "problem_mark", None)
         where = f" at line {mark.line + 1}" if mark else ""

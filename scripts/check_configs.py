@@ -24,8 +24,7 @@ import statistics
 import sys
 from pathlib import Path
 
-import yaml
-
+from deepmaxq.experiments.config import load_yaml
 from deepmaxq.experiments.sweep import sweep
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -33,7 +32,7 @@ QUICK = {"taxi_maxq.yaml": ["budget.steps=15000"], "taxi_flat_q.yaml": []}
 
 
 def load_table(path: Path) -> dict:
-    table = yaml.safe_load(path.read_text())
+    table = load_yaml(path.read_text())  # numbers as the configs read them (1e-3 a number)
     for name, row in table.items():
         if not (ROOT / "configs" / row.setdefault("config", name)).is_file():
             raise SystemExit(f"{path}: {row['config']} is not a config in configs/")

@@ -166,5 +166,11 @@ def test_a_layout_read_from_a_file_is_kept_in_the_run(tmp_path, monkeypatch):
     assert AGVConfig(layout=cfg.env.kwargs["layout"], part_mix=[0.4, 0.3, 0.3], assembly_mean=[15, 20, 25], assembly_var=2).floor == parse_map(text)
     monkeypatch.chdir(tmp_path / "maps")
     assert load_config(tmp_path / "c.yaml", ["env.kwargs.layout=!file my.map"]).env.kwargs["layout"] == text
-    with pytest.raises(ConfigError, match=r"^!file 'none.map': cannot read '.*none.map' \(No such file or directory\)$"):
+    with pytest.raises(ConfigError, match=r"^override 'env.kwargs.layout=!file none.map': !file 'none.map' \(line 1\): "
+                                          r"cannot read '.*none.map' \(No such file or directory\)$"):
         load_config(tmp_path / "c.yaml", ["env.kwargs.layout=!file none.map"])
+    with pytest.raises(ConfigError, match=r"^override 'env.kwargs.layout=!file \[a, b\]': expected a scalar node"):
+        load_config(tmp_path / "c.yaml", ["env.kwargs.layout=!file [a, b]"])
+    (tmp_path / "c.yaml").write_text((tmp_path / "c.yaml").read_text().replace("maps/my.map", "maps/none.map"))
+    with pytest.raises(ConfigError, match=r"^!file 'maps/none.map' \(line 4\): cannot read"):
+        load_config(tmp_path / "c.yaml")

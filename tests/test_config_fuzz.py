@@ -7,12 +7,11 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-import yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from deepmaxq.errors import ConfigError
-from deepmaxq.experiments.config import dump_config, load_config, validate
+from deepmaxq.experiments.config import dump_config, load_config, load_yaml, validate
 
 CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 FILES = ["taxi_maxq.yaml", "taxi_flat_q.yaml", "trash_coop.yaml", "trash_flat.yaml", "agv_coop.yaml", "agv_fcfs.yaml"]
@@ -57,7 +56,7 @@ def test_random_overrides_validate_or_raise_config_error(name, items):
         msg = str(e)
         assert msg and "\n" not in msg and "Traceback" not in msg
         return
-    again = validate(yaml.safe_load(dump_config(cfg)))  # the resolved config.yaml loads back
+    again = validate(load_yaml(dump_config(cfg)))  # the resolved config.yaml loads back, read as runs read it
     assert again == cfg
 
 
@@ -65,3 +64,11 @@ def test_random_overrides_validate_or_raise_config_error(name, items):
 def test_malformed_overrides_are_config_errors(item):
     with pytest.raises(ConfigError):
         load_config(CONFIGS / "taxi_maxq.yaml", [item])
+
+
+def test_a_string_that_reads_as_a_number_is_written_quoted():
+    """The loader reads ``1e3`` as a number, so the dumper quotes the string "1e3": a run's
+    config.yaml reads back as it was written (``--resume`` compares it)."""
+    cfg = load_config(CONFIGS / "agv_fcfs.yaml")
+    cfg.env.kwargs.update(note="1e3", scale=1e3)
+    assert load_yaml(dump_config(cfg))["env"]["kwargs"] == cfg.env.kwargs

@@ -21,13 +21,16 @@ from deepmaxq.learners.maxq import EpsilonSchedule
 
 
 class _Loader(yaml.SafeLoader):
-    """PyYAML's SafeLoader (YAML 1.1) reading numbers as YAML 1.2 does: ``1e3``, ``1e-1`` and
-    ``1.5e3`` (no dot, or no exponent sign) are numbers, not strings, in every section --
-    ``env.kwargs`` a domain parses included -- and in every ``key=value`` override."""
+    """PyYAML's SafeLoader (YAML 1.1) reading scientific notation as YAML 1.2 does: ``1e3``,
+    ``1e-1`` and ``1.5e3`` (no dot, or no exponent sign) are numbers, not strings, in every
+    section -- ``env.kwargs`` a domain parses included -- and every ``key=value`` override;
+    anything else reads as in YAML 1.1. ``!file PATH``: :func:`_file`."""
+
+    base = Path(".")  # where ``!file`` paths start (load_yaml sets it)
 
 
-_Loader.add_implicit_resolver("tag:yaml.org,2002:float", re.compile(r"^[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+$"),
-                              list("-+0123456789."))
+_SCIENTIFIC = ("tag:yaml.org,2002:float", re.compile(r"^[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+$"), list("-+0123456789."))
+_Loader.add_implicit_resolver(*_SCIENTIFIC)
 
 
 def _file(loader: _Loader, node: yaml.Node) -> str:
@@ -37,17 +40,18 @@ def _file(loader: _Loader, node: yaml.Node) -> str:
     path = Path(name).expanduser()
     path = path if path.is_absolute() else loader.base / path
     try:
-        return path.read_text()
+        return path.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as e:
-        raise ConfigError(f"!file {name!r}: cannot read {str(path)!r} ({getattr(e, 'strerror', None) or e})") from None
+        raise ConfigError(f"!file {name!r} (line {node.start_mark.line + 1}): cannot read {str(path)!r} "
+                          f"({getattr(e, 'strerror', None) or e})") from None
 
 
 _Loader.add_constructor("!file", _file)
 
 
 def load_yaml(text: str, base: str | Path | None = None) -> Any:
-    """YAML text as Python values, numbers read as YAML 1.2 writes them (:class:`_Loader`);
-    ``!file`` paths relative to ``base`` (default: the working directory)."""
+    """YAML text as Python values, scientific notation a number (:class:`_Loader`); ``!file``
+    paths relative to ``base`` (default: the working directory)."""
     loader = _Loader(text)
     loader.base = Path(base) if base is not None else Path.cwd()
     try:
@@ -271,7 +275,11 @@ def parse_overrides(overrides: list[str]) -> dict:
         key, raw = split_override(item)
         try:
             value = load_yaml(raw) if raw != "" else ""
-        except yaml.YAMLError:
+        except ConfigError as e:  # a !file that cannot be read
+            raise ConfigError(f"override {item!r}: {e}") from None
+        except yaml.YAMLError as e:
+            if raw.lstrip().startswith("!"):  # a tag is no plain text: !file [a, b]
+                raise ConfigError(f"override {item!r}: {getattr(e, 'problem', None) or e}") from None
             value = raw
         node = out
         parts = key.split(".")
@@ -305,7 +313,7 @@ def read_yaml(path: str | Path) -> dict:
     if not p.is_file():
         raise ConfigError(f"config file {str(p)!r} does not exist")
     try:
-        data = load_yaml(p.read_text(), base=p.parent)
+        data = load_yaml(p.read_text(encoding="utf-8"), base=p.parent)
     except yaml.YAMLError as e:
         mark = getattr(e, "problem_mark", None)
         where = f" at line {mark.line + 1}" if mark else ""
@@ -382,12 +390,14 @@ def config_diff(a: dict, b: dict, skip: tuple[str, ...] = (), prefix: str = "") 
 
 class _Dumper(yaml.SafeDumper):
     """Multi-line strings (a map in ``env.kwargs``) as ``|`` blocks, as a user writes them, not
-    as one quoted line with blank lines between the rows."""
+    as one quoted line with blank lines between the rows (PyYAML still quotes a text whose lines
+    end in spaces or hold tabs: a block could not keep them)."""
 
 
+_Dumper.add_implicit_resolver(*_SCIENTIFIC)  # so that the string "1e3" is written quoted, and reads back a string
 _Dumper.add_representer(str, lambda d, s: d.represent_scalar("tag:yaml.org,2002:str", s, style="|" if "\n" in s else None))
 
 
 def dump_config(cfg: RunConfig) -> str:
     """The resolved config as YAML (a run's ``config.yaml``)."""
-    return yaml.dump(cfg.model_dump(mode="json"), Dumper=_Dumper, sort_keys=False)
+    return yaml.dump(cfg.model_dump(mode="json"), Dumper=_Dumper, sort_keys=False, allow_unicode=True)

@@ -212,7 +212,7 @@ def train(cfg: RunConfig, out: Path | None = None, progress: bool | None = None,
     run_dir = prepare_run_dir(out or default_run_dir(cfg))
     started: list[bool] = []  # set once the first step is taken
     try:
-        (run_dir / "config.yaml").write_text(dump_config(cfg))
+        (run_dir / "config.yaml").write_text(dump_config(cfg), encoding="utf-8")
         return _train(cfg, run_dir, progress, None, _parse_fault(fault), started)
     except BaseException:
         # failing before the first step (the env or the learner could not be built) leaves

@@ -35,7 +35,7 @@ from deepmaxq.domain import EVAL_SEED, CircleWatch
 from deepmaxq.envs.agv.domain import make_env, parse_kwargs
 from deepmaxq.envs.agv.rules import RULES, RuleDriver
 from deepmaxq.envs.agv.sim import EMPTY, OBS_LOAD, OBS_LOC, AGVSim, load_name
-from deepmaxq.errors import DeepMaxQError
+from deepmaxq.errors import DeepMaxQError, RunDirError
 from deepmaxq.experiments.drivers import AECDriver
 from deepmaxq.experiments.run import load
 from deepmaxq.values.features import subtask_vocab
@@ -244,7 +244,7 @@ def policy_stats(run_dir: str | Path, horizon: float = 5000.0, rule: str | None 
     team = load(run_dir)
     cfg = team.config
     if cfg.env.id != "agv" or not hasattr(team.agents[0], "h"):
-        raise SystemExit(f"{run_dir}: not a hierarchical AGV run")
+        raise RunDirError(f"{run_dir}: not a hierarchical AGV run")
     env = make_env(parse_kwargs(cfg.env.kwargs), horizon, EVAL_SEED + cfg.seed)
     counts: dict[str, Counter] = {k: Counter() for k in ("choices", "started", "succeeded", "unfinished", "moves")}
     for agent in team.agents:

@@ -244,7 +244,7 @@ _SIZED = {"n": [4, 8, 16, 32], "costly_n": [4, 16, 32], "seeds": 2, "costly_seed
 _QUICK = {"n": [2, 3], "costly_n": [2], "seeds": 1, "costly_seeds": 1, "sim_time": 200.0, "eval_horizon": 200.0}
 
 
-def _settle(ap: argparse.ArgumentParser, args) -> None:
+def _sizes_or_exit(ap: argparse.ArgumentParser, args) -> None:
     """The sizes ``--quick`` or the defaults give, and every size checked before anything runs."""
     from deepmaxq.envs.agv.config import AGVConfig
     from deepmaxq.errors import EnvError
@@ -259,11 +259,12 @@ def _settle(ap: argparse.ArgumentParser, args) -> None:
         ap.error("--seeds and --costly-seeds must be >= 1, --first-seed >= 0")
     if not (args.sim_time > 0 and args.eval_horizon > 0):
         ap.error("--sim-time and --eval-horizon must be > 0")
-    for n in dict.fromkeys(args.n + args.costly_n):
-        try:
-            AGVConfig.factory8(n_agvs=n)
-        except EnvError as e:
-            ap.error(f"--n {n}: {e}")
+    for flag, fleets in (("--n", args.n), ("--costly-n", args.costly_n)):
+        for n in fleets:
+            try:
+                AGVConfig.factory8(n_agvs=n)
+            except EnvError as e:
+                ap.error(f"{flag} {n}: {e}")
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -287,7 +288,7 @@ def main(argv: list[str] | None = None) -> None:
                     help="--replot: add these results.json files' rows (and a method's seeds it lacks)")
     ap.add_argument("--quick", action="store_true", help="CI-sized: 2 and 3 AGVs (and the paper's factory), 1 seed, 200 s budget, 200 s evaluations")
     args = ap.parse_args(argv)
-    _settle(ap, args)
+    _sizes_or_exit(ap, args)
     args.img = args.img or str(Path(args.out) / "throughput.png")
     args.cost_img = args.cost_img or str(Path(args.out) / "cost.png")
     import torch

@@ -203,6 +203,14 @@ def test_map_errors_name_row_column_and_text_line():
         parse_map("# a trap after P1\nLD> UD> D1> P1v\n^   <   <   <v  v\n.   .   .   >   ^\n")
 
 
+@pytest.mark.parametrize("style", [">", ">-"])
+def test_a_map_folded_into_one_line_says_so(style):
+    """YAML's folded ``>`` joins a map's rows into one line; no guide path fits in one row."""
+    folded = yaml.safe_load("layout: " + style + "\n" + "".join("  " + r + "\n" for r in PAPER_MAP.splitlines()))["layout"]
+    with pytest.raises(MapError, match=r"the map is one line: in YAML write it as a \| block, not >"):
+        get_layout(folded)
+
+
 def test_layout_specs():
     assert get_layout("loop:8") is get_layout("loop:8") and get_layout("loop:8:cross:gap=2").n == 145
     assert get_layout("loop:3:depth=1:gap=0") == loop_layout(3, 0, 1)

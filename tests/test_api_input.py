@@ -13,6 +13,9 @@ import pytest
 
 import deepmaxq
 from deepmaxq.cli import main
+from deepmaxq.envs.agv.config import AGVConfig
+from deepmaxq.envs.agv.hierarchy import agv_hierarchy
+from deepmaxq.envs.agv.sim import AGVSim
 from deepmaxq.envs.trash import TrashParallelEnv, trash_hierarchy
 from deepmaxq.errors import ConfigError, RunDirError
 from deepmaxq.learners.maxq import EpsilonSchedule, MaxQQ
@@ -93,6 +96,12 @@ def test_values_read_the_observation_as_act_does_and_a_context_is_checked_agains
     assert me.value("Root", tuple(s), context=((None,),)) == me.value("Root", tuple(s), context=(("",),))
     with pytest.raises(ValueError, match=rf"one tuple per joint level \(1\), e.g. \(\('{re.escape(child)}',\),\)$"):
         me.value("Root", tuple(s))  # the example names this hierarchy's own subtask
+    for team in (maxq_team(trash_hierarchy(), 3), maxq_team(trash_hierarchy(), 3, joint_context="counts"),
+                 maxq_team(agv_hierarchy(AGVConfig()), 3, joint_levels=2)):  # the example is a valid context, in the team's form
+        member = team.agents[0]
+        example = tuple(member.context_example(d) for d in range(member.joint_levels))
+        state = tuple(s) if "Nav(T1)" in member.h.by_name else AGVSim(AGVConfig()).reset()[0].obs
+        assert member.value("Root", state, context=example) == member.value("Root", state, context=example)
     for bad, message in [((("Nope",),), "names the subtask each of the 1 other agents runs"),
                          (((child, child),), "names the subtask each of the 1 other agents runs")]:
         with pytest.raises(ValueError, match=message):

@@ -107,6 +107,7 @@ def test_agv_evaluation_averages_independent_arrival_streams_and_says_how_many()
     each = [evaluate_rule(kw.config, "nsf", 600, s)["throughput"] for s in eval_streams(three)]
     assert len(set(each)) > 1, "the streams must differ"
     assert ev["eval_episodes"] == 3 and np.isclose(ev["throughput"], np.mean(each))
+    assert np.isclose(sum(ev["delivered_by_type"]), ev["delivered"]) and ev["seeds"] == eval_streams(three)
     assert np.isclose(ev["throughput_min"], min(each)) and np.isclose(ev["throughput_std"], np.std(each))
     assert np.isclose(ev["fraction_of_bound"], ev["throughput"] / ev["capacity_bound"])
 

@@ -243,6 +243,10 @@ def test_grid_values_split_outside_brackets_only(tmp_path):
         ("env.kwargs.part_mix", ["[0.4,0.3,0.3]", "[0.2,0.3,0.5]"]), ("a", ["1", "2"]), ("b", ["[1,2]"]),
         ("c", ["{x: 1, y: [2,3]}", "{x: 4}"]),
     ]
+    with pytest.raises(ConfigError, match="a value given twice"):
+        sw.parse_grid(["b=[1,2], [1,2]"])
+    with pytest.raises(ConfigError, match=r"grid values '\[1,2\],3\]': unbalanced brackets"):
+        sw.parse_grid(["b=[1,2],3]"])
     agv = Path(__file__).parent.parent / "configs" / "agv_fcfs.yaml"
     _, jobs = sw.plan([agv], 1, ["env.kwargs.part_mix=[0.5,0.5,0,0],[0.25,0.25,0.25,0.25]"], out=tmp_path)
     assert [j.config["env"]["kwargs"]["part_mix"] for j in jobs] == [[0.5, 0.5, 0, 0], [0.25] * 4]

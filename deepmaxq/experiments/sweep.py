@@ -100,17 +100,19 @@ def parse_grid(items: list[str]) -> list[tuple[str, list[str]]]:
 
 
 def _split_values(raw: str) -> list[str]:
-    """``"a,[1,2],{x: 3}"`` -> ``["a", "[1,2]", "{x: 3}"]``: commas at bracket depth 0 only."""
+    """``"a,[1,2], {x: 3}"`` -> ``["a", "[1,2]", "{x: 3}"]``: commas at bracket depth 0 only
+    (quotes are not read: a comma inside them splits too)."""
     values, depth, start = [], 0, 0
     for i, ch in enumerate(raw):
-        if ch in "[{":
-            depth += 1
-        elif ch in "]}":
-            depth -= 1
-        elif ch == "," and depth == 0:
-            values.append(raw[start:i])
+        depth += (ch in "[{") - (ch in "]}")
+        if depth < 0:
+            break
+        if ch == "," and depth == 0:
+            values.append(raw[start:i].strip())
             start = i + 1
-    return values + [raw[start:]]
+    if depth != 0:
+        raise ConfigError(f"grid values {raw!r}: unbalanced brackets")
+    return values + [raw[start:].strip()]
 
 
 def _safe(s: str) -> str:

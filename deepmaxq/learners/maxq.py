@@ -419,8 +419,9 @@ class MaxQQ(Learner):
         self.rng = rng
         self.joint_levels = int(joint_levels)
         self.context = context
-        #: (depth, others) -> the context checked and in the team's form (``maxq_team`` sets it)
-        self.canonical_context = None
+        #: (depth, others) -> the context checked and in the team's form, and depth -> a valid one
+        #: for the errors (``maxq_team`` sets both)
+        self.canonical_context = self.context_example = None
         self.joint_key = joint_key
         self.cache_keys = cache_keys
         self.keys = StateKeys(hierarchy, self.joint_levels, joint_key, cache_keys)
@@ -513,23 +514,22 @@ class MaxQQ(Learner):
             return ()
         if context is None:
             raise ValueError(f"this learner has joint levels: give the others' subtasks as context, one tuple per "
-                             f"joint level ({self.joint_levels}), e.g. {self._context_example()}")
+                             f"joint level ({self.joint_levels}){self._context_example()}")
         context = tuple(context)
         if len(context) != self.joint_levels or not all(isinstance(c, tuple) for c in context):
             raise ValueError(
-                f"context must hold one tuple of the others' subtasks per joint level ({self.joint_levels}), "
-                f"e.g. {self._context_example()}; got {context!r}"
+                f"context must hold one tuple of the others' subtasks per joint level ({self.joint_levels})"
+                f"{self._context_example()}; got {context!r}"
             )
         if self.canonical_context is not None:  # a team member: checked against the team's board
             context = tuple(self.canonical_context(d, c) for d, c in enumerate(context))
         return context
 
     def _context_example(self) -> str:
-        """A context of this hierarchy's own names for the errors: one other agent in the root's
-        first subtask at every joint level."""
-        root = self.nodes[self.h.root]
-        name = self.nodes[root.slots[0].target].name if root.slots[0].target is not None else root.slots[0].label
-        return repr(((name,),) * self.joint_levels)
+        """", e.g. <a valid context>" for the errors (a team member's, from its board), else ""."""
+        if self.context_example is None:
+            return ""
+        return ", e.g. " + repr(tuple(self.context_example(d) for d in range(self.joint_levels)))
 
     def _context(self) -> tuple:
         if self.joint_levels == 0 or self.context is None:

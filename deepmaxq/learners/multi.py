@@ -96,6 +96,14 @@ class Board:
                              f"(one of {', '.join(vocab)}; None: nothing yet); got {others!r}")
         return names if self.kind == "ordered" else tuple(sorted(names))
 
+    def example(self, depth: int) -> tuple:
+        """A context at ``depth`` in this board's form, for the errors: one other agent running the
+        first subtask, the rest nothing yet (counts: that subtask counted once)."""
+        vocab = sorted(self.index[depth], key=self.index[depth].get)
+        if self.kind == "counts":
+            return (1,) + (0,) * (len(vocab) - 1)
+        return (vocab[0],) + (None,) * (len(self.entry[depth]) - 2)
+
     def context(self, j: int, depth: int) -> tuple:
         """Agent j's view of the others at ``depth``: their subtasks in agent order
         (``ordered``), as a sorted tuple (``multiset``, ``same``), or counted per subtask
@@ -384,7 +392,7 @@ def maxq_team(
                           joint_residual=joint_residual and levels > 0,
                           context=context, values=shared, joint_key=joint_key, **common)
         agent.tell = partial(board.tell, j)  # the board's entries start as "", as the agent's started
-        agent.canonical_context = board.canonical
+        agent.canonical_context, agent.context_example = board.canonical, board.example
         agents.append(agent)
     if kind == "coop" and agents and any(agents[0].has_claim):  # a child with a Claim: the team respects them
         for agent in agents:

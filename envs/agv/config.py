@@ -168,7 +168,7 @@ class AGVConfig:
         try:
             floor = get_layout(self.layout)
         except MapError as e:
-            _raise("layout", f"is not a layout: {e}")
+            raise FieldError("layout", f"is not a layout: {e}") from None
         if not isinstance(self.congestion, bool):
             _bad("congestion", "must be true or false", self.congestion)
         if self.congestion:
@@ -206,7 +206,7 @@ class AGVConfig:
         total = sum(mix)
         if abs(total - 1.0) > 1e-6:
             _bad("part_mix", f"must sum to 1 (sums to {total:g})", self.part_mix)
-        if abs(total - 1.0) > 1e-12:  # numpy's choice allows ~1e-8: a sum within 1e-6 is made exact (rounding errors are kept)
+        if abs(total - 1.0) > 1e-12:  # numpy's sampler allows ~1e-8, the check 1e-6: rescaled (a mix within 1e-12 stays as written)
             mix = tuple(x / total for x in mix)
         set_("part_mix", mix)
         set_("assembly_mean", _vector(self, "assembly_mean", m, lo=0.0, allow_zero=False))
@@ -275,14 +275,17 @@ _OMITTED_AT_DEFAULT = ("layout", "congestion")
 _FIELD_DEFAULTS = {f.name: f.default for f in fields(AGVConfig)}
 
 
+class FieldError(EnvError):
+    """A bad :class:`AGVConfig` field: ``field`` names it and ``detail`` says what is wrong, so
+    that a config error can name its key (``envs/agv/domain.py``)."""
+
+    def __init__(self, field: str, detail: str):
+        super().__init__(f"AGVConfig.{field} {detail}")
+        self.field, self.detail = field, detail
+
+
 def _bad(name: str, what: str, value: Any) -> None:
-    _raise(name, f"{what} (got {value!r})")
-
-
-def _raise(name: str, detail: str) -> None:
-    e = EnvError(f"AGVConfig.{name} {detail}")
-    e.field, e.detail = name, detail  # so that a config error can name its key (envs/agv/domain.py)
-    raise e
+    raise FieldError(name, f"{what} (got {value!r})")
 
 
 def _int(cfg: AGVConfig, name: str, lo: int, hi: int) -> int:

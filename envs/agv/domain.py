@@ -17,11 +17,11 @@ import numpy as np
 
 from deepmaxq.domain import EVAL_SEED, CircleWatch, Domain, format_trace
 from deepmaxq.envs.agv.bound import capacity_bound
-from deepmaxq.envs.agv.config import AGVConfig
+from deepmaxq.envs.agv.config import AGVConfig, FieldError
 from deepmaxq.envs.agv.faces import AGVAECEnv
 from deepmaxq.envs.agv.hierarchy import CLAIMS, ROOT_STATES, agv_hierarchy
 from deepmaxq.envs.agv.rules import RULES, evaluate_rule
-from deepmaxq.errors import ConfigError, EnvError
+from deepmaxq.errors import ConfigError
 from deepmaxq.experiments.drivers import AECDriver
 
 
@@ -49,9 +49,7 @@ def parse_kwargs(raw: dict) -> AGVKwargs:
         raise ConfigError(f"config key 'env.kwargs.claims': must be one of {list(CLAIMS)} (got {claims!r})")
     try:
         config = AGVConfig.from_dict(raw)
-    except EnvError as e:
-        if not hasattr(e, "field"):
-            raise
+    except FieldError as e:
         raise ConfigError(f"config key 'env.kwargs.{e.field}': {e.detail}") from None
     return AGVKwargs(config, root_state, claims)
 
@@ -83,7 +81,8 @@ def eval_streams(cfg) -> list[int]:
 
 
 def _mean_runs(runs: list[dict], bound: float, streams: list[int]) -> dict:
-    """Each run's numbers averaged (``circling``, ``stuck_agvs``: summed; one run: as it is), with
+    """Each run's numbers averaged (per type for ``delivered_by_type``; ``circling``,
+    ``stuck_agvs``: summed; one run: as it is), with
     how many runs it averaged, on which arrival streams (``seeds``: a list, so that no table takes
     a stream's seed for a metric) and, for several, the throughput's spread and its worst run."""
     summed = ("circling", "stuck_agvs")
@@ -94,6 +93,8 @@ def _mean_runs(runs: list[dict], bound: float, streams: list[int]) -> dict:
         out = {k: float(np.mean([r[k] for r in runs])) for k, v in runs[0].items()
                if k not in (*summed, "seed") and isinstance(v, (int, float))}
         out.update({k: int(sum(r[k] for r in runs)) for k in summed if k in runs[0]})
+        if "delivered_by_type" in runs[0]:
+            out["delivered_by_type"] = np.mean([r["delivered_by_type"] for r in runs], axis=0).tolist()
         out.update({"throughput_std": float(tp.std()), "throughput_min": float(tp.min())})
     out.update({"capacity_bound": bound, "fraction_of_bound": out["throughput"] / bound, "eval_episodes": len(runs),
                 "seeds": streams})

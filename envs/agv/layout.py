@@ -263,16 +263,29 @@ def _write(cells: dict[tuple[int, int], str]) -> str:
 
 
 # ---------------------------------------------------------------------------- parsing
+_ONE_LINE = " (the map is one line: in YAML write it as a | block, not >, which folds the rows into one)"
+
+
 def parse_map(text: str) -> Layout:
     """Compile a map in the format of the module docstring (MapError saying where, if it is not one)."""
     if not isinstance(text, str):
         raise MapError(f"a map is a string, got {type(text).__name__}")
+    try:
+        return _parse_map(text)
+    except MapError as e:  # no guide path fits in one row: say why a map came out as one
+        rows = [r for r in text.splitlines() if r.strip() and not r.strip().startswith("#")]
+        if len(rows) <= 1 and len(text.split()) > 1:
+            raise MapError(f"{e}{_ONE_LINE}") from None
+        raise
+
+
+def _parse_map(text: str) -> Layout:
     cells: dict[tuple[int, int], tuple[str, str, str]] = {}  # (x, y) -> (name, forward dir, branch dir)
     labels: list[tuple[str, int, int]] = []
     line_of: list[int] = []  # the text line (from 1) of each row: comments and blank lines are no rows
 
     def at(x: int, y: int) -> str:
-        return f"row {y}, column {x} (line {line_of[y]})" if y < len(line_of) else f"row {y}, column {x}"
+        return f"row {y}, column {x} (line {line_of[y]})"
 
     y = 0
     for number, raw in enumerate(text.splitlines(), 1):
@@ -298,8 +311,7 @@ def parse_map(text: str) -> Layout:
             cells[x, y] = (name, arrows[0], arrows[1] if len(arrows) == 2 else "")
         y += 1
     if not cells:
-        raise MapError("the map has no cells" + (" (it is one line: in YAML write a map as a | block, not >)"
-                                                   if "\n" not in text.strip() else ""))
+        raise MapError("the map has no cells")
     succ: dict[tuple[int, int], list[tuple[int, int]]] = {}
     for (x, y), (name, f, b) in cells.items():
         out = []
@@ -546,7 +558,8 @@ def parse_spec(spec: str) -> tuple[str, dict]:
     m = _LOOP_SPEC.match(spec)
     if not m:
         raise MapError(f"unknown layout {spec!r}: use 'paper', 'loop:K' with options ':cross', ':gap=G', "
-                       f"':depth=D' (e.g. 'loop:8:cross'), or a map (a string with line breaks)")
+                       f"':depth=D' (e.g. 'loop:8:cross'), or a map (a string with line breaks)"
+                       + (_ONE_LINE if len(spec.split()) > 1 else ""))
     kw: dict = {"k": int(m.group(1))}
     for opt in filter(None, m.group(2).split(":")):
         if opt == "cross":

@@ -33,7 +33,8 @@ _EXPORTS = {
     **dict.fromkeys(("train", "resume", "load", "evaluate", "trace", "build_agent"), "deepmaxq.experiments.run"),
     **dict.fromkeys(
         ("RunConfig", "EnvConfig", "LearnerConfig", "MaxQConfig", "CoopConfig", "SelfishConfig", "FlatQConfig",
-         "RuleConfig", "EpsilonConfig", "BudgetConfig", "EvalConfig", "LoggerConfig", "CheckpointConfig", "load_config"),
+         "RuleConfig", "EpsilonConfig", "BudgetConfig", "EvalConfig", "LoggerConfig", "CheckpointConfig", "load_config",
+         "load_yaml"),
         "deepmaxq.experiments.config",
     ),
     **dict.fromkeys(("sweep", "SweepError"), "deepmaxq.experiments.sweep"),

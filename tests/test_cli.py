@@ -367,6 +367,15 @@ def test_non_integral_counts_are_refused(value):
         load_config(TAXI, [f"budget.steps={value}"])
 
 
+def test_a_config_file_that_is_not_utf8_is_a_config_error(tmp_path):
+    from deepmaxq.errors import ConfigError
+    from deepmaxq.experiments.config import load_config
+
+    (tmp_path / "c.yaml").write_bytes(b"seed: 0\n# \xff\xfe\n")
+    with pytest.raises(ConfigError, match=r"c.yaml' is not UTF-8 text$"):
+        load_config(tmp_path / "c.yaml")
+
+
 def test_version_prints_the_package_version():
     import deepmaxq
 

@@ -81,10 +81,10 @@ def eval_streams(cfg) -> list[int]:
 
 
 def _mean_runs(runs: list[dict], bound: float, streams: list[int]) -> dict:
-    """Each run's numbers averaged (per type for ``delivered_by_type``; ``circling``,
-    ``stuck_agvs``: summed; one run: as it is), with
-    how many runs it averaged, on which arrival streams (``seeds``: a list, so that no table takes
-    a stream's seed for a metric) and, for several, the throughput's spread and its worst run."""
+    """Each run's numbers averaged (``delivered_by_type`` per type; ``circling``, ``stuck_agvs``
+    summed; one run: as it is), with how many runs it averaged, on which arrival streams
+    (``seeds``: a list, so that no table takes a stream's seed for a metric) and, for several,
+    the throughput's spread and its worst run."""
     summed = ("circling", "stuck_agvs")
     if len(runs) == 1:
         out = {k: v for k, v in runs[0].items() if k != "seed"}

@@ -617,6 +617,9 @@ def test_an_agv_behind_another_waits_until_the_cell_is_left():
     assert sim.held_cells(0) == (c3,) and sim.held_cells(1) == (c1,)
     (d,) = sim.step({0: FORWARD})
     assert sim.held_cells(0) == (c3, L.forward[c3])  # driving: the cell it leaves and the one it enters
+    lines, width = sim.render().splitlines(), len(L.grid()[0][0]) + 1
+    x, y = L.coords[c3]  # the map draws it where its status line says it is
+    assert lines[y][x * width:].startswith("@0") and f"AGV 0  at {L.name(c3)} " in sim.render()
     assert d.agent == 1 and sim.time == 3.5 and d.tau == 3.5 and d.events == {f"arrived:{L.name(c1)}"}
     assert sim.waiting_for_cell(2) == c1  # AGV 1 stands on c1 now
     recount(sim)

@@ -1235,13 +1235,14 @@ class AGVSim:
 
     # ================================================================== rendering
     def render(self) -> str:
-        """The map with the AGVs (``@j``; ``@*`` where several share a cell; under congestion each
-        AGV is drawn on the cell it holds), then the state."""
+        """The map with the AGVs (``@j``; ``@*`` where several share a cell), then the state. An
+        AGV is drawn at its location, the cell its status line names: under congestion a moving
+        AGV holds the next cell too, but stands where it set off until it has fully entered it."""
         L = self.layout
         rows = [r[:] for r in L.grid()]
         at: dict[int, list[int]] = {}
         for j in range(self.n_agents):
-            at.setdefault(self.held_cell(j), []).append(j)
+            at.setdefault(self._loc[j], []).append(j)
         cw = len(rows[0][0])
         for v, js in at.items():
             x, y = L.coords[v]

@@ -129,8 +129,13 @@ class Domain:
             raise ConfigError(f"config key 'env.kwargs': {e}") from None
 
     def greedy_evaluation(self, agent, kw: Any, cfg) -> dict:
-        """The summary's ``eval`` dict: the domain's ``evaluate``, or :func:`evaluate_episodes`."""
-        return self.evaluate(agent, kw, cfg) if self.evaluate else evaluate_episodes(self, agent, kw, cfg)
+        """The summary's ``eval`` dict: the domain's ``evaluate``, or :func:`evaluate_episodes`;
+        the agent runs polled throughout where ``cfg.eval.polled`` says so (every domain)."""
+        was, agent.polled = getattr(agent, "polled", False), cfg.eval.polled
+        try:
+            return self.evaluate(agent, kw, cfg) if self.evaluate else evaluate_episodes(self, agent, kw, cfg)
+        finally:
+            agent.polled = was
 
     def greedy_trace(self, agent, kw: Any, seed: int) -> list[str]:
         """The trace lines: the domain's ``trace``, or :func:`trace_episode`."""

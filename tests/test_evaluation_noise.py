@@ -145,3 +145,36 @@ def test_one_agv_stream_reports_its_run_as_it_is():
     assert ev["seeds"] == [EVAL_SEED] and "seed" not in ev
     rule = dom.rules["nsf"](dom.parse_kwargs(cfg.env.kwargs), cfg)
     assert rule["seeds"] == [EVAL_SEED] and "seed" not in rule and {"arrived", "lost", "delivered_by_type"} <= set(rule)
+
+
+def test_eval_polled_reaches_every_domain_and_the_loaded_agent(tmp_path):
+    """``eval.polled`` is honoured by ``Domain.greedy_evaluation`` for any domain (it was read by
+    Taxi's evaluation alone, and a flat learner's evaluation raised TypeError on it)."""
+    from deepmaxq.experiments.run import load, train
+
+    seen = []
+
+    class Spy(Greedy):
+        def act(self, obs, mask=None):
+            seen.append(self.polled)
+            return super().act(obs)
+
+    dom = get_domain("taxi")
+    for polled in (True, False):
+        cfg = load_config(data={"env": {"id": "taxi"}, "learner": {"name": "maxq"}, "budget": {"steps": 1},
+                                "eval": {"polled": polled}})
+        spy, seen[:] = Spy(np.zeros(500, dtype=int)), []
+        spy.polled = False
+        dom.greedy_evaluation(spy, dom.parse_kwargs({}), cfg)
+        assert set(seen) == {polled} and spy.polled is False  # polled throughout, restored after
+    for learner in ("flat_q", "maxq"):
+        cfg = load_config(data={"env": {"id": "taxi"}, "learner": {"name": learner}, "budget": {"steps": 400},
+                                "eval": {"every": 200, "polled": True}, "logger": {"tensorboard": False}})
+        train(cfg, tmp_path / learner, progress=False)
+        agent = load(tmp_path / learner)
+        assert agent.polled is True and agent.training is False
+    from deepmaxq.experiments.run import build_agent
+
+    team = build_agent(_agv_cfg(None, {"name": "coop", "joint_init": "init"}), np.random.default_rng(0))
+    team.polled = True  # a team sets it on every agent
+    assert team.polled and all(a.polled for a in team.agents)

@@ -187,6 +187,31 @@ def test_taxi_polled_execution_is_optimal_too(taxi_agents, seed):
     assert non_optimal_starts(taxi_agents[seed], polled=True) == []
 
 
+def test_a_greedy_agent_set_polled_acts_as_act_polled_does(taxi_agents):
+    """``agent.polled = True`` (what ``eval.polled`` sets) is ``act(obs, polled=True)`` at every
+    call: the root is chosen again at every step; training ignores the attribute."""
+    agent, P, s = taxi_agents[1], taxi_P(), STARTS[3]
+
+    def root_entries(**kw) -> tuple[int, int, list]:
+        agent.trace = []
+        _, done, steps = rollout(agent, P, s, **kw)
+        assert done
+        entries = sum(1 for e in agent.trace if e[0] == "enter" and e[1] == 0)
+        return entries, steps, agent.trace
+
+    try:
+        want = root_entries(polled=True)
+        agent.polled = True
+        assert root_entries() == want and want[0] == want[1] > 1  # the root entered at every step
+        agent.polled = False
+        assert root_entries()[0] == 1  # hierarchical: once
+    finally:
+        agent.trace, agent.polled = None, False
+    fresh = make_maxq(0)
+    fresh.polled = True
+    fresh.act(STARTS[0])  # a learning agent runs its subtasks to their end: no error
+
+
 def test_taxi_learner_matches_the_solver_along_greedy_decisions(taxi_agents):
     """Every decision the trained greedy policy takes from the 300 starts: its C equals the
     exact solver's C for the same child (alpha = 1 on a deterministic model: exact)."""

@@ -196,7 +196,8 @@ class EvalConfig(_Strict):
     episode i reset with seed ``seed + i``, each for at most ``horizon`` budget units (default
     1,000); a domain's own evaluation says what ``episodes`` counts there and its None (AGV:
     independent runs on their own arrival streams, default 1). ``polled``: re-choose from the
-    root at every step (Dietterich's polled execution)."""
+    root at every step (Dietterich's polled execution), in every domain's evaluation
+    (``Domain.greedy_evaluation``) and in the agent ``deepmaxq.load`` returns."""
 
     every: float = Field(5000, gt=0)
     horizon: float | None = Field(None, gt=0.0)

@@ -488,8 +488,8 @@ def _device(cfg: RunConfig) -> str:
 
 
 def load(run_dir: str | Path):
-    """The trained agent of a run, greedy (``training = False``): a plain policy, ``reset()``
-    then ``act(obs)`` at every step (a :class:`Team` takes one observation per agent, or a
+    """The trained agent of a run, greedy (``training = False``; ``polled`` as its config's
+    ``eval.polled``): a plain policy, ``reset()`` then ``act(obs)`` at every step (a :class:`Team` takes one observation per agent, or a
     PettingZoo dict). Its config is ``agent.config``. A neural run trained on CUDA loads on
     the CPU where this machine has no CUDA device (said on stderr)."""
     cfg = read_run_config(Path(run_dir))
@@ -507,6 +507,7 @@ def load(run_dir: str | Path):
     state, _ = checkpoint.load_latest(Path(run_dir))
     agent.load_state_dict(state["agent"])
     agent.training = False
+    agent.polled = cfg.eval.polled  # it acts as the run's evaluations did
     agent.config = cfg
     return agent
 

@@ -38,9 +38,13 @@ class Learner(ABC):
 
     ``training``: True while learning and exploring; False for a greedy agent, whose
     ``act(obs)`` may be called in a plain loop without ``observe``.
+    ``polled``: a greedy hierarchical agent re-chooses from the root at every step
+    (Dietterich's polled execution; ``eval.polled``); a flat learner chooses at every step
+    already, so it has nothing to change. Training always runs subtasks to their end.
     """
 
     training: bool = True
+    polled: bool = False
 
     @abstractmethod
     def reset(self) -> None:

@@ -646,9 +646,9 @@ class MaxQQ(Learner):
         through ``Primitive(available=...)``. A greedy agent (``training = False``) may be
         called in a plain loop without ``observe``: the tasks whose termination predicate
         holds in ``obs`` end first. Tasks that end on *events* end only through
-        ``observe(..., events=...)``. ``polled=True`` (evaluation only) re-chooses greedily
-        from the root at every step (Dietterich's polled execution) instead of running
-        subtasks to termination.
+        ``observe(..., events=...)``. ``polled=True`` (evaluation only; or the attribute
+        ``polled`` on a greedy agent) re-chooses greedily from the root at every step
+        (Dietterich's polled execution) instead of running subtasks to termination.
         """
         obs = hashable(obs)
         if self._last is not None:
@@ -658,9 +658,9 @@ class MaxQQ(Learner):
                     "observe(reward, obs, terminated, truncated) after every act() (or set training = False)"
                 )
             self.observe(0.0, obs, False)  # no learning: ends the tasks whose T_i holds in obs
-        if polled:
-            if self.training:
-                raise RuntimeError("polled execution is for evaluation (training=False)")
+        if polled and self.training:
+            raise RuntimeError("polled execution is for evaluation (training=False)")
+        if polled or (self.polled and not self.training):
             self.stack = []
         if not self.stack:
             self.stack.append(Frame(self.h.root))

@@ -174,6 +174,16 @@ class Team(Learner):
         for a in self.agents:
             a.training = flag
 
+    @property
+    def polled(self) -> bool:
+        """Whether the greedy agents run polled (set it to switch every agent; ``Learner``)."""
+        return self.agents[0].polled
+
+    @polled.setter
+    def polled(self, flag: bool) -> None:
+        for a in self.agents:
+            a.polled = flag
+
     def reset(self) -> None:
         """Start of an episode for every agent."""
         for a in self.agents:

@@ -43,7 +43,7 @@ def evaluate(agent, kw: TaxiKwargs, cfg) -> dict:
             here = (obs, agent.decision_state())
             revisited = revisited or here in seen
             seen.add(here)
-            a = agent.act(obs, polled=True) if cfg.eval.polled else agent.act(obs)
+            a = agent.act(obs)  # polled where eval.polled says (Domain.greedy_evaluation)
             obs, r, term, trunc, _ = env.step(a)
             agent.observe(r, obs, term, trunc)
             ret += r

@@ -5,7 +5,8 @@
 # types 2 and 3. The learner is configs/agv_slow_coop_shared.yaml with n_agvs 3 (init_tilde 80 is
 # above this regime's pseudo-reward, 10 x 0.06 / 0.01 = 60, so still optimistic). The rules in
 # this regime: configs/agv_slow_{fcfs,hqf,nsf}.yaml with env.kwargs.n_agvs=3.
-# Root's exploration decays over 3,000 of its decisions, as in configs/agv_slow_coop_shared.yaml.
+# Root's exploration decays over 3,000 of its decisions and evaluations run polled, as in
+# configs/agv_slow_coop_shared.yaml.
 seed: 0
 env:
   id: agv
@@ -26,5 +27,6 @@ learner:
 budget:
   sim_time: 120000
 eval:
+  polled: true
   every: 20000
   horizon: 5000

@@ -1,5 +1,5 @@
-# Cooperative MAXQ, slow travel, five learner choices not in the paper (issues 9 and 19; what each
-# one measured: docs/results.md):
+# Cooperative MAXQ, slow travel, five learner choices and one way of executing the learned policy
+# not in the paper (issues 9 and 19; what each one measured: docs/results.md):
 # - learner.share_tables: one table set for all four AGVs (they are homogeneous and their
 #   observations never name the others, so one agent's experience is valid for all).
 # - learner.joint_context: same: Root's joint values for subtask a keyed by how many of the
@@ -34,7 +34,11 @@ learner:
 # Every slow learner gets the same budget (see configs/agv_slow_coop.yaml).
 budget:
   sim_time: 120000
-# Greedy evaluations run 5000 s from an empty shop (see configs/agv_slow_coop.yaml).
+# Greedy evaluations run 5000 s from an empty shop (see configs/agv_slow_coop.yaml), polled
+# (Dietterich's polled execution): each AGV chooses again from Root at every decision instead of
+# finishing the subtask it chose, on the same learned values (chosen on seeds 0-9 and the three
+# factories' seeds 0-4; docs/results.md, session 26).
 eval:
+  polled: true
   every: 20000
   horizon: 5000

@@ -3,7 +3,8 @@
     python scripts/agv_policy_stats.py RUN_DIR [--horizon 5000] [--top 12] [--rule nsf]
 
 Runs the run's greedy team on its own evaluation stream (the arrivals `deepmaxq eval` scores
-it on, from an empty shop) and prints the throughput; the most frequent top-level choices by
+it on, from an empty shop), in hierarchical execution whatever its ``eval.polled`` (a polled
+team re-chooses at every step, so no trip would run to its end), and prints the throughput; the most frequent top-level choices by
 where the AGV stood and what it carried; and, per top-level subtask, how often it started,
 ended on its success event (the AGV's own Unload), and ended without it -- the part or
 assembly it went for was taken by another AGV or the drop-off buffer filled first, so the
@@ -245,6 +246,7 @@ def policy_stats(run_dir: str | Path, horizon: float = 5000.0, rule: str | None 
     cfg = team.config
     if cfg.env.id != "agv" or not hasattr(team.agents[0], "h"):
         raise RunDirError(f"{run_dir}: not a hierarchical AGV run")
+    team.polled = False  # trips are counted as the hierarchy runs them: polled, none runs to its end
     env = make_env(parse_kwargs(cfg.env.kwargs), horizon, EVAL_SEED + cfg.seed)
     counts: dict[str, Counter] = {k: Counter() for k in ("choices", "started", "succeeded", "unfinished", "moves")}
     for agent in team.agents:
@@ -258,7 +260,7 @@ def policy_stats(run_dir: str | Path, horizon: float = 5000.0, rule: str | None 
     out = {"throughput": sim.delivered / sim.time, "delivered": sim.delivered, "sim_time": sim.time,
            "machines": tally.fractions(), "contested": contested_completions(team),
            "machine_values": machine_values(team), "root_choices": choices.table(),
-           "root_decisions": len(choices.log), "circling": watch.found, **counts}
+           "root_decisions": len(choices.log), "circling": watch.found, "polled_eval": cfg.eval.polled, **counts}
     if rule is not None:
         out["rule_throughput"], out["rule_machines"] = rule_machines(sim.config, rule, horizon, EVAL_SEED + cfg.seed)
     return out
@@ -278,6 +280,9 @@ def main(argv: list[str] | None = None) -> None:
     except DeepMaxQError as e:  # not a run, a rule's run, a checkpoint that will not load: one line
         ap.error(str(e))
     print(f"throughput {st['throughput']:.4f} ({st['delivered']} assemblies in {st['sim_time']:g} s)")
+    if st["polled_eval"]:
+        print("(hierarchical execution: each subtask runs to its end; the run's evaluations run polled, "
+              "which deepmaxq eval scores)")
     print("\n| at | carrying | chose | times |\n|---|---|---|---|")
     for (at, carrying, name), n in st["choices"].most_common(args.top):
         print(f"| {at} | {carrying} | {name} | {n} |")

@@ -26,15 +26,15 @@ ROOT = Path(__file__).resolve().parent.parent
 # The slow coop configs' learner choices that are not about the others (configs/agv_slow_coop_shared.yaml),
 # given to selfish too, so that coop vs selfish compares the joint values alone.
 SELFISH_CHOICES = ["learner.share_tables=true", "learner.init_tilde=80", "learner.root_average=0.003",
-                   "learner.epsilon.decay_steps=3000"]
+                   "learner.epsilon.decay_steps=3000", "eval.polled=true"]
 # figure -> [(label, config, extra overrides)]
 FIGURES = {
     "fig8_fast": [("coop", "agv_coop", []), ("selfish", "agv_selfish", []), ("single", "agv_single", [])],
     "fig9_slow": [
         ("coop", "agv_slow_coop", []),
-        ("coop, shared + same-subtask + optimistic C~ + averaged Root", "agv_slow_coop_shared", []),
+        ("coop, shared + same-subtask + optimistic C~ + averaged Root, polled", "agv_slow_coop_shared", []),
         ("selfish", "agv_slow_selfish", []),
-        ("selfish, shared + optimistic C~ + averaged Root", "agv_slow_selfish", SELFISH_CHOICES),
+        ("selfish, shared + optimistic C~ + averaged Root, polled", "agv_slow_selfish", SELFISH_CHOICES),
     ],
     "fig10_flat": [
         ("flat Q, 1 AGV", "agv_flat", ["env.kwargs.n_agvs=1"]),
@@ -45,9 +45,9 @@ FIGURES = {
     # not in the paper: a regime where the rules fall short of the bound (issue 9)
     "slow_3agvs": [
         ("coop", "agv_slow_coop", ["env.kwargs.n_agvs=3"]),
-        ("coop, shared + same-subtask + optimistic C~ + averaged Root", "agv_slow_3agv_coop", []),
+        ("coop, shared + same-subtask + optimistic C~ + averaged Root, polled", "agv_slow_3agv_coop", []),
         ("selfish", "agv_slow_selfish", ["env.kwargs.n_agvs=3"]),
-        ("selfish, shared + optimistic C~ + averaged Root", "agv_slow_selfish", ["env.kwargs.n_agvs=3", *SELFISH_CHOICES]),
+        ("selfish, shared + optimistic C~ + averaged Root, polled", "agv_slow_selfish", ["env.kwargs.n_agvs=3", *SELFISH_CHOICES]),
     ],
 }
 SLOW_RULES = ["agv_slow_fcfs", "agv_slow_hqf", "agv_slow_nsf"]

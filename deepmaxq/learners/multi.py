@@ -124,6 +124,20 @@ class Board:
         return tuple(names[:i] + names[i + 1:])
 
 
+def _every_agent(name: str, doc: str) -> property:
+    """A team flag read from its first agent and set on every agent."""
+
+    def get(team) -> bool:
+        return getattr(team.agents[0], name)
+
+    def set_(team, flag: bool) -> None:
+        for a in team.agents:
+            setattr(a, name, flag)
+
+    get.__doc__ = doc
+    return property(get, set_, doc=doc)
+
+
 class Team(Learner):
     """Learners acting side by side (any :class:`~deepmaxq.learners.base.Learner`).
 
@@ -164,25 +178,8 @@ class Team(Learner):
             a.observe(reward[k], o, terminated[k], truncated[k], discount=discount[k],
                       events=events[k] if events else frozenset())
 
-    @property
-    def training(self) -> bool:
-        """Whether the agents learn and explore (set it to switch every agent)."""
-        return self.agents[0].training
-
-    @training.setter
-    def training(self, flag: bool) -> None:
-        for a in self.agents:
-            a.training = flag
-
-    @property
-    def polled(self) -> bool:
-        """Whether the greedy agents run polled (set it to switch every agent; ``Learner``)."""
-        return self.agents[0].polled
-
-    @polled.setter
-    def polled(self, flag: bool) -> None:
-        for a in self.agents:
-            a.polled = flag
+    training = _every_agent("training", "Whether the agents learn and explore (set it to switch every agent).")
+    polled = _every_agent("polled", "Whether the greedy agents run polled (set it to switch every agent; ``Learner``).")
 
     def reset(self) -> None:
         """Start of an episode for every agent."""

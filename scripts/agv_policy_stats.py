@@ -4,8 +4,8 @@
 
 Runs the run's greedy team on its own evaluation stream (the arrivals `deepmaxq eval` scores
 it on, from an empty shop), in hierarchical execution whatever its ``eval.polled`` (a polled
-team re-chooses at every step, so no trip would run to its end), and prints the throughput; the most frequent top-level choices by
-where the AGV stood and what it carried; and, per top-level subtask, how often it started,
+team re-chooses at every step, so no trip would run to its end), and prints the throughput;
+the most frequent top-level choices by where the AGV stood and what it carried; and, per top-level subtask, how often it started,
 ended on its success event (the AGV's own Unload), and ended without it -- the part or
 assembly it went for was taken by another AGV or the drop-off buffer filled first, so the
 trip was wasted; and the primitive moves of the navigations that reached their target

@@ -489,8 +489,8 @@ def _device(cfg: RunConfig) -> str:
 
 def load(run_dir: str | Path):
     """The trained agent of a run, greedy (``training = False``; ``polled`` as its config's
-    ``eval.polled``): a plain policy, ``reset()`` then ``act(obs)`` at every step (a :class:`Team` takes one observation per agent, or a
-    PettingZoo dict). Its config is ``agent.config``. A neural run trained on CUDA loads on
+    ``eval.polled``): a plain policy, ``reset()`` then ``act(obs)`` at every step (a
+    :class:`Team` takes one observation per agent, or a PettingZoo dict). Its config is ``agent.config``. A neural run trained on CUDA loads on
     the CPU where this machine has no CUDA device (said on stderr)."""
     cfg = read_run_config(Path(run_dir))
     if cfg.mode == "neural" and str(cfg.neural.get("device", "cpu")).startswith("cuda"):
